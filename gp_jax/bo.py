@@ -1,0 +1,367 @@
+"""Functional Bayesian optimisation: BOConfig (static), BOState (pytree), init / ask / tell, run_bo.
+
+State buffers have the full budget as their size, so a whole run is one `lax.scan` over
+rounds and `jax.vmap(lambda k: run_bo(config, f, bounds, k))(keys)` runs many at once.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import acquisition as acqm
+from . import batch as batchm
+from . import design as designm
+from . import fit as fitm
+from . import gp as gpm
+from . import kernels as kern
+from . import optimize as opt
+from . import validation
+
+_F64 = jnp.float64
+OPTIMIZERS = ("global", "local")
+BATCH_METHODS = ("kriging_believer", "constant_liar", "thompson")
+CONDITIONINGS = ("none", "logistic")
+
+
+@dataclasses.dataclass(frozen=True)
+class BOConfig:
+    """Static settings of a BO run (everything that fixes shapes or code paths).
+
+    dims, budget (total observations incl. initial), n_init, q (points per round).
+    acquisition in {"pi","ei","ucb","logei","logpi"}; acq_param is only the default of
+    the live value state.acq_param (data). optimizer: "global" | "local" (the source's
+    boxes of side box_frac * range around each observation). batch_method for q > 1:
+    "kriging_believer" | "constant_liar" (liar = min observed) | "thompson".
+    conditioning: "none" | "logistic" (S = 1 / (1 + exp(-l (r - r0))), r0 the best
+    initial reward). Non-finite or flagged-failed observations get failure_value.
+    """
+
+    dims: int
+    budget: int = 50
+    n_init: int = 10
+    q: int = 1
+    acquisition: str = "pi"
+    acq_param: float = 0.001
+    optimizer: str = "global"
+    batch_method: str = "kriging_believer"
+    kernel: str = "matern52"
+    mean_kind: str = "constant"
+    design: str = "lhs"
+    conditioning: str = "none"
+    logistic_l: float = 0.5
+    failure_value: float = -100.0
+    noise_floor: float = gpm.NOISE_FLOOR
+    fit_restarts: int = 8
+    fit_steps: int = 100
+    fit_learning_rate: float = 0.05
+    lengthscale_prior: str = "none"
+    prior_params: tuple = (0.0, 1.0)
+    num_raw_samples: int = 4096
+    num_restarts: int = 16
+    num_steps: int = 50
+    box_frac: float = 0.1
+    num_samples_per_box: int = 2000
+    num_restarts_per_box: int = 5
+    thompson_features: int = 1024
+    thompson_candidates: int = 2048
+    chunk_size: int | None = None
+
+    def __post_init__(self):
+        validation.check_choice(self.acquisition, "acquisition", acqm.ACQUISITIONS)
+        validation.check_choice(self.optimizer, "optimizer", OPTIMIZERS)
+        validation.check_choice(self.batch_method, "batch_method", BATCH_METHODS)
+        validation.check_choice(self.kernel, "kernel", kern.KERNELS)
+        validation.check_choice(self.mean_kind, "mean_kind", gpm.MEAN_KINDS)
+        validation.check_choice(self.design, "design", designm.DESIGNS)
+        validation.check_choice(self.conditioning, "conditioning", CONDITIONINGS)
+        validation.check_choice(self.lengthscale_prior, "lengthscale_prior", fitm.PRIORS)
+        if self.dims < 1:
+            raise ValueError(f"dims must be >= 1, got {self.dims}")
+        if not 1 <= self.n_init <= self.budget:
+            raise ValueError(f"n_init must be in [1, budget={self.budget}], got {self.n_init}")
+        if self.q < 1:
+            raise ValueError(f"q must be >= 1, got {self.q}")
+        if not 0.0 < self.box_frac <= 1.0:
+            raise ValueError(f"box_frac must be in (0, 1], got {self.box_frac}")
+
+    @property
+    def num_rounds(self) -> int:
+        """Rounds after the initial design (the last may be only partly stored)."""
+        return math.ceil((self.budget - self.n_init) / self.q)
+
+
+@dataclasses.dataclass(frozen=True)
+class BOState:
+    """All of a run's history in fixed-size buffers (size budget).
+
+    X: (budget, d) original units (rows >= n_init hold the initial design until told);
+    y_raw: (budget,) objective outputs as returned (may be NaN); y: (budget,) after the
+    failure hook (the reward used by the metrics); y_model: (budget,) after conditioning
+    (what the GP sees); mask, failed: (budget,) bool; obs_round: (budget,) int, round each
+    row was observed in (0 = initial design, -1 = not yet); count, round: scalars;
+    key; bounds (2, d); acq_param (xi or kappa, data); r0: logistic centre.
+    """
+
+    X: jax.Array
+    y_raw: jax.Array
+    y: jax.Array
+    y_model: jax.Array
+    mask: jax.Array
+    failed: jax.Array
+    obs_round: jax.Array
+    count: jax.Array
+    round: jax.Array
+    key: jax.Array
+    bounds: jax.Array
+    acq_param: jax.Array
+    r0: jax.Array
+
+
+jax.tree_util.register_dataclass(
+    BOState, data_fields=[f.name for f in dataclasses.fields(BOState)], meta_fields=[]
+)
+
+
+def init(config: BOConfig, bounds, key, initial_points=None, acq_param=None) -> BOState:
+    """Empty state whose first n_init rows of X hold the initial design.
+
+    initial_points: optional (k, d), k <= n_init, placed first (e.g. default gains).
+    acq_param: optional override of config.acq_param (data: vmap over it freely).
+    """
+    validation.check_bounds(bounds, config.dims)
+    bounds = jnp.asarray(bounds, _F64)
+    kd, key = jax.random.split(key)
+    X0 = designm.initial_design(kd, config.design, config.n_init, bounds, initial_points)
+    B, d = config.budget, config.dims
+    X = jnp.zeros((B, d), _F64).at[: config.n_init].set(X0)
+    X = X.at[config.n_init :].set(jnp.broadcast_to(0.5 * (bounds[0] + bounds[1]), (B - config.n_init, d)))
+    ap = config.acq_param if acq_param is None else acq_param
+    return BOState(
+        X=X,
+        y_raw=jnp.zeros((B,), _F64),
+        y=jnp.zeros((B,), _F64),
+        y_model=jnp.zeros((B,), _F64),
+        mask=jnp.zeros((B,), bool),
+        failed=jnp.zeros((B,), bool),
+        obs_round=jnp.full((B,), -1, jnp.int32),
+        count=jnp.zeros((), jnp.int32),
+        round=jnp.zeros((), jnp.int32),
+        key=key,
+        bounds=bounds,
+        acq_param=jnp.asarray(ap, _F64),
+        r0=jnp.zeros((), _F64),
+    )
+
+
+def initial_points(config: BOConfig, state: BOState):
+    """The initial design stored by `init`: (n_init, d)."""
+    return state.X[: config.n_init]
+
+
+def condition_outputs(config: BOConfig, y, mask, n_init: int):
+    """Conditioning hook. Returns (y_model (n,), r0).
+
+    "logistic": S = 1 / (1 + exp(-l (y - r0))), r0 = best y among the first n_init observed
+    rows (SPEC section 4). "none": y_model = y, r0 = 0.
+    """
+    if config.conditioning == "none":
+        return y, jnp.zeros((), _F64)
+    first = (jnp.arange(y.shape[0]) < n_init) & mask
+    r0 = jnp.max(jnp.where(first, y, -jnp.inf))
+    r0 = jnp.where(jnp.isfinite(r0), r0, 0.0)
+    return jax.nn.sigmoid(config.logistic_l * (y - r0)), r0
+
+
+def tell(config: BOConfig, state: BOState, x, y, failed=None) -> BOState:
+    """Record k observations x: (k, d), y: (k,), failed: optional (k,) bool.
+
+    Non-finite y or failed=True rows are flagged failed and get config.failure_value
+    (never NaN into the GP); y_raw keeps what was returned. Rows past the budget are dropped.
+    """
+    validation.check_matrix(x, "x", dims=config.dims)
+    k = jnp.shape(x)[0]
+    if not validation.is_traced(y):
+        validation.check_vector(np.asarray(y), "y", length=k, finite=False)
+    validation.check_in_bounds(x, state.bounds, "x")
+    if failed is not None and not validation.is_traced(failed) and np.shape(failed) != (k,):
+        raise ValueError(f"failed must have shape ({k},), got {np.shape(failed)}")
+    x = jnp.asarray(x, _F64)
+    y_raw = jnp.asarray(y).astype(_F64)
+    bad = ~jnp.isfinite(y_raw)
+    if failed is not None:
+        bad = bad | jnp.asarray(failed, bool)
+    y_clean = jnp.where(bad, jnp.asarray(config.failure_value, _F64), y_raw)
+    idx = state.count + jnp.arange(k)
+    put = lambda buf, v: buf.at[idx].set(v, mode="drop")  # noqa: E731
+    mask = put(state.mask, True)
+    y_all = put(state.y, y_clean)
+    y_model, r0 = condition_outputs(config, y_all, mask, config.n_init)
+    return dataclasses.replace(
+        state,
+        X=put(state.X, x),
+        y_raw=put(state.y_raw, y_raw),
+        y=y_all,
+        y_model=jnp.where(mask, y_model, 0.0),
+        mask=mask,
+        failed=put(state.failed, bad),
+        obs_round=put(state.obs_round, jnp.broadcast_to(state.round, (k,)).astype(jnp.int32)),
+        count=jnp.minimum(state.count + k, config.budget).astype(jnp.int32),
+        round=state.round + 1,
+        r0=r0,
+    )
+
+
+def fit_model(config: BOConfig, state: BOState, key):
+    """Fit the GP to the state's data. Returns (GPParams, X_unit, y_std, DataScaling)."""
+    Xu, ys, scaling = gpm.prepare_data(state.X, state.y_model, state.mask, state.bounds)
+    params = fitm.fit_gp(
+        key, Xu, ys, state.mask,
+        kernel_kind=config.kernel,
+        num_restarts=config.fit_restarts,
+        num_steps=config.fit_steps,
+        learning_rate=config.fit_learning_rate,
+        mean_kind=config.mean_kind,
+        prior=config.lengthscale_prior,
+        prior_params=config.prior_params,
+        noise_floor=config.noise_floor,
+    )
+    return params, Xu, ys, scaling
+
+
+def make_maximizer(config: BOConfig):
+    """(key, acq_fn, X_unit_buf, mask_buf) -> (x_unit (d,), value) for config.optimizer."""
+    d = config.dims
+    unit = jnp.stack([jnp.zeros(d, _F64), jnp.ones(d, _F64)])
+    if config.optimizer == "global":
+        def maximize(key, acq, Xb, mb):
+            return opt.optimize_global(
+                key, acq, unit, config.num_raw_samples, config.num_restarts, config.num_steps,
+                chunk_size=config.chunk_size,
+            )
+    else:
+        def maximize(key, acq, Xb, mb):
+            return opt.optimize_local(
+                key, acq, Xb, mb, unit, config.box_frac, config.num_samples_per_box,
+                config.num_restarts_per_box, config.num_steps, chunk_size=config.chunk_size,
+            )
+    return maximize
+
+
+def ask(config: BOConfig, state: BOState, key):
+    """Next candidates (q, d) in original units, inside the bounds.
+
+    Fits the GP (restarts), builds the acquisition from the posterior and the incumbent
+    (max of y_model), maximises it (q == 1) or proposes a batch (q > 1, config.batch_method).
+    The "thompson" batch method searches the whole box regardless of config.optimizer.
+    """
+    if not validation.is_traced(state.count) and int(state.count) < 1:
+        raise ValueError("state has no observations: tell the initial design before ask")
+    kf, ka = jax.random.split(key)
+    params, Xu, ys, scaling = fit_model(config, state, kf)
+    maximize = make_maximizer(config)
+    if config.q == 1:
+        post = gpm.posterior(params, Xu, ys, state.mask)
+        y_best = jnp.max(jnp.where(state.mask, ys, -jnp.inf))
+        acq = acqm.make_acquisition(config.acquisition, post, y_best, state.acq_param)
+        u, _ = maximize(ka, acq, Xu, state.mask)
+        U = u[None, :]
+    elif config.batch_method == "thompson":
+        U = batchm.propose_batch_thompson(
+            ka, params, Xu, ys, state.mask, config.q,
+            num_features=config.thompson_features, num_candidates=config.thompson_candidates,
+            num_steps=config.num_steps,
+        )
+    else:
+        liar = "believer" if config.batch_method == "kriging_believer" else "min"
+        U = batchm.propose_batch_greedy(
+            ka, params, Xu, ys, state.mask, config.q, maximize, config.acquisition,
+            state.acq_param, liar,
+        )
+    return jnp.clip(scaling.from_unit(U), state.bounds[0], state.bounds[1])
+
+
+def _evaluate(objective, x):
+    out = objective(x)
+    if isinstance(out, (tuple, list)):
+        y, failed = out
+        return jnp.asarray(y).astype(_F64), jnp.asarray(failed, bool)
+    return jnp.asarray(out).astype(_F64), None
+
+
+def run_bo(config: BOConfig, objective, bounds, key, initial_points=None, acq_param=None) -> BOState:
+    """A whole BO run: initial design, then config.num_rounds rounds of ask / evaluate / tell.
+
+    objective: batched, x (k, d) -> y (k,) or (y, failed); float32 outputs are cast to float64.
+    Pure and jittable; vmap over key (or acq_param) for many independent runs.
+    Returns the final BOState (the full history).
+    """
+    validation.check_bounds(bounds, config.dims)
+    state = init(config, bounds, key, initial_points, acq_param)
+    X0 = initial_points_of(config, state)
+    y0, f0 = _evaluate(objective, X0)
+    state = tell(config, state, X0, y0, f0)
+
+    def round_(state, _):
+        key, sub = jax.random.split(state.key)
+        state = dataclasses.replace(state, key=key)
+        x = ask(config, state, sub)
+        y, f = _evaluate(objective, x)
+        return tell(config, state, x, y, f), None
+
+    state, _ = jax.lax.scan(round_, state, None, length=config.num_rounds)
+    return state
+
+
+initial_points_of = initial_points
+
+
+def run_random_search(config: BOConfig, objective, bounds, key) -> BOState:
+    """Baseline with the same bookkeeping: config.budget uniform points, one round."""
+    validation.check_bounds(bounds, config.dims)
+    state = init(config, bounds, key)
+    X = designm.uniform(jax.random.fold_in(key, 1), config.budget, bounds)
+    y, f = _evaluate(objective, X)
+    return tell(config, state, X, y, f)
+
+
+# --------------------------------------------------------------------------- metrics
+def best_so_far(state: BOState):
+    """y_n^+: (budget,) best y among the first n+1 observations (-inf before any)."""
+    return jax.lax.cummax(jnp.where(state.mask, state.y, -jnp.inf))
+
+
+def mean_seen(state: BOState):
+    """Mean of the observed y (a safety figure)."""
+    n = jnp.maximum(jnp.sum(state.mask), 1)
+    return jnp.sum(jnp.where(state.mask, state.y, 0.0)) / n
+
+
+def worst_seen(state: BOState):
+    return jnp.min(jnp.where(state.mask, state.y, jnp.inf))
+
+
+def num_failures(state: BOState):
+    return jnp.sum(state.failed & state.mask)
+
+
+def best_observation(state: BOState):
+    """(x_best (d,), y_best) among the observed rows."""
+    i = jnp.argmax(jnp.where(state.mask, state.y, -jnp.inf))
+    return state.X[i], state.y[i]
+
+
+def metrics(state: BOState) -> dict:
+    """All per-run metrics as a dict of arrays (vmap-friendly)."""
+    return {
+        "best_so_far": best_so_far(state),
+        "best": jnp.max(jnp.where(state.mask, state.y, -jnp.inf)),
+        "mean_seen": mean_seen(state),
+        "worst_seen": worst_seen(state),
+        "num_failures": num_failures(state),
+    }
