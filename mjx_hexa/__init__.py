@@ -12,3 +12,7 @@ from .task import EpisodeSpec, Task, broadcast_task, make_task, spec_for, stack_
 from .trajectories import CIRCLE, DEFAULT_PATHS, SQUARE, Path, circle_path, command, square_path
 
 __all__ = [n for n in dir() if not n.startswith("_")]
+
+from .gradients import finite_difference_gradient, reward_and_grad, smoothed_gradient  # noqa: E402
+
+__all__ = [n for n in dir() if not n.startswith("_")]

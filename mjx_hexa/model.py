@@ -56,6 +56,7 @@ class HexaParams:
     solver_iterations: int = 1
     solver_ls_iterations: int = 4
     default_friction: float = FRICTION_PRESETS["glass"]
+    wall_contact: bool = True  # False drops the tip/wall pair: a scene of pure free flight
     contact_cone: str = "pyramidal"
     contact_solref: tuple[float, float] = (0.02, 1.0)  # MuJoCo default: time constant (s), damping ratio
 
@@ -120,7 +121,18 @@ def build_mjcf(params: HexaParams = HexaParams()) -> str:
         for i in range(6)
     )
     # Thin rod about its centre, perpendicular axes.
-    rod_inertia = max(params.tool_mass_kg * params.tool_length_m**2 / 12.0, 1e-9)
+    rod_inertia = params.tool_mass_kg * params.tool_length_m**2 / 12.0
+    tool_inertial = (
+        f'        <inertial pos="{params.tool_length_m / 2:.9g} 0 0" mass="{params.tool_mass_kg:.9g}" '
+        f'diaginertia="{1e-3 * rod_inertia:.9g} {rod_inertia:.9g} {rod_inertia:.9g}"/>\n'
+        if params.tool_mass_kg > 0 else "")
+    contact = (
+        f"""  <contact>
+    <pair name="tip_wall" geom1="tip" geom2="wall" condim="3"
+          solref="{params.contact_solref[0]:.9g} {params.contact_solref[1]:.9g}"
+          friction="{params.default_friction:.9g} {params.default_friction:.9g} 0.005 0.0001 0.0001"/>
+  </contact>
+""" if params.wall_contact else "")
     return f"""<mujoco model="hexarotor_wall">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{params.timestep_s:.9g}" gravity="0 0 {-params.gravity_mps2:.9g}"
@@ -150,9 +162,7 @@ def build_mjcf(params: HexaParams = HexaParams()) -> str:
       <geom name="arms3" type="box" size="{params.arm_length_m:.9g} 0.01 0.008" euler="0 0 {-math.pi / 6:.9g}"
             mass="0" contype="0" conaffinity="0" rgba="0.3 0.3 0.3 1"/>
       <body name="tool" pos="0 0 0">
-        <inertial pos="{params.tool_length_m / 2:.9g} 0 0" mass="{params.tool_mass_kg:.9g}"
-                  diaginertia="1e-6 {rod_inertia:.9g} {rod_inertia:.9g}"/>
-        <geom name="tool" type="capsule" fromto="0 0 0 {params.tool_length_m - 2 * params.tool_tip_radius_m:.9g} 0 0"
+{tool_inertial}        <geom name="tool" type="capsule" fromto="0 0 0 {params.tool_length_m - 2 * params.tool_tip_radius_m:.9g} 0 0"
               size="0.006" mass="0" contype="0" conaffinity="0" rgba="0.8 0.5 0.1 1"/>
         <geom name="tip" type="sphere" pos="{params.tool_length_m - params.tool_tip_radius_m:.9g} 0 0" size="{params.tool_tip_radius_m:.9g}"
               mass="0" contype="0" conaffinity="0" rgba="0.9 0.1 0.1 1"/>
@@ -161,12 +171,7 @@ def build_mjcf(params: HexaParams = HexaParams()) -> str:
 {sites}
     </body>
   </worldbody>
-  <contact>
-    <pair name="tip_wall" geom1="tip" geom2="wall" condim="3"
-          solref="{params.contact_solref[0]:.9g} {params.contact_solref[1]:.9g}"
-          friction="{params.default_friction:.9g} {params.default_friction:.9g} 0.005 0.0001 0.0001"/>
-  </contact>
-  <actuator>
+{contact}  <actuator>
 {actuators}
   </actuator>
 </mujoco>

@@ -300,19 +300,21 @@ def validate_gains(gains, bounds=GAIN_BOUNDS) -> np.ndarray:
 @functools.lru_cache(maxsize=32)
 def _compiled_evaluate(spec: EpisodeSpec, options: RolloutOptions, chunk_size: int | None,
                        num_devices: int):
-    """One jitted program per static configuration; gains, tasks and scene arrays are arguments."""
-    if num_devices <= 1:
-        return jax.jit(lambda scene, g, t, m: batch_rollout(scene, g, t, spec, options, m, chunk_size))
-    from jax.sharding import Mesh, PartitionSpec as P
+    """One jitted program per static configuration; gains, tasks and scene arrays are arguments.
 
-    mesh = Mesh(np.array(jax.devices()[:num_devices]), ("batch",))
-
+    With several devices the batch axis is split over a 1-D mesh ("batch") with shard_map; each
+    device runs its share in chunks. Returns (jitted function, mesh or None)."""
     def local(scene, g, t, m):
         return batch_rollout(scene, g, t, spec, options, m, chunk_size)
 
+    if num_devices <= 1:
+        return jax.jit(local), None
+    from jax.sharding import Mesh, PartitionSpec as P
+
+    mesh = Mesh(np.array(jax.devices()[:num_devices]), ("batch",))
     sharded = jax.shard_map(local, mesh=mesh, in_specs=(P(), P("batch"), P("batch"), P()),
                             out_specs=P("batch"), check_vma=False)
-    return jax.jit(sharded)
+    return jax.jit(sharded), mesh
 
 
 def evaluate(scene: Scene, gains, tasks: Task, spec: EpisodeSpec,
@@ -349,8 +351,15 @@ def evaluate(scene: Scene, gains, tasks: Task, spec: EpisodeSpec,
     dtype = scene.dtype
     tasks = dataclasses.replace(jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), tasks),
                                 shape_id=jnp.asarray(tasks.shape_id, jnp.int32))
-    fn = _compiled_evaluate(spec, options, chunk_size, ndev)
-    out = fn(scene, jnp.asarray(g, dtype), tasks, jnp.asarray(mask, dtype))
+    fn, mesh = _compiled_evaluate(spec, options, chunk_size, ndev)
+    args = (scene, jnp.asarray(g, dtype), tasks, jnp.asarray(mask, dtype))
+    if mesh is not None:
+        from jax.sharding import NamedSharding, PartitionSpec as P
+
+        rep, split = NamedSharding(mesh, P()), NamedSharding(mesh, P("batch"))
+        args = (jax.device_put(args[0], rep), jax.device_put(args[1], split),
+                jax.device_put(args[2], split), jax.device_put(args[3], rep))
+    out = fn(*args)
     if pad:
         out = jax.tree_util.tree_map(lambda x: x[:batch], out)
     return out
