@@ -98,6 +98,21 @@ def _contact_normal_force(d: mjx.Data):
     return jnp.sum(d._impl.efc_force)
 
 
+def control_law(scene: Scene, physical_gains, qpos, qvel, cmd_pos, cmd_vel):
+    """Rotor thrusts (6,) and saturation flag from the free-joint state (qpos (7,), qvel (6,)) and the
+    command (identity orientation). Shared by the MJX rollout and the C MuJoCo benchmark baseline."""
+    p = scene.params
+    dtype = qpos.dtype
+    kt, kr, kw, kv = physical_gains
+    body_rot = quat_to_mat(qpos[3:7])
+    linvel_b = body_rot.T @ qvel[:3]  # free joint: world linear, body angular velocity
+    force, torque = impedance_wrench(body_rot, qpos[:3], qvel[3:6], linvel_b, jnp.eye(3, dtype=dtype),
+                                     cmd_pos, jnp.zeros(3, dtype), cmd_vel, kt, kr, kw, kv,
+                                     jnp.array([p.tool_length_m, 0.0, 0.0], dtype), p.total_mass_kg,
+                                     p.gravity_mps2)
+    return allocate(scene.alloc_inv.astype(dtype), jnp.concatenate([force, torque]), p.thrust_max_n)
+
+
 def rollout(scene: Scene, gains, task: Task, spec: EpisodeSpec,
             options: RolloutOptions = RolloutOptions(), learned_mask=None) -> Metrics:
     """Simulate one episode. Pure; trace with jit/vmap from outside.
@@ -130,8 +145,6 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
     kt, kr, kw, kv = to_physical(gains, p.total_mass_kg, p.airframe_inertia_kgm2, options.parameterisation)
     model = with_friction(scene.model, task.friction)
     tool_offset = jnp.array([p.tool_length_m, 0.0, 0.0], dtype)
-    eye = jnp.eye(3, dtype=dtype)
-    zero3 = jnp.zeros(3, dtype)
     dt_ctrl = p.timestep_s * spec.control_decimation
     cmd = functools.partial(command, task=task, paths=options.paths, wall_x_m=p.wall_x_m,
                             settle_s=spec.settle_s, ramp_s=spec.ramp_s, hold_s=spec.hold_s)
@@ -161,14 +174,9 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         d, acc = carry
         t = (k * dt_ctrl).astype(dtype)
         cmd_pos, cmd_vel, surface, tracing = cmd(t)
+        thrust, saturated = control_law(scene, (kt, kr, kw, kv), d.qpos, d.qvel, cmd_pos, cmd_vel)
         body_rot = quat_to_mat(d.qpos[3:7])
         body_pos = d.qpos[:3]
-        linvel_b = body_rot.T @ d.qvel[:3]  # free joint: world linear, body angular velocity
-        angvel_b = d.qvel[3:6]
-        force, torque = impedance_wrench(body_rot, body_pos, angvel_b, linvel_b, eye, cmd_pos, zero3,
-                                         cmd_vel, kt, kr, kw, kv, tool_offset, p.total_mass_kg,
-                                         p.gravity_mps2)
-        thrust, saturated = allocate(scene.alloc_inv, jnp.concatenate([force, torque]), p.thrust_max_n)
 
         def physics(dd, _):
             return mjx.step(model, dd), None
