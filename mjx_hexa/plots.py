@@ -1,0 +1,79 @@
+"""Figures of episodes: the drawn shapes on the wall plane and contact-force traces."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .model import FRICTION_PRESETS
+
+_COLORS = ("tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange")
+
+
+def _mpl():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def surface_label(mu: float) -> str:
+    for name, value in FRICTION_PRESETS.items():
+        if abs(value - mu) < 1e-6:
+            return f"{name} (mu = {mu:.2f})"
+    return f"mu = {mu:.2f}"
+
+
+def plot_drawn_shapes(panels, path, title="Drawn shapes on the wall"):
+    """Commanded path against the tool path in the wall plane (y, z), one panel per entry.
+
+    panels: list of rows; each row a list of dicts with keys `title`, `surface` (K, 3) commanded
+    surface points, `tracing` (K,) bool, and `tools`: list of (label, tool positions (K, 3), E_t m).
+    """
+    plt = _mpl()
+    nrows, ncols = len(panels), max(len(r) for r in panels)
+    fig, axes = plt.subplots(nrows, ncols, figsize=(3.3 * ncols, 3.4 * nrows), squeeze=False)
+    for i, row in enumerate(panels):
+        for j in range(ncols):
+            ax = axes[i][j]
+            if j >= len(row):
+                ax.axis("off")
+                continue
+            p = row[j]
+            tr = np.asarray(p["tracing"], bool)
+            s = np.asarray(p["surface"])[tr]
+            ax.plot(s[:, 1], s[:, 2], "k--", lw=1.2, label="command")
+            for k, (label, tool, et) in enumerate(p["tools"]):
+                t = np.asarray(tool)[tr]
+                ax.plot(t[:, 1], t[:, 2], color=_COLORS[k % len(_COLORS)], lw=1.3,
+                        label=f"{label} (E_t = {100 * et:.1f} cm)")
+            ax.set_aspect("equal", adjustable="datalim")
+            ax.set_title(p["title"], fontsize=9)
+            ax.set_xlabel("y on wall (m)")
+            ax.set_ylabel("z on wall (m)")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=6.5, loc="upper right")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_contact_forces(series, path, title="Normal contact force while tracing"):
+    """series: list of (label, time_s (K,), force_n (K,), tracing (K,))."""
+    plt = _mpl()
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for k, (label, t, f, tr) in enumerate(series):
+        tr = np.asarray(tr, bool)
+        ax.plot(np.asarray(t)[tr], np.asarray(f)[tr], color=_COLORS[k % len(_COLORS)], lw=1, label=label)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("normal force, 20 ms low-pass (N)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
