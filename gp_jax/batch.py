@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.linalg import cho_solve
 
 from . import acquisition as acqm
 from . import design
@@ -127,7 +126,7 @@ def pathwise_posterior_samples(key, post: gpm.Posterior, y, num_samples: int, nu
     eps = jnp.sqrt(params.noise) * jax.random.normal(ke, fX.shape, _F64)
     r = jnp.asarray(y, _F64)[:, None] - params.mean_value - fX - eps
     r = jnp.where(post.mask[:, None], r, 0.0)
-    v = jnp.where(post.mask[:, None], cho_solve((post.L, True), r), 0.0)  # (n, S)
+    v = jnp.where(post.mask[:, None], post.L_inv.T @ (post.L_inv @ r), 0.0)  # (n, S)
 
     def sample_fn(x, w_j, v_j):
         kx = jnp.where(post.mask, jax.vmap(lambda xi: params.kernel.evaluate(x, xi))(post.X), 0.0)

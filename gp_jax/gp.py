@@ -10,7 +10,6 @@ import dataclasses
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.linalg import solve_triangular
 
 from . import kernels as kern
 from . import validation
@@ -161,6 +160,48 @@ def cholesky_with_jitter(K, mask=None, ladder=JITTER_LADDER):
     return jnp.linalg.cholesky(K + jitter * eye), jitter
 
 
+def lower_triangular_inverse(L):
+    """L^-1 for a lower-triangular L: (n, n).
+
+    Solved as X L = I (right-side, untransposed): on CPU this variant of XLA's triangular
+    solve is ~100x faster than the left-side/transposed ones, and with L^-1 in hand every
+    later solve is a matmul (fast and trivially differentiable on any device).
+    """
+    eye = jnp.eye(L.shape[-1], dtype=L.dtype)
+    return jax.lax.linalg.triangular_solve(L, eye, left_side=False, lower=True, transpose_a=False)
+
+
+@jax.custom_vjp
+def quad_and_logdet(K, r):
+    """(r^T K^-1 r, log det K) for symmetric positive-definite K: (n, n), r: (n,).
+
+    Custom VJP: d/dK = -g_q a a^T + g_l K^-1 with a = K^-1 r, so no Cholesky derivative
+    (and no slow triangular solves) is ever formed.
+    """
+    L = jnp.linalg.cholesky(K)
+    Li = lower_triangular_inverse(L)
+    v = Li @ r
+    return jnp.dot(v, v), 2.0 * jnp.sum(jnp.log(jnp.diagonal(L)))
+
+
+def _quad_logdet_fwd(K, r):
+    L = jnp.linalg.cholesky(K)
+    Li = lower_triangular_inverse(L)
+    v = Li @ r
+    Kinv = Li.T @ Li
+    a = Li.T @ v
+    return (jnp.dot(v, v), 2.0 * jnp.sum(jnp.log(jnp.diagonal(L)))), (Kinv, a)
+
+
+def _quad_logdet_bwd(res, g):
+    Kinv, a = res
+    gq, gl = g
+    return (-gq * jnp.outer(a, a) + gl * Kinv, 2.0 * gq * a)
+
+
+quad_and_logdet.defvjp(_quad_logdet_fwd, _quad_logdet_bwd)
+
+
 def _residual(params, y, mask):
     return jnp.where(mask, jnp.asarray(y, _F64) - params.mean_value, 0.0)
 
@@ -175,11 +216,13 @@ def log_marginal_likelihood(params: GPParams, X, y, mask):
     X = jnp.asarray(X, _F64)
     mask = jnp.asarray(mask, bool)
     r = _residual(params, y, mask)
-    L, _ = cholesky_with_jitter(masked_gram(params, X, mask), mask)
-    a = solve_triangular(L, r, lower=True)
+    K = masked_gram(params, X, mask)
+    _, jitter = cholesky_with_jitter(jax.lax.stop_gradient(K), mask)
+    K = K + jnp.diag(jnp.where(mask, jitter, 0.0))
+    # Padded rows are identity rows of K: they add 0 to both terms.
+    quad, logdet = quad_and_logdet(K, r)
     n_obs = jnp.sum(mask)
-    logdet_half = jnp.sum(jnp.where(mask, jnp.log(jnp.diagonal(L)), 0.0))
-    return -0.5 * jnp.dot(a, a) - logdet_half - 0.5 * n_obs * jnp.log(2.0 * jnp.pi)
+    return -0.5 * quad - 0.5 * logdet - 0.5 * n_obs * jnp.log(2.0 * jnp.pi)
 
 
 # --------------------------------------------------------------------------- posterior
@@ -187,14 +230,15 @@ def log_marginal_likelihood(params: GPParams, X, y, mask):
 class Posterior:
     """GP posterior conditioned on a masked buffer (model space).
 
-    X: (n, d); mask: (n,); L: (n, n) Cholesky of the masked noisy gram; alpha: (n,)
-    = K^-1 (y - m) (zero on padded rows).
+    X: (n, d); mask: (n,); L: (n, n) Cholesky of the masked noisy gram (jitter included);
+    L_inv: (n, n) its inverse; alpha: (n,) = K^-1 (y - m) (zero on padded rows).
     """
 
     params: GPParams
     X: jax.Array
     mask: jax.Array
     L: jax.Array
+    L_inv: jax.Array
     alpha: jax.Array
 
     def mean_and_var(self, xq):
@@ -203,7 +247,7 @@ class Posterior:
 
 
 jax.tree_util.register_dataclass(
-    Posterior, data_fields=["params", "X", "mask", "L", "alpha"], meta_fields=[]
+    Posterior, data_fields=["params", "X", "mask", "L", "L_inv", "alpha"], meta_fields=[]
 )
 
 
@@ -214,8 +258,9 @@ def posterior(params: GPParams, X, y, mask) -> Posterior:
     mask = jnp.asarray(mask, bool)
     r = _residual(params, y, mask)
     L, _ = cholesky_with_jitter(masked_gram(params, X, mask), mask)
-    alpha = solve_triangular(L.T, solve_triangular(L, r, lower=True), lower=False)
-    return Posterior(params, X, mask, L, jnp.where(mask, alpha, 0.0))
+    Li = lower_triangular_inverse(L)
+    alpha = Li.T @ (Li @ r)
+    return Posterior(params, X, mask, L, Li, jnp.where(mask, alpha, 0.0))
 
 
 def _cross(post: Posterior, Xq):
@@ -228,7 +273,7 @@ def predict(post: Posterior, Xq, include_noise: bool = False):
     Xq = jnp.asarray(Xq, _F64)
     Kx = _cross(post, Xq)
     mean = post.params.mean_value + Kx @ post.alpha
-    V = solve_triangular(post.L, Kx.T, lower=True)  # (n, m)
+    V = post.L_inv @ Kx.T  # (n, m)
     var = post.params.kernel.diag(Xq) - jnp.sum(V * V, axis=0)
     var = jnp.maximum(var, 1e-12)
     if include_noise:
@@ -247,7 +292,7 @@ def joint_covariance(post: Posterior, Xq):
     Xq = jnp.asarray(Xq, _F64)
     Kx = _cross(post, Xq)
     mean = post.params.mean_value + Kx @ post.alpha
-    V = solve_triangular(post.L, Kx.T, lower=True)
+    V = post.L_inv @ Kx.T
     cov = post.params.kernel.gram(Xq, Xq) - V.T @ V
     return mean, 0.5 * (cov + cov.T)
 
