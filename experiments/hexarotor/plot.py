@@ -1,0 +1,349 @@
+"""Figures and tables of the hexarotor study, from its results only (never re-simulates).
+
+  python -m experiments.hexarotor.plot --results results/hexarotor/small
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import numpy as np
+
+from mjx_hexa.gains import search_space
+from mjx_hexa.model import FRICTION_PRESETS
+from mjx_hexa.plots import plot_contact_forces, plot_drawn_shapes, surface_label
+from mjx_hexa.rewards import FAILURE_NAMES
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def mean_ci(a, axis=0):
+    """Mean and half-width of a 95% t-interval along `axis`."""
+    from scipy import stats
+
+    a = np.asarray(a, float)
+    n = a.shape[axis]
+    m = a.mean(axis)
+    if n < 2:
+        return m, np.zeros_like(m)
+    se = a.std(axis, ddof=1) / np.sqrt(n)
+    return m, se * stats.t.ppf(0.975, n - 1)
+
+
+def _load(path):
+    return json.load(open(path)) if os.path.exists(path) else None
+
+
+def best_so_far(y):
+    return np.maximum.accumulate(y, axis=-1)
+
+
+def learning_curves(res, npz, figdir):
+    plt = _plt()
+    methods = res["methods"]
+    spaces = sorted({m.split(":")[0] for m in methods})
+    fig, axes = plt.subplots(1, len(spaces), figsize=(5.2 * len(spaces), 4), squeeze=False)
+    for ax, sp in zip(axes[0], spaces):
+        for m in methods:
+            if not m.startswith(sp + ":"):
+                continue
+            curve = best_so_far(npz[f"{m}/y"])
+            mu, ci = mean_ci(curve)
+            n = np.arange(1, mu.size + 1)
+            ax.plot(n, mu, label=m.split(":")[1])
+            ax.fill_between(n, mu - ci, mu + ci, alpha=0.15)
+        ax.axvline(res.get("n_init", 10) + 0.5, color="gray", ls=":", lw=1, label="end of initial design")
+        ax.set_title(f"{sp} search space")
+        ax.set_xlabel("episodes n")
+        ax.set_ylabel("best reward so far y_n^+ (mean, 95% CI)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("Learning curves per ablation (all task variants and seeds)")
+    fig.tight_layout()
+    p = os.path.join(figdir, "learning_curves.png")
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return p
+
+
+def safety(res, npz, figdir):
+    plt = _plt()
+    methods = res["methods"]
+    rows = []
+    for m in methods:
+        y = npz[f"{m}/y"]
+        failed = npz[f"{m}/failed"]
+        reasons = npz[f"{m}/failure_reason"]
+        rows.append(dict(method=m, mean_seen=mean_ci(y.mean(1)), worst_seen=mean_ci(y.min(1)),
+                         failures=mean_ci(failed.sum(1)),
+                         reasons={FAILURE_NAMES[int(c)]: int(np.sum(reasons[failed] == c))
+                                  for c in np.unique(reasons[failed])}))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    x = np.arange(len(rows))
+    for ax, key, label in zip(axes, ("mean_seen", "worst_seen", "failures"),
+                              ("mean reward of episodes tried", "worst reward seen",
+                               "failed episodes per run")):
+        mu = [r[key][0] for r in rows]
+        ci = [r[key][1] for r in rows]
+        ax.bar(x, mu, yerr=ci, capsize=3, color="tab:blue", alpha=0.75)
+        ax.set_xticks(x)
+        ax.set_xticklabels([r["method"] for r in rows], rotation=60, ha="right", fontsize=7)
+        ax.set_ylabel(label + (" (count)" if key == "failures" else " (reward)"))
+        ax.grid(alpha=0.3, axis="y")
+    fig.suptitle("Safety of the search (mean and 95% CI over runs)")
+    fig.tight_layout()
+    p = os.path.join(figdir, "safety.png")
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return p, rows
+
+
+def tracking_table(res, base, npz):
+    """E_t of default, expert and each method's best gains per task variant (mean over seeds)."""
+    cells = [tuple(c) for c in res["cells"]]
+    cell_idx = npz["cell_idx"]
+    table = []
+    for i, (sh, s) in enumerate(cells):
+        row = dict(shape=sh, surface=s, default=base["default"]["tracking_error_m"][i],
+                   expert=base["expert"]["tracking_error_m"][i])
+        for m in res["methods"]:
+            et = np.asarray(res["best"][m]["tracking_error_m"])[cell_idx == i]
+            row[m] = float(np.mean(et))
+        main = res["methods"][0]
+        row["ratio_default_over_" + main] = row["default"] / row[main]
+        table.append(row)
+    return table
+
+
+def write_table(table, path_csv, path_md):
+    keys = list(table[0])
+    with open(path_csv, "w") as f:
+        f.write(",".join(keys) + "\n")
+        for r in table:
+            f.write(",".join(str(r[k]) for k in keys) + "\n")
+    with open(path_md, "w") as f:
+        f.write("| " + " | ".join(keys) + " |\n|" + "---|" * len(keys) + "\n")
+        for r in table:
+            f.write("| " + " | ".join(f"{100 * r[k]:.2f}" if isinstance(r[k], float) and not k.startswith("ratio")
+                                      else (f"{r[k]:.1f}x" if k.startswith("ratio") else str(r[k]))
+                                      for k in keys) + " |\n")
+
+
+def drawn_shapes(res, results_dir, figdir):
+    base = np.load(os.path.join(results_dir, "baseline_traces.npz"))
+    learned = np.load(os.path.join(results_dir, "learned_traces.npz"))
+    cells = [tuple(c) for c in res["cells"]]
+    n = len(cells)
+    panels, series = [], []
+    shapes = sorted({c[0] for c in cells}, key=lambda s: ["circle", "square"].index(s))
+    base_et = json.load(open(os.path.join(results_dir, "baselines.json")))["default"]["tracking_error_m"]
+    lrn_et = res["reevaluated_main"]["tracking_error_m"]
+    for sh in shapes:
+        row = []
+        for i, (csh, s) in enumerate(cells):
+            if csh != sh:
+                continue
+            j = int(np.where((learned["cell_idx"] == i) & (learned["seed_idx"] == 0))[0][0])
+            row.append(dict(title=f"{sh}, {surface_label(FRICTION_PRESETS[s])}",
+                            surface=base["surface_pos"][i], tracing=base["tracing"][i],
+                            tools=[("default", base["tool_pos"][i], base_et[i]),
+                                   ("learned", learned["tool_pos"][j], lrn_et[j])]))
+            if sh == shapes[0]:
+                t = base["time_s"]
+                series.append((f"default, {s}", t, base["contact_force_n"][i], base["tracing"][i]))
+                series.append((f"learned, {s}", t, learned["contact_force_n"][j], learned["tracing"][j]))
+        panels.append(row)
+    p1 = plot_drawn_shapes(panels, os.path.join(figdir, "drawn_shapes.png"),
+                           title=f"Default vs learned gains ({res['methods'][0]}, seed 0)")
+    p2 = plot_contact_forces(series[:4] + series[-2:], os.path.join(figdir, "contact_forces.png"),
+                             title=f"Normal contact force while tracing the {shapes[0]}")
+    return p1, p2
+
+
+def gain_bars(res, npz, figdir):
+    plt = _plt()
+    main = res["methods"][0]
+    space = search_space(main.split(":")[0])
+    cells = [tuple(c) for c in res["cells"]]
+    x = np.asarray(res["best"][main]["x"])
+    cell_idx = npz["cell_idx"]
+    shapes = sorted({c[0] for c in cells}, key=lambda s: ["circle", "square"].index(s))
+    fig, axes = plt.subplots(1, len(shapes), figsize=(6 * len(shapes), 4), squeeze=False)
+    for ax, sh in zip(axes[0], shapes):
+        idx = [i for i, c in enumerate(cells) if c[0] == sh]
+        width = 0.8 / len(idx)
+        for k, i in enumerate(idx):
+            mu, ci = mean_ci(x[cell_idx == i])
+            ax.bar(np.arange(space.dim) + k * width, mu, width, yerr=ci, capsize=2,
+                   label=surface_label(FRICTION_PRESETS[cells[i][1]]))
+        ax.set_xticks(np.arange(space.dim) + 0.4 - width / 2)
+        ax.set_xticklabels(space.names)
+        ax.set_ylabel("learned value (source parameterisation)")
+        ax.set_title(f"{sh}: best gains of {main}")
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    p = os.path.join(figdir, "learned_gains.png")
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return p
+
+
+def batch_plot(res_batch, res_prot, npz_prot, results_dir, figdir):
+    plt = _plt()
+    bnpz = np.load(os.path.join(results_dir, "batch.npz"))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    main = res_prot["methods"][0] if res_prot else None
+    curves = []
+    if main and main.startswith("4d"):
+        pcells = [tuple(c) for c in res_prot["cells"]]
+        bcells = [tuple(c) for c in res_batch["cells"]]
+        sel = np.isin(npz_prot["cell_idx"], [pcells.index(c) for c in bcells if c in pcells])
+        y = npz_prot[f"{main}/y"][sel]
+        curves.append(("q = 1 (sequential)", y, npz_prot[f"{main}/obs_round"][sel]))
+    for v in res_batch["variants"]:
+        q = v["q"]
+        curves.append((f"q = {q}", bnpz[f"q{q}/y"], bnpz[f"q{q}/obs_round"]))
+    for label, y, rounds in curves:
+        mu, ci = mean_ci(best_so_far(y))
+        n = np.arange(1, mu.size + 1)
+        axes[0].plot(n, mu, label=label)
+        axes[0].fill_between(n, mu - ci, mu + ci, alpha=0.15)
+        # best after each round
+        r_max = int(rounds.max())
+        per_round = np.stack([np.max(np.where(rounds <= r, y, -np.inf), axis=1) for r in range(r_max + 1)], 1)
+        mu, ci = mean_ci(per_round)
+        axes[1].errorbar(np.arange(r_max + 1), mu, yerr=ci, marker="o", ms=3, capsize=2, label=label)
+    axes[0].set_xscale("log")
+    axes[0].set_xlabel("episodes (log scale)")
+    axes[1].set_xlabel("rounds (one MJX batch each; round 0 = initial design)")
+    for ax in axes:
+        ax.set_ylabel("best reward so far (mean, 95% CI)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("Batch BO: equal episodes (left) and equal rounds (right)")
+    fig.tight_layout()
+    p = os.path.join(figdir, "batch_bo.png")
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return p
+
+
+def robust_plot(res_rob, figdir):
+    plt = _plt()
+    ev = res_rob["evaluations"]
+    mus = ev[0]["frictions"]
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for sh in sorted({e["shape"] for e in ev}):
+        r = np.array([e["robust_tracking_error_m"] for e in ev if e["shape"] == sh])
+        d = np.array([e["default_tracking_error_m"] for e in ev if e["shape"] == sh])
+        mu, ci = mean_ci(r)
+        ax.errorbar(mus, 100 * mu, yerr=100 * ci, marker="o", capsize=3, label=f"{sh}: robust gains")
+        ax.plot(mus, 100 * d.mean(0), "x--", label=f"{sh}: default gains")
+    ax.axvline(res_rob["unseen_friction"], color="gray", ls=":", label="unseen mu")
+    ax.set_xlabel("sliding friction mu")
+    ax.set_ylabel("tracking error E_t (cm)")
+    ax.set_title("One gain set for all surfaces, tested on an unseen friction")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    p = os.path.join(figdir, "robust_gains.png")
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return p
+
+
+def gradient_plot(res_grad, res_prot, npz_prot, figdir):
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name in ("smoothed", "exact"):
+        r = np.asarray(res_grad[name]["rewards"])
+        eps = res_grad[name]["episodes_per_step"] * np.arange(1, r.shape[1] + 1)
+        mu, ci = mean_ci(np.maximum.accumulate(r, axis=1))
+        ax.plot(eps, mu, marker=".", label=f"gradient ascent, {name}")
+        ax.fill_between(eps, mu - ci, mu + ci, alpha=0.15)
+    if "hybrid" in res_grad:
+        r = np.asarray(res_grad["hybrid"]["rewards"])
+        start = np.asarray(res_grad["hybrid"]["start_reward"])
+        best = np.maximum(np.maximum.accumulate(r, axis=1), start[:, None])
+        eps = 50 + 5 * np.arange(1, r.shape[1] + 1)
+        ax.plot(eps, best.mean(0), marker=".", label="BO (50 episodes) + smoothed polishing")
+    if res_prot and res_prot["methods"][0].startswith("4d"):
+        pcells = [tuple(c) for c in res_prot["cells"]]
+        sel = np.isin(npz_prot["cell_idx"], [pcells.index(tuple(c)) for c in res_grad["cells"]])
+        y = best_so_far(npz_prot[f"{res_prot['methods'][0]}/y"][sel])
+        ax.plot(np.arange(1, y.shape[1] + 1), y.mean(0), "k-", label=f"BO {res_prot['methods'][0]}")
+    ax.set_xlabel("episodes")
+    ax.set_ylabel("best reward so far")
+    ax.set_title("Gradient-based tuning at equal episode budgets")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    p = os.path.join(figdir, "gradient_baselines.png")
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return p
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--results", required=True)
+    args = ap.parse_args(argv)
+    d = args.results
+    figdir = os.path.join(d, "figures")
+    os.makedirs(figdir, exist_ok=True)
+    base = _load(os.path.join(d, "baselines.json"))
+    prot = _load(os.path.join(d, "protocol.json"))
+    summary = dict(figures=[])
+    npz = np.load(os.path.join(d, "protocol.npz")) if prot else None
+    if prot:
+        summary["figures"].append(learning_curves(prot, npz, figdir))
+        p, rows = safety(prot, npz, figdir)
+        summary["figures"].append(p)
+        summary["safety"] = [dict(method=r["method"], mean_seen=list(map(float, r["mean_seen"])),
+                                  worst_seen=list(map(float, r["worst_seen"])),
+                                  failures=list(map(float, r["failures"])), reasons=r["reasons"])
+                             for r in rows]
+        summary["figures"].extend(drawn_shapes(prot, d, figdir))
+        summary["figures"].append(gain_bars(prot, npz, figdir))
+        if base:
+            table = tracking_table(prot, base, npz)
+            write_table(table, os.path.join(d, "tracking_error_table.csv"),
+                        os.path.join(d, "tracking_error_table.md"))
+            summary["tracking_error_table"] = table
+        summary["timing"] = {k: prot[k] for k in ("compile_s", "run_s", "num_runs", "run_s_per_learning_run")}
+        summary["cross_surface_tracking_error_m"] = prot["cross_surface_tracking_error_m"]
+        # ablation differences: final best reward, paired over runs, against the first method
+        finals = {m: best_so_far(npz[f"{m}/y"])[:, -1] for m in prot["methods"]}
+        summary["final_best_reward"] = {m: list(map(float, mean_ci(v))) for m, v in finals.items()}
+        ref = prot["methods"][0]
+        summary["paired_difference_vs_" + ref] = {
+            m: list(map(float, mean_ci(finals[ref] - v))) for m, v in finals.items() if m != ref}
+    bat = _load(os.path.join(d, "batch.json"))
+    if bat:
+        summary["figures"].append(batch_plot(bat, prot, npz, d, figdir))
+    rob = _load(os.path.join(d, "robust.json"))
+    if rob:
+        summary["figures"].append(robust_plot(rob, figdir))
+    grad = _load(os.path.join(d, "gradient.json"))
+    if grad:
+        summary["figures"].append(gradient_plot(grad, prot, npz, figdir))
+        summary["gradient_final"] = grad["final"]
+    with open(os.path.join(d, "summary.json"), "w") as f:
+        json.dump(summary, f, indent=1)
+    for p in summary["figures"]:
+        print("wrote", p)
+    print("wrote", os.path.join(d, "summary.json"))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,411 @@
+"""Run the hexarotor gain-learning study (thesis ch. 4 and beyond); writes results, never figures.
+
+  python -m experiments.hexarotor.run --config experiments/hexarotor/small.toml
+  python -m experiments.hexarotor.run --config experiments/hexarotor/full.toml --phases protocol
+
+Phases (each resumable: a phase whose result file exists is skipped unless --force):
+  baselines  default and expert gains on every task variant (with traces for the figures)
+  protocol   thesis protocol: spaces x 4 ablations, plus 12-D and random search, lock-step
+  batch      batch BO with q candidates per round (Thompson for q >= 64, Kriging believer below)
+  robust     one gain set maximising the mean reward over all surfaces; tested on an unseen mu
+  gradient   gradient ascent (smoothed and exact) at equal episode budgets, and BO + polishing
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+import gp_jax.bo as bo
+import mjx_hexa as mh
+from experiments.hexarotor.config import ABLATIONS, StudyConfig, load_config
+from experiments.hexarotor.engine import F64, Method, run_lockstep
+from mjx_hexa.gains import DEFAULT_GAINS, EXPERT_GAINS, search_space
+
+PHASES = ("baselines", "protocol", "batch", "robust", "gradient")
+
+
+def log(msg):
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def device_info():
+    d = jax.devices()[0]
+    return dict(platform=d.platform, device_kind=getattr(d, "device_kind", str(d)),
+                device_count=jax.device_count(), jax=jax.__version__, python=platform.python_version())
+
+
+def bo_config(cfg: StudyConfig, dims: int, ablation: str, q: int = 1, budget: int | None = None):
+    optimizer, conditioning = ABLATIONS[ablation]
+    return bo.BOConfig(
+        dims=dims, budget=budget or cfg.budget, n_init=cfg.n_init, q=q,
+        acquisition=cfg.acquisition, acq_param=cfg.acq_param, optimizer=optimizer,
+        batch_method="thompson" if q >= 64 else "kriging_believer", kernel=cfg.kernel,
+        design=cfg.design, conditioning=conditioning, logistic_l=cfg.logistic_l,
+        fit_restarts=cfg.fit_restarts, fit_steps=cfg.fit_steps, num_raw_samples=cfg.num_raw_samples,
+        num_restarts=cfg.num_restarts, num_steps=cfg.num_steps, box_frac=cfg.box_frac,
+        num_samples_per_box=cfg.num_samples_per_box, num_restarts_per_box=cfg.num_restarts_per_box)
+
+
+def task_grid(cfg: StudyConfig, surfaces=None):
+    surfaces = cfg.surfaces if surfaces is None else surfaces
+    cells = [(sh, s) for sh in cfg.shapes for s in surfaces]
+    return cells, [mh.make_task(sh, s, preset=cfg.preset) for sh, s in cells]
+
+
+def episode_spec(cfg: StudyConfig, record_every=0):
+    _, tasks = task_grid(cfg)
+    return mh.spec_for(mh.stack_tasks(tasks), phases=cfg.preset, record_every=record_every)
+
+
+def run_keys(cfg: StudyConfig, cells, cell_idx, seed_idx):
+    """One key per run from (study seed, cell name, seed index): the same cell and seed start from
+    the same initial design in every phase, so phases compare paired runs."""
+    import zlib
+
+    base = jax.random.PRNGKey(cfg.seed)
+    ids = np.array([zlib.crc32("/".join(cells[c]).encode()) % (2**31) for c in cell_idx])
+    return jax.vmap(lambda c, s: jax.random.fold_in(jax.random.fold_in(base, c), s))(
+        jnp.asarray(ids), jnp.asarray(seed_idx))
+
+
+def runs_for(cells, tasks, seeds):
+    """Runs = cells x seeds (seed fastest). Returns (cell index per run, seed per run, Task (R,))."""
+    cell_idx = np.repeat(np.arange(len(cells)), seeds)
+    seed_idx = np.tile(np.arange(seeds), len(cells))
+    batch = mh.stack_tasks([tasks[i] for i in cell_idx])
+    return cell_idx, seed_idx, jax.tree_util.tree_map(jnp.asarray, batch)
+
+
+def _to_np(tree):
+    return jax.tree_util.tree_map(np.asarray, tree)
+
+
+def save_methods(path, methods, results, extra=None):
+    """Compact NPZ: per method the history (X, y, failed, E_t, reason, obs_round)."""
+    arrays = {}
+    for m, (state, aux) in zip(methods, results):
+        p = m.name
+        arrays[f"{p}/X"] = np.asarray(state.X, np.float32)
+        arrays[f"{p}/y"] = np.asarray(state.y, np.float32)
+        arrays[f"{p}/failed"] = np.asarray(state.failed)
+        arrays[f"{p}/obs_round"] = np.asarray(state.obs_round, np.int16)
+        arrays[f"{p}/tracking_error_m"] = np.asarray(aux.tracking_error_m, np.float32)
+        arrays[f"{p}/failure_reason"] = np.asarray(aux.failure_reason, np.int8)
+        arrays[f"{p}/peak_force_n"] = np.asarray(aux.peak_force_n, np.float32)
+    for k, v in (extra or {}).items():
+        arrays[k] = np.asarray(v)
+    np.savez_compressed(path, **arrays)
+
+
+def best_of(state, aux):
+    """Per run: index of the best observation, its learned values, reward and E_t."""
+    y = np.where(np.asarray(state.mask), np.asarray(state.y), -np.inf)
+    i = np.argmax(y, axis=1)
+    r = np.arange(y.shape[0])
+    return dict(x=np.asarray(state.X)[r, i], reward=y[r, i],
+                tracking_error_m=np.asarray(aux.tracking_error_m)[r, i])
+
+
+def evaluate_gains(scene, spec, gains, tasks, record_every=0):
+    s = dataclasses.replace(spec, record_every=record_every)
+    return _to_np(mh.evaluate(scene, np.clip(gains, 0.01, 50.0), tasks, s))
+
+
+# ----------------------------------------------------------------------------- phases
+def phase_baselines(cfg, scene, out):
+    cells, tasks = task_grid(cfg)
+    spec = episode_spec(cfg)
+    batch = mh.stack_tasks(tasks * 2)
+    gains = np.concatenate([np.tile(DEFAULT_GAINS, (len(cells), 1)), np.tile(EXPERT_GAINS, (len(cells), 1))])
+    t0 = time.perf_counter()
+    m = evaluate_gains(scene, spec, gains, batch, record_every=25)
+    n = len(cells)
+    res = dict(cells=cells, wall_s=time.perf_counter() - t0,
+               default=dict(reward=m.reward[:n].tolist(), tracking_error_m=m.tracking_error_m[:n].tolist(),
+                            failed=m.failed[:n].tolist()),
+               expert=dict(reward=m.reward[n:].tolist(), tracking_error_m=m.tracking_error_m[n:].tolist(),
+                           failed=m.failed[n:].tolist()))
+    np.savez_compressed(os.path.join(out, "baseline_traces.npz"),
+                        tool_pos=m.trace["tool_pos"].astype(np.float32),
+                        surface_pos=m.trace["surface_pos"].astype(np.float32),
+                        tracing=m.trace["tracing"], time_s=m.trace["time_s"][0].astype(np.float32),
+                        contact_force_n=m.trace["contact_force_n"].astype(np.float32))
+    return res
+
+
+def protocol_methods(cfg):
+    methods = []
+    for sp in cfg.spaces:
+        space = search_space(sp)
+        for abl in cfg.ablations:
+            methods.append(Method(f"{sp}:{abl}", space, bo_config(cfg, space.dim, abl)))
+    if cfg.learn_12d:
+        s12 = search_space("12d")
+        methods.append(Method("12d:local+logistic", s12, bo_config(cfg, 12, "local+logistic")))
+    if cfg.random_search:
+        s4 = search_space("4d")
+        methods.append(Method("4d:random", s4, bo_config(cfg, 4, "neither"), kind="random"))
+    return tuple(methods)
+
+
+def _run_phase(cfg, scene, spec, methods, run_tasks, keys, robust_frictions):
+    fn = jax.jit(lambda t, k: run_lockstep(scene, spec, mh.RolloutOptions(), methods, t, k,
+                                           robust_frictions, cfg.chunk_size))
+    t0 = time.perf_counter()
+    compiled = fn.lower(run_tasks, keys).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    results = jax.block_until_ready(compiled(run_tasks, keys))
+    return results, compile_s, time.perf_counter() - t0
+
+
+def phase_protocol(cfg, scene, out):
+    cells, tasks = task_grid(cfg)
+    spec = episode_spec(cfg)
+    methods = protocol_methods(cfg)
+    cell_idx, seed_idx, run_tasks = runs_for(cells, tasks, cfg.seeds)
+    keys = run_keys(cfg, cells, cell_idx, seed_idx)
+    log(f"protocol: {len(methods)} methods x {len(cell_idx)} runs x {cfg.budget} episodes, "
+        f"{methods[0].config.num_rounds + 1} lock-step rounds of {spec.num_control_steps(0.002)} steps")
+    results, compile_s, run_s = _run_phase(cfg, scene, spec, methods, run_tasks, keys, jnp.zeros(1))
+    results = _to_np(results)
+    save_methods(os.path.join(out, "protocol.npz"), methods, results,
+                 dict(cell_idx=cell_idx, seed_idx=seed_idx))
+    # Re-evaluate each method's best gains on its task (with traces for the main method).
+    summary = dict(cells=cells, methods=[m.name for m in methods], n_init=cfg.n_init,
+                   compile_s=compile_s, run_s=run_s,
+                   num_runs=len(methods) * len(cell_idx),
+                   run_s_per_learning_run=run_s / (len(methods) * len(cell_idx)), best={})
+    for m, (state, aux) in zip(methods, results):
+        b = best_of(state, aux)
+        summary["best"][m.name] = dict(x=b["x"].tolist(), reward=b["reward"].tolist(),
+                                       tracking_error_m=b["tracking_error_m"].tolist())
+    main = methods[0]
+    b = best_of(*results[0])
+    gains = np.asarray(main.space.expand(jnp.asarray(b["x"])))
+    rec = evaluate_gains(scene, spec, gains, jax.tree_util.tree_map(np.asarray, run_tasks), record_every=25)
+    np.savez_compressed(os.path.join(out, "learned_traces.npz"),
+                        tool_pos=rec.trace["tool_pos"].astype(np.float32),
+                        surface_pos=rec.trace["surface_pos"].astype(np.float32),
+                        tracing=rec.trace["tracing"], time_s=rec.trace["time_s"][0].astype(np.float32),
+                        contact_force_n=rec.trace["contact_force_n"].astype(np.float32),
+                        gains=gains.astype(np.float32), cell_idx=cell_idx, seed_idx=seed_idx)
+    summary["reevaluated_main"] = dict(method=main.name, reward=rec.reward.tolist(),
+                                       tracking_error_m=rec.tracking_error_m.tolist(),
+                                       failed=rec.failed.tolist())
+    # Cross-surface check: the main method's best gains of each (shape, surface) on every surface.
+    cross = []
+    for i, (sh, s) in enumerate(cells):
+        sel = np.where(cell_idx == i)[0]
+        g = gains[sel[np.argmax(b["reward"][sel])]]
+        row_tasks = [mh.make_task(sh, s2, preset=cfg.preset) for s2 in cfg.surfaces]
+        mm = evaluate_gains(scene, spec, np.tile(g, (len(row_tasks), 1)), mh.stack_tasks(row_tasks))
+        cross.append(mm.tracking_error_m.tolist())
+    summary["cross_surface_tracking_error_m"] = cross
+    return summary
+
+
+def phase_batch(cfg, scene, out):
+    cells, tasks = task_grid(cfg, cfg.batch_surfaces)
+    spec = episode_spec(cfg)
+    cell_idx, seed_idx, run_tasks = runs_for(cells, tasks, cfg.seeds)
+    space = search_space("4d")
+    res = dict(cells=cells, variants=[])
+    arrays = dict(cell_idx=cell_idx, seed_idx=seed_idx)
+    for q, rounds in zip(cfg.batch_q, cfg.batch_rounds):
+        budget = cfg.n_init + q * rounds
+        m = Method(f"4d:q{q}", space, bo_config(cfg, 4, "local+logistic", q=q, budget=budget))
+        keys = run_keys(cfg, cells, cell_idx, seed_idx)
+        log(f"batch: q = {q}, {rounds} rounds, {budget} episodes per run, {len(cell_idx)} runs")
+        results, compile_s, run_s = _run_phase(cfg, scene, spec, (m,), run_tasks, keys, jnp.zeros(1))
+        state, aux = _to_np(results[0])
+        b = best_of(state, aux)
+        res["variants"].append(dict(q=q, rounds=rounds, budget=budget, compile_s=compile_s, run_s=run_s,
+                                    best_reward=b["reward"].tolist(),
+                                    best_tracking_error_m=b["tracking_error_m"].tolist(),
+                                    failures=np.asarray(state.failed).sum(1).tolist()))
+        arrays[f"q{q}/y"] = np.asarray(state.y, np.float32)
+        arrays[f"q{q}/obs_round"] = np.asarray(state.obs_round, np.int16)
+        arrays[f"q{q}/tracking_error_m"] = np.asarray(aux.tracking_error_m, np.float32)
+    np.savez_compressed(os.path.join(out, "batch.npz"), **arrays)
+    return res
+
+
+def phase_robust(cfg, scene, out):
+    cells = [(sh, "all") for sh in cfg.shapes]
+    tasks = [mh.make_task(sh, cfg.surfaces[0], preset=cfg.preset) for sh in cfg.shapes]
+    spec = episode_spec(cfg)
+    cell_idx, seed_idx, run_tasks = runs_for(cells, tasks, cfg.seeds)
+    frictions = jnp.asarray([mh.FRICTION_PRESETS[s] for s in cfg.surfaces])
+    space = search_space("4d")
+    m = Method("4d:robust", space, bo_config(cfg, 4, "local+logistic"), robust=True)
+    keys = run_keys(cfg, cells, cell_idx, seed_idx)
+    log(f"robust: mean reward over {len(cfg.surfaces)} surfaces, {len(cell_idx)} runs")
+    results, compile_s, run_s = _run_phase(cfg, scene, spec, (m,), run_tasks, keys, frictions)
+    state, aux = _to_np(results[0])
+    b = best_of(state, aux)
+    gains = np.asarray(space.expand(jnp.asarray(b["x"])))
+    test_mus = [mh.FRICTION_PRESETS[s] for s in cfg.surfaces] + [cfg.unseen_friction]
+    evals = []
+    for r in range(len(cell_idx)):
+        sh = cfg.shapes[cell_idx[r]]
+        ts = mh.stack_tasks([mh.make_task(sh, mu, preset=cfg.preset) for mu in test_mus]
+                            + [mh.make_task(sh, mu, preset=cfg.preset) for mu in test_mus])
+        g = np.concatenate([np.tile(gains[r], (len(test_mus), 1)), np.tile(DEFAULT_GAINS, (len(test_mus), 1))])
+        mm = evaluate_gains(scene, spec, g, ts)
+        n = len(test_mus)
+        evals.append(dict(shape=sh, seed=int(seed_idx[r]), frictions=test_mus,
+                          robust_tracking_error_m=mm.tracking_error_m[:n].tolist(),
+                          default_tracking_error_m=mm.tracking_error_m[n:].tolist(),
+                          robust_reward=mm.reward[:n].tolist(), default_reward=mm.reward[n:].tolist(),
+                          robust_failed=mm.failed[:n].tolist()))
+    np.savez_compressed(os.path.join(out, "robust.npz"), y=np.asarray(state.y, np.float32),
+                        gains=gains, cell_idx=cell_idx)
+    return dict(compile_s=compile_s, run_s=run_s, unseen_friction=cfg.unseen_friction,
+                best_mean_reward=b["reward"].tolist(), evaluations=evals)
+
+
+def phase_gradient(cfg, scene, out, protocol_summary):
+    """Gradient ascent on the 4-D learned values in log space with optax Adam, at equal episode budgets:
+    smoothed (antithetic, 2 * pairs + 1 episodes a step) and exact reverse mode (float64, 1 a step).
+    Hybrid: BO's best point (protocol, 4d:local+logistic) polished by smoothed steps."""
+    cells, tasks = task_grid(cfg, cfg.batch_surfaces)
+    spec = episode_spec(cfg)
+    space = search_space("4d")
+    lo, hi = space.bounds
+    scene64 = mh.make_scene(dtype=jnp.float64)
+    steps = cfg.gradient_steps
+    opt = optax.adam(cfg.gradient_lr)
+
+    def reward_fn(sc, z, task):
+        g = space.expand(jnp.clip(jnp.exp(z), lo, hi))
+        m = mh.rollout(sc, g.astype(sc.dtype), task, spec, mh.RolloutOptions(), jnp.zeros(12))
+        gains_term = -0.15 * jnp.mean(jnp.clip(jnp.exp(z), lo, hi))
+        return jnp.where(m.failed, -100.0, m.terms["position"] + m.terms["rotation"] + gains_term)
+
+    def smoothed_step(carry, key, task):
+        z, st = carry
+        eps = jax.random.normal(key, (cfg.gradient_pairs, z.shape[0]), z.dtype)
+        zz = jnp.concatenate([z + cfg.gradient_sigma * eps, z - cfg.gradient_sigma * eps, z[None]])
+        vals = jax.vmap(lambda zi: reward_fn(scene, zi.astype(jnp.float32), task))(zz).astype(F64)
+        n = cfg.gradient_pairs
+        grad = jnp.mean(0.5 * (vals[:n] - vals[n:2 * n])[:, None] * eps, 0) / cfg.gradient_sigma
+        upd, st = opt.update(-grad, st, z)
+        return (optax.apply_updates(z, upd), st), vals[-1]
+
+    def exact_step(carry, _, task):
+        z, st = carry
+        val, grad = jax.value_and_grad(lambda zi: reward_fn(scene64, zi, task))(z)
+        grad = jnp.where(jnp.isfinite(grad), grad, 0.0)
+        upd, st = opt.update(-grad, st, z)
+        return (optax.apply_updates(z, upd), st), val
+
+    def run(step_fn, z0, task, key):
+        keys = jax.random.split(key, steps)
+        (z, _), vals = jax.lax.scan(lambda c, k: step_fn(c, k, task), (z0, opt.init(z0)), keys)
+        return z, vals
+
+    task_b = jax.tree_util.tree_map(jnp.asarray, mh.stack_tasks(tasks))
+    z_default = jnp.log(jnp.asarray(space.project(DEFAULT_GAINS), F64))
+    keys = run_keys(cfg, cells, np.arange(len(cells)), np.zeros(len(cells), int))
+    res = dict(cells=cells, steps=steps, pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma)
+    t0 = time.perf_counter()
+    z_s, v_s = jax.jit(jax.vmap(lambda t, k: run(smoothed_step, z_default, t, k)))(task_b, keys)
+    res["smoothed"] = dict(episodes_per_step=2 * cfg.gradient_pairs + 1, rewards=np.asarray(v_s).tolist(),
+                           wall_s=time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    z_e, v_e = jax.jit(jax.vmap(lambda t, k: run(exact_step, z_default, t, k)))(task_b, keys)
+    res["exact"] = dict(episodes_per_step=1, rewards=np.asarray(v_e).tolist(), wall_s=time.perf_counter() - t0)
+    # Hybrid: polish BO's best (first seed of the protocol's main method on the same cells).
+    main = protocol_summary["methods"][0] if protocol_summary else None
+    if main is not None and main.startswith("4d"):
+        pcells = [tuple(c) for c in protocol_summary["cells"]]
+        best = protocol_summary["best"][main]
+        x0 = []
+        for c in cells:
+            ci = pcells.index(tuple(c))
+            x0.append(best["x"][ci * cfg.seeds])
+        z0 = jnp.log(jnp.asarray(np.asarray(x0), F64))
+        t0 = time.perf_counter()
+        z_h, v_h = jax.jit(jax.vmap(lambda z, t, k: run(smoothed_step, z, t, k)))(z0, task_b, keys)
+        res["hybrid"] = dict(start_reward=[best["reward"][pcells.index(tuple(c)) * cfg.seeds] for c in cells],
+                             rewards=np.asarray(v_h).tolist(), wall_s=time.perf_counter() - t0)
+    # Final E_t of each method's last iterate.
+    finals = {}
+    for name, z in (("smoothed", z_s), ("exact", z_e)) + ((("hybrid", z_h),) if "hybrid" in res else ()):
+        g = np.asarray(space.expand(jnp.clip(jnp.exp(z), lo, hi)))
+        mm = evaluate_gains(scene, spec, g, mh.stack_tasks(tasks))
+        finals[name] = dict(reward=mm.reward.tolist(), tracking_error_m=mm.tracking_error_m.tolist())
+    res["final"] = finals
+    return res
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--config", required=True)
+    ap.add_argument("--out", default=None, help="default: results/hexarotor/<name>")
+    ap.add_argument("--phases", default=",".join(PHASES))
+    ap.add_argument("--force", action="store_true", help="re-run phases whose results exist")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a config field (TOML value syntax)")
+    args = ap.parse_args(argv)
+    import tomllib
+
+    overrides = {}
+    for item in args.set:
+        k, _, v = item.partition("=")
+        overrides[k.strip()] = tomllib.loads(f"v = {v}")["v"]
+    try:
+        cfg = load_config(args.config, overrides)
+    except (ValueError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = args.out or os.path.join(cfg.out_dir, cfg.name)
+    os.makedirs(out, exist_ok=True)
+    with open(os.path.join(out, "config.json"), "w") as f:
+        json.dump(dict(dataclasses.asdict(cfg), device=device_info()), f, indent=1)
+    phases = [p.strip() for p in args.phases.split(",") if p.strip()]
+    for p in phases:
+        if p not in PHASES:
+            print(f"error: --phases: unknown phase {p!r}; allowed: {list(PHASES)}", file=sys.stderr)
+            return 2
+    scene = mh.make_scene()
+    log(f"study {cfg.name!r} on {device_info()['device_kind']}, results in {out}")
+    t_all = time.perf_counter()
+    for p in phases:
+        path = os.path.join(out, f"{p}.json")
+        if os.path.exists(path) and not args.force:
+            log(f"{p}: done already ({path}); skipping")
+            continue
+        t0 = time.perf_counter()
+        if p == "gradient":
+            prot = os.path.join(out, "protocol.json")
+            prot = json.load(open(prot)) if os.path.exists(prot) else None
+            res = phase_gradient(cfg, scene, out, prot)
+        else:
+            res = globals()[f"phase_{p}"](cfg, scene, out)
+        res["phase_wall_s"] = time.perf_counter() - t0
+        tmp = path + ".tmp"
+        with open(tmp, "w") as f:
+            json.dump(res, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        log(f"{p}: {res['phase_wall_s']:.1f} s")
+    log(f"all phases: {time.perf_counter() - t_all:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
