@@ -44,7 +44,8 @@ class StudyConfig:
     num_steps: int = 30
     num_samples_per_box: int = 256
     num_restarts_per_box: int = 2
-    chunk_size: int | None = None
+    chunk_size: int | None = None  # episodes per vmapped chunk of a round's MJX batch (None: all)
+    acq_chunk_size: int | None = None  # acquisition evaluations per chunk inside the optimisers
     # Beyond the thesis (each phase can be switched off).
     learn_12d: bool = True
     random_search: bool = True

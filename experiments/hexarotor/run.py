@@ -54,7 +54,8 @@ def bo_config(cfg: StudyConfig, dims: int, ablation: str, q: int = 1, budget: in
         design=cfg.design, conditioning=conditioning, logistic_l=cfg.logistic_l,
         fit_restarts=cfg.fit_restarts, fit_steps=cfg.fit_steps, num_raw_samples=cfg.num_raw_samples,
         num_restarts=cfg.num_restarts, num_steps=cfg.num_steps, box_frac=cfg.box_frac,
-        num_samples_per_box=cfg.num_samples_per_box, num_restarts_per_box=cfg.num_restarts_per_box)
+        num_samples_per_box=cfg.num_samples_per_box, num_restarts_per_box=cfg.num_restarts_per_box,
+        chunk_size=cfg.acq_chunk_size)
 
 
 def task_grid(cfg: StudyConfig, surfaces=None):
