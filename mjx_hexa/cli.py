@@ -1,0 +1,323 @@
+"""`mjx-hexa`: evaluate gains, learn gains with BO, run a study, render an episode.
+
+Every subcommand reads a TOML config (--config; defaults otherwise), applies flag overrides
+(--set SECTION.KEY=VALUE and the shortcut flags), prints the resolved config and saves it beside
+the results. Exit codes: 0 ok, 2 bad usage or bad input (one line on stderr naming the field),
+1 an unexpected error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+
+EPILOG = """examples:
+  mjx-hexa evaluate --gains expert --shape square --surface silver
+  mjx-hexa learn --config mjx_hexa/configs/learn_fast.toml --out results/learn/run1
+  mjx-hexa learn --out results/learn/run1 --resume      # after a crash or kill
+  mjx-hexa render --from-run results/learn/run1
+  mjx-hexa study hexarotor --config experiments/hexarotor/small.toml
+
+config sections: [run] [task] [episode] [gains] [learn] [evaluate] [render];
+see docs/cli.md for every key, and mjx_hexa/configs/*.toml for examples."""
+
+
+class UsageError(ValueError):
+    pass
+
+
+def _common(p: argparse.ArgumentParser):
+    g = p.add_argument_group("config")
+    g.add_argument("-c", "--config", metavar="FILE", help="TOML config (default: built-in defaults)")
+    g.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override one config key (TOML value syntax), e.g. --set learn.budget=20")
+    g.add_argument("--out", help="results folder (run.out)")
+    g.add_argument("--seed", type=int, help="PRNG seed (run.seed)")
+    g.add_argument("--shape", help="task.shape: circle | square")
+    g.add_argument("--surface", help="task.surface: glass | graphite | aluminum | silver | a number mu")
+    g.add_argument("--preset", help="task.preset: fast (CPU-sized task) | reference (thesis task)")
+    g.add_argument("--progress", choices=("auto", "always", "never"), default="auto",
+                   help="progress bar: auto = only on a TTY and when CI is not set")
+    g.add_argument("-q", "--quiet", action="store_true", help="do not print the resolved config")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="mjx-hexa", description=__doc__, epilog=EPILOG,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    ev = sub.add_parser("evaluate", help="simulate gains on a task; metrics and a figure",
+                        description="Simulate one gain set on one task; print and save the metrics "
+                        "(out/metrics.json) and a figure of the drawn shape (out/drawn_shape.png).")
+    _common(ev)
+    ev.add_argument("--gains", help="default | expert | 12 comma-separated numbers (gains.base)")
+    ev.add_argument("--no-figure", action="store_true", help="skip the figure (evaluate.figure)")
+
+    le = sub.add_parser("learn", help="one BO learning run on a task (resumable)",
+                        description="One Bayesian-optimisation run learning the gains of "
+                        "learn.space on one task. Every finished evaluation is appended to "
+                        "out/log.jsonl (fsynced); --resume continues from it. Writes "
+                        "out/result.json and the resolved config.")
+    _common(le)
+    le.add_argument("--budget", type=int, help="episodes in total, initial design included (learn.budget)")
+    le.add_argument("--n-init", type=int, help="initial design size (learn.n_init)")
+    le.add_argument("--space", help="learned gains: 2d | 4d | 12d (learn.space)")
+    le.add_argument("--resume", action="store_true",
+                    help="continue the run in --out from its log (the config must be unchanged)")
+    le.add_argument("--repair-log", action="store_true",
+                    help="with --resume: move a truncated last log line aside instead of refusing")
+
+    st = sub.add_parser("study", help="a named study from its config (experiments/)",
+                        description="Run a study: `hexarotor` (experiments/hexarotor/run.py) or "
+                        "`random-functions` (experiments/random_functions/run.py). Arguments after "
+                        "the name go to the study's own runner; see its --help. The hexarotor "
+                        "study resumes phase by phase on its own (--resume is accepted and implied).")
+    st.add_argument("study", choices=("hexarotor", "random-functions"))
+    st.add_argument("args", nargs=argparse.REMAINDER, help="passed to the study runner")
+
+    re_ = sub.add_parser("render", help="frames and a GIF of an episode (MuJoCo offscreen)",
+                         description="Replay one episode and draw it with MuJoCo's offscreen "
+                         "renderer: the drone, the wall and the trace drawn on it. Writes "
+                         "out/frames/*.png, out/final.png and out/episode.gif. Headless: set "
+                         "MUJOCO_GL=egl (default here) or MUJOCO_GL=osmesa.")
+    _common(re_)
+    re_.add_argument("--gains", help="default | expert | 12 comma-separated numbers (gains.base)")
+    re_.add_argument("--from-run", metavar="DIR", help="use the best gains and task of a learn run")
+    re_.add_argument("--width", type=int, help="render.width (px)")
+    re_.add_argument("--height", type=int, help="render.height (px)")
+    re_.add_argument("--fps", type=int, help="render.fps")
+    re_.add_argument("--no-frames", action="store_true", help="write only final.png and the GIF")
+    return ap
+
+
+def _gains_value(text: str):
+    if text in ("default", "expert"):
+        return text
+    try:
+        return [float(v) for v in text.replace(" ", "").split(",") if v]
+    except ValueError:
+        raise UsageError(f"--gains: expected default, expert or 12 comma-separated numbers, "
+                         f"got {text!r}") from None
+
+
+def resolve(args) -> dict:
+    from . import config as cfgm
+
+    data = {}
+    if args.config:
+        data = cfgm.load(args.config)  # validated alone first, so errors name the file's fields
+    over = dict(cfgm.parse_override(s) for s in args.set)
+    for flag, key in (("out", "run.out"), ("seed", "run.seed"), ("shape", "task.shape"),
+                      ("preset", "task.preset"), ("budget", "learn.budget"),
+                      ("n_init", "learn.n_init"), ("space", "learn.space"), ("width", "render.width"),
+                      ("height", "render.height"), ("fps", "render.fps")):
+        v = getattr(args, flag, None)
+        if v is not None:
+            over[key] = v
+    if getattr(args, "surface", None) is not None:
+        try:
+            over["task.surface"] = float(args.surface)
+        except ValueError:
+            over["task.surface"] = args.surface
+    if getattr(args, "gains", None):
+        over["gains.base"] = _gains_value(args.gains)
+        over["gains.values"] = None
+    if getattr(args, "no_figure", False):
+        over["evaluate.figure"] = False
+    if getattr(args, "no_frames", False):
+        over["render.frames"] = False
+    if args.command == "learn" and args.resume and not args.config and not over.keys() - {"run.out"}:
+        # Resume with only --out: take the config from the log.
+        from . import learn, runlog
+
+        out = over.get("run.out", cfgm.DEFAULTS["run"]["out"])
+        try:
+            header, _ = runlog.read(os.path.join(out, learn.LOG_NAME))
+        except runlog.TruncatedLogError:
+            with open(os.path.join(out, learn.LOG_NAME), encoding="utf-8", errors="replace") as f:
+                header = json.loads(f.readline())
+        except FileNotFoundError:
+            raise cfgm.ConfigError(f"--resume: no log at {os.path.join(out, learn.LOG_NAME)}") from None
+        cfg = header["config"]
+        return cfgm.validate({**cfg, "run": {**cfg["run"], "out": out}})
+    merged = {s: {k: v for k, v in t.items() if v is not None} for s, t in data.items()} if data else {}
+    for k, v in over.items():
+        sec, _, name = k.partition(".")
+        merged.setdefault(sec, {})[name] = v
+        if v is None:
+            merged[sec].pop(name)
+    return cfgm.validate(merged)
+
+
+def _print_config(cfg, args, sections):
+    from . import config as cfgm
+
+    if args.quiet:
+        return
+    text = cfgm.to_toml({s: cfg[s] for s in sections})
+    print(text, end="")
+    print()
+
+
+def cmd_learn(args) -> int:
+    from . import learn
+
+    cfg = resolve(args)
+    _print_config(cfg, args, ("run", "task", "episode", "gains", "learn"))
+    res = learn.learn(cfg, resume=args.resume, repair_log=args.repair_log,
+                      show_progress=args.progress, echo=lambda m: print(m, file=sys.stderr))
+    s = res.summary
+    names = ", ".join(f"{n} = {v:.3f}" for n, v in zip(s["learned"], s["best_x"]))
+    print(f"best reward {s['best_reward']:.4f} at evaluation {s['best_index']} ({names}); "
+          f"E_t = {100 * (s['best_tracking_error_m'] or float('nan')):.2f} cm; "
+          f"{s['failures']} failures in {s['evaluations']} evaluations"
+          + (f" ({s['resumed_from']} from the log)" if s["resumed_from"] else ""))
+    print(f"wrote {os.path.join(cfg['run']['out'], 'result.json')}, log {learn.LOG_NAME}, config.toml")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    import jax
+    import numpy as np
+
+    from . import config as cfgm
+    from . import learn as L
+    from .evaluation import evaluate_in_chunks
+    from .plots import plot_drawn_shapes, surface_label
+    from .rollout import make_scene
+
+    cfg = resolve(args)
+    _print_config(cfg, args, ("run", "task", "episode", "gains", "evaluate"))
+    gains = L.base_gains(cfg)
+    task = L.build_task(cfg)
+    figure = cfg["evaluate"]["figure"]
+    spec = L.build_spec(cfg, task, record_every=10 if figure else 0)
+    m = evaluate_in_chunks(make_scene(), gains[None], task, spec, chunk_size=cfg["evaluate"]["chunk_size"],
+                           max_batch=cfg["evaluate"]["max_batch"])
+    rec = L.metrics_records(m, 1)[0]
+    out = cfg["run"]["out"]
+    os.makedirs(out, exist_ok=True)
+    L._atomic_write(os.path.join(out, "config.toml"), cfgm.to_toml(cfg))
+    result = dict(gains=gains.tolist(), task=L.task_record(cfg, task), **rec, device=L.device_info())
+    L._atomic_write(os.path.join(out, "metrics.json"), json.dumps(result, indent=1))
+    mt = rec["metrics"]
+    print(f"reward {rec['reward']:.4f}  E_t {100 * mt['tracking_error_m']:.2f} cm  rotation error "
+          f"{mt['rotation_error_rad']:.4f} rad  peak force {mt['peak_contact_force_n']:.2f} N  "
+          f"contact {100 * mt['contact_fraction']:.0f} %  "
+          + ("ok" if not rec["failed"] else f"FAILED: {rec['failure_reason']}"))
+    print("terms: " + ", ".join(f"{k} {v:.4f}" for k, v in mt["terms"].items()))
+    if figure:
+        tr = jax.tree_util.tree_map(lambda x: np.asarray(x)[0], m.trace)
+        t = cfg["task"]
+        mu = float(np.asarray(task.friction))
+        panel = dict(title=f"{t['shape']}, {surface_label(mu)}", surface=tr["surface_pos"],
+                     tracing=tr["tracing"], tools=[("tool", tr["tool_pos"], mt["tracking_error_m"])])
+        path = plot_drawn_shapes([[panel]], os.path.join(out, "drawn_shape.png"),
+                                 title="Tool path on the wall")
+        print(f"wrote {path}")
+    print(f"wrote {os.path.join(out, 'metrics.json')}")
+    return 0
+
+
+def cmd_render(args) -> int:
+    if "mujoco" not in sys.modules:
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
+            os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+    from . import config as cfgm
+    from . import learn as L
+    from . import progress
+
+    if args.from_run:
+        path = os.path.join(args.from_run, "result.json")
+        try:
+            with open(path) as f:
+                res = json.load(f)
+            with open(os.path.join(args.from_run, "config.json")) as f:
+                run_cfg = json.load(f)
+        except (OSError, ValueError) as e:
+            raise UsageError(f"--from-run: cannot read {path} and config.json: {e}") from None
+        args.set = [f"task.{k}={json.dumps(v)}" for k, v in run_cfg["task"].items() if v is not None] \
+            + [f"episode.{k}={json.dumps(v)}" for k, v in run_cfg["episode"].items() if v is not None] \
+            + args.set
+        args.gains = ",".join(repr(v) for v in res["best_gains"])
+    cfg = resolve(args)
+    _print_config(cfg, args, ("run", "task", "episode", "gains", "render"))
+    try:
+        from . import render
+    except Exception as e:  # the GL backend is loaded when mujoco is imported
+        raise UsageError(f"render: cannot load the OpenGL backend MUJOCO_GL="
+                         f"{os.environ.get('MUJOCO_GL')!r}: {e}") from None
+    from .rollout import make_scene
+
+    rc = cfg["render"]
+    gains = L.base_gains(cfg)
+    task = L.build_task(cfg)
+    spec = L.build_spec(cfg, task)
+    scene = make_scene()
+    episode = render.replay_episode(scene, gains, task, spec)
+    et = render.tracking_error_m(episode)
+    bars = []
+
+    def on_frame(i, n):
+        if not bars:
+            bars.append(progress.bar(n, desc="render", unit="frame", on=progress.enabled(args.progress)))
+        bars[0].update(1)
+
+    try:
+        frames, times = render.render_frames(
+            scene, episode, rc["width"], rc["height"], rc["fps"], rc["max_frames"], rc["azimuth"],
+            rc["elevation"], rc["distance"], on_frame=on_frame)
+    except Exception as e:
+        if "GL" in type(e).__name__ or "GL" in str(e) or "context" in str(e).lower():
+            raise UsageError(f"render: offscreen OpenGL failed with MUJOCO_GL="
+                             f"{os.environ.get('MUJOCO_GL')!r}: {e}. Install libegl1 or "
+                             "libosmesa6 (make gl-deps) or try MUJOCO_GL=osmesa") from None
+        raise
+    finally:
+        for b in bars:
+            b.close()
+    if render.is_blank(frames[-1]):
+        raise RuntimeError("render: the rendered image is blank (broken GL backend?)")
+    out = cfg["run"]["out"]
+    paths = render.write_outputs(frames, times, out, label=f"E_t = {100 * et:.1f} cm",
+                                 gif=rc["gif"], png=rc["frames"], fps=rc["fps"])
+    L._atomic_write(os.path.join(out, "config.toml"), cfgm.to_toml(cfg))
+    print(f"{len(frames)} frames of {times[-1]:.2f} s (replayed in C MuJoCo, E_t = {100 * et:.2f} cm, "
+          f"MUJOCO_GL={os.environ.get('MUJOCO_GL')})")
+    for k, v in paths.items():
+        print(f"wrote {k}: {v}")
+    return 0
+
+
+def cmd_study(args) -> int:
+    argv = [a for a in args.args if a != "--resume"]
+    if args.study == "hexarotor":
+        from experiments.hexarotor import run
+    else:
+        from experiments.random_functions import run
+    if not hasattr(run, "main"):
+        raise UsageError(f"study {args.study}: its runner has no main(argv)")
+    rc = run.main(argv)
+    return 0 if rc is None else int(rc)
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    handler = dict(evaluate=cmd_evaluate, learn=cmd_learn, study=cmd_study, render=cmd_render)
+    try:
+        return handler[args.command](args)
+    except KeyboardInterrupt:
+        print("mjx-hexa: interrupted; a learn run continues with --resume", file=sys.stderr)
+        return 130
+    except (ValueError, FileExistsError, FileNotFoundError) as e:
+        msg = " ".join(str(e).split())
+        print(f"mjx-hexa {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

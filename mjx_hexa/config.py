@@ -1,0 +1,275 @@
+"""Run configuration of the `mjx-hexa` tool: a TOML file of sections, flag overrides, validation that
+names the field, and the resolved config written back as TOML and JSON."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import tomllib
+from typing import Any
+
+from .gains import GAIN_BOUNDS, NUM_GAINS, SEARCH_SPACES
+from .model import FRICTION_PRESETS
+from .task import PHASES, SHAPES
+
+
+class ConfigError(ValueError):
+    """A bad config value; the message names the field (`section.key`)."""
+
+
+# Every key the tool reads, with its default. None means "not set" (left out of the written TOML).
+# Types are taken from the defaults; `_TYPES` lists the keys whose default is None.
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "run": dict(seed=0, out="results/mjx-hexa/run", name="run"),
+    "task": dict(shape="circle", surface="glass", preset="fast", radius_m=None, speed_mps=None,
+                 depth_m=None, center_y_m=None, center_z_m=None),
+    # EpisodeSpec fields; trace_s defaults to the length of the task's path.
+    "episode": dict(phases="fast", trace_s=None, settle_s=None, ramp_s=None, hold_s=None,
+                    control_decimation=1, max_no_contact_s=None, max_saturation_s=None),
+    "gains": dict(base="default", values=None),
+    "learn": dict(space="4d", budget=30, n_init=8, q=1, bounds=None, acquisition="pi",
+                  acq_param=0.001, optimizer="local", conditioning="logistic", kernel="matern52",
+                  design="lhs", logistic_l=0.5, box_frac=0.1, fit_restarts=4, fit_steps=60,
+                  num_raw_samples=1024, num_restarts=8, num_steps=30, num_samples_per_box=256,
+                  num_restarts_per_box=2, first_point_default=True, eval_batch=1),
+    "evaluate": dict(chunk_size=1024, max_batch=1_000_000, figure=True),
+    "render": dict(width=480, height=360, fps=20, frames=True, gif=True, max_frames=400,
+                   azimuth=-30.0, elevation=-12.0, distance=None),
+}
+_TYPES = {"task.radius_m": float, "task.speed_mps": float, "task.depth_m": float,
+          "task.center_y_m": float, "task.center_z_m": float, "episode.trace_s": float,
+          "episode.settle_s": float, "episode.ramp_s": float, "episode.hold_s": float,
+          "episode.max_no_contact_s": float, "episode.max_saturation_s": float,
+          "gains.values": list, "learn.bounds": list, "render.distance": float}
+_CHOICES = {
+    "task.shape": SHAPES, "task.preset": ("reference", "fast"), "episode.phases": tuple(PHASES),
+    "learn.space": tuple(SEARCH_SPACES), "learn.acquisition": ("pi", "ei", "ucb", "logei", "logpi"),
+    "learn.optimizer": ("global", "local"), "learn.conditioning": ("none", "logistic"),
+    "learn.kernel": ("matern52", "matern32", "rbf"), "learn.design": ("lhs", "sobol", "uniform"),
+}
+# (lowest allowed, highest allowed) of numeric keys; None = unbounded on that side.
+_RANGES = {
+    "run.seed": (0, 2**31 - 1), "learn.budget": (1, 1_000_000), "learn.n_init": (1, None),
+    "learn.q": (1, 1_000_000), "learn.eval_batch": (1, 1_000_000), "learn.acq_param": (0.0, None),
+    "learn.logistic_l": (1e-9, None), "learn.box_frac": (1e-9, 1.0), "learn.fit_restarts": (1, 10_000),
+    "learn.fit_steps": (1, 100_000), "learn.num_raw_samples": (1, 10_000_000),
+    "learn.num_restarts": (1, 100_000), "learn.num_steps": (0, 100_000),
+    "learn.num_samples_per_box": (1, 10_000_000), "learn.num_restarts_per_box": (1, 100_000),
+    "episode.control_decimation": (1, 1000), "evaluate.chunk_size": (1, 10_000_000),
+    "evaluate.max_batch": (1, 1_000_000_000), "render.width": (16, 4096),
+    "render.height": (16, 4096), "render.fps": (1, 240), "render.max_frames": (1, 100_000),
+    "render.elevation": (-90.0, 90.0), "render.distance": (0.1, 100.0),
+    "task.radius_m": (1e-3, 10.0), "task.speed_mps": (1e-3, 10.0), "task.depth_m": (0.0, 0.5),
+    "task.center_y_m": (-100.0, 100.0), "task.center_z_m": (-100.0, 100.0),
+    "episode.trace_s": (1e-3, 3600.0), "episode.settle_s": (0.0, 3600.0),
+    "episode.ramp_s": (0.0, 3600.0), "episode.hold_s": (0.0, 3600.0),
+    "episode.max_no_contact_s": (0.0, 3600.0), "episode.max_saturation_s": (0.0, 3600.0),
+}
+
+
+def defaults() -> dict[str, dict[str, Any]]:
+    return copy.deepcopy(DEFAULTS)
+
+
+def _type_of(field: str):
+    sec, key = field.split(".")
+    return _TYPES.get(field, type(DEFAULTS[sec][key]))
+
+
+def _check_number(field, v, kind):
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(f"{field}: expected a number, got {v!r}")
+    if kind is int and not (isinstance(v, int) or float(v).is_integer()):
+        raise ConfigError(f"{field}: expected an integer, got {v!r}")
+    if not math.isfinite(v):
+        raise ConfigError(f"{field}: must be finite, got {v!r}")
+    lo, hi = _RANGES.get(field, (None, None))
+    if (lo is not None and v < lo) or (hi is not None and v > hi):
+        raise ConfigError(f"{field}: allowed range [{lo}, {hi}], got {v!r}")
+    return int(v) if kind is int else float(v)
+
+
+def _check_value(field: str, v):
+    if v is None:
+        return None
+    kind = _type_of(field)
+    if kind is bool:
+        if not isinstance(v, bool):
+            raise ConfigError(f"{field}: expected true or false, got {v!r}")
+        return v
+    if kind in (int, float):
+        return _check_number(field, v, kind)
+    if kind is str:
+        if not isinstance(v, str):
+            raise ConfigError(f"{field}: expected a string, got {v!r}")
+        if field in _CHOICES and v not in _CHOICES[field]:
+            raise ConfigError(f"{field}: unknown value {v!r}; allowed: {list(_CHOICES[field])}")
+        return v
+    if kind is list:
+        if not isinstance(v, (list, tuple)):
+            raise ConfigError(f"{field}: expected a list, got {v!r}")
+        return [_check_number(f"{field}[{i}]", x, float) for i, x in enumerate(v)]
+    raise AssertionError(field)
+
+
+def _check_surface(v):
+    if isinstance(v, str):
+        if v not in FRICTION_PRESETS:
+            raise ConfigError(f"task.surface: unknown surface {v!r}; allowed: "
+                              f"{sorted(FRICTION_PRESETS)} or a friction coefficient mu >= 0")
+        return v
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigError(f"task.surface: expected a surface name or a number, got {v!r}")
+    if not math.isfinite(v) or v < 0 or v > 10:
+        raise ConfigError(f"task.surface: friction coefficient mu must be in [0, 10], got {v!r}")
+    return float(v)
+
+
+def _check_gains_base(v):
+    if isinstance(v, str):
+        if v not in ("default", "expert"):
+            raise ConfigError(f"gains.base: unknown {v!r}; allowed: 'default', 'expert' or 12 numbers")
+        return v
+    return _check_gain_list("gains.base", v)
+
+
+def _check_gain_list(field, v):
+    if not isinstance(v, (list, tuple)) or len(v) != NUM_GAINS:
+        raise ConfigError(f"{field}: expected a list of {NUM_GAINS} gains, got {v!r}")
+    lo, hi = GAIN_BOUNDS
+    out = []
+    for i, x in enumerate(v):
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise ConfigError(f"{field}[{i}]: must be a finite number, got {x!r}")
+        if not lo <= x <= hi:
+            raise ConfigError(f"{field}[{i}]: allowed range [{lo}, {hi}], got {x!r}")
+        out.append(float(x))
+    return out
+
+
+def validate(cfg: dict) -> dict:
+    """Check every section and key of a config dict; returns a normalised copy (defaults filled).
+
+    Raises ConfigError naming the first bad field."""
+    if not isinstance(cfg, dict):
+        raise ConfigError(f"config: expected a table of sections, got {type(cfg).__name__}")
+    out = defaults()
+    for sec, table in cfg.items():
+        if sec not in DEFAULTS:
+            raise ConfigError(f"config: unknown section [{sec}]; allowed: {list(DEFAULTS)}")
+        if not isinstance(table, dict):
+            raise ConfigError(f"{sec}: expected a table [{sec}], got {table!r}")
+        for key, v in table.items():
+            field = f"{sec}.{key}"
+            if key not in DEFAULTS[sec]:
+                raise ConfigError(f"{field}: unknown key; allowed in [{sec}]: {sorted(DEFAULTS[sec])}")
+            if field == "task.surface":
+                out[sec][key] = _check_surface(v)
+            elif field == "gains.base":
+                out[sec][key] = _check_gains_base(v)
+            elif field == "gains.values":
+                out[sec][key] = None if v is None else _check_gain_list(field, v)
+            else:
+                out[sec][key] = _check_value(field, v)
+    learn = out["learn"]
+    if learn["n_init"] > learn["budget"]:
+        raise ConfigError(f"learn.n_init: must be <= learn.budget = {learn['budget']}, "
+                          f"got {learn['n_init']}")
+    if learn["bounds"] is not None:
+        b = learn["bounds"]
+        if len(b) != 2:
+            raise ConfigError(f"learn.bounds: expected [lower, upper], got {b!r}")
+        lo, hi = GAIN_BOUNDS
+        if not b[0] < b[1]:
+            raise ConfigError(f"learn.bounds: lower {b[0]} must be < upper {b[1]} (inverted or empty)")
+        if b[0] < lo or b[1] > hi:
+            raise ConfigError(f"learn.bounds: must lie inside the gain range [{lo}, {hi}], got {b}")
+    if out["evaluate"]["chunk_size"] > out["evaluate"]["max_batch"]:
+        raise ConfigError("evaluate.chunk_size: must be <= evaluate.max_batch")
+    return out
+
+
+def parse_toml(text: str, source: str = "<string>") -> dict:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"config {source}: malformed TOML: {e}") from None
+
+
+def load(path: str | None = None, overrides: list[str] | dict | None = None) -> dict:
+    """Read TOML `path` (None: defaults), apply overrides, validate.
+
+    overrides: ["section.key=VALUE", ...] (VALUE in TOML syntax; bare words are taken as strings)
+    or a dict {"section.key": value}."""
+    data: dict = {}
+    if path is not None:
+        try:
+            with open(path, encoding="utf-8") as f:
+                text = f.read()
+        except OSError as e:
+            raise ConfigError(f"config: cannot read {path}: {e.strerror}") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"config {path}: malformed TOML: not UTF-8 text") from None
+        data = parse_toml(text, path)
+    apply_overrides(data, overrides or {})
+    return validate(data)
+
+
+def parse_override(item: str) -> tuple[str, Any]:
+    """'learn.budget=8' -> ('learn.budget', 8); a value that is not TOML is taken as a string."""
+    key, sep, raw = item.partition("=")
+    key = key.strip()
+    if not sep or "." not in key:
+        raise ConfigError(f"--set: expected SECTION.KEY=VALUE, got {item!r}")
+    raw = raw.strip()
+    try:
+        value = tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw
+    return key, value
+
+
+def apply_overrides(data: dict, overrides) -> dict:
+    items = overrides.items() if isinstance(overrides, dict) else map(parse_override, overrides)
+    for key, value in items:
+        sec, _, name = key.partition(".")
+        if sec not in DEFAULTS:
+            raise ConfigError(f"{key}: unknown section [{sec}]; allowed: {list(DEFAULTS)}")
+        table = data.setdefault(sec, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"{sec}: expected a table [{sec}], got {table!r}")
+        table[name] = value
+    return data
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(v)
+
+
+def to_toml(cfg: dict) -> str:
+    """The resolved config as TOML (keys that are not set are written as comments)."""
+    lines = ["# Resolved mjx-hexa config (defaults filled in); re-run with --config this file."]
+    for sec, table in cfg.items():
+        lines.append(f"\n[{sec}]")
+        for k, v in table.items():
+            lines.append(f"# {k} = (not set)" if v is None else f"{k} = {_toml_value(v)}")
+    return "\n".join(lines) + "\n"
+
+
+def diff(a: dict, b: dict, sections=None) -> list[str]:
+    """Fields whose values differ between two resolved configs."""
+    out = []
+    for sec in sections or DEFAULTS:
+        for k in DEFAULTS[sec]:
+            if a.get(sec, {}).get(k) != b.get(sec, {}).get(k):
+                out.append(f"{sec}.{k}: {a.get(sec, {}).get(k)!r} != {b.get(sec, {}).get(k)!r}")
+    return out

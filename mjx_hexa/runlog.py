@@ -1,0 +1,140 @@
+"""The durable evaluation log of a run: one JSON object per line, each line flushed and fsynced.
+
+Line 1 is a header (format version, resolved config, backend); every later line is one finished
+evaluation. A line that does not parse is never used: a bad *last* line (a write cut short by a
+kill) raises `TruncatedLogError`, which the caller may repair explicitly by moving it aside; a bad
+line anywhere else raises `CorruptLogError`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+FORMAT_VERSION = 1
+
+
+class CorruptLogError(ValueError):
+    """The log cannot be trusted (a bad line before the end, a wrong header, a gap in indices)."""
+
+
+class TruncatedLogError(CorruptLogError):
+    """Only the last line is bad: typically a write cut short by a kill."""
+
+    def __init__(self, msg, path, line_no, good_bytes):
+        super().__init__(msg)
+        self.path, self.line_no, self.good_bytes = path, line_no, good_bytes
+
+
+def _fsync_dir(path):
+    try:
+        fd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+class RunLog:
+    """Append-only JSONL writer. `append` returns only once the line is on disk."""
+
+    def __init__(self, path: str):
+        self.path = path
+        self._f = open(path, "a", encoding="utf-8")
+
+    def append(self, record: dict) -> None:
+        line = json.dumps(record, allow_nan=False, separators=(",", ":"))
+        self._f.write(line + "\n")
+        self._f.flush()
+        os.fsync(self._f.fileno())
+
+    def close(self):
+        self._f.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+def create(path: str, header: dict) -> RunLog:
+    """Start a new log with its header line (refuses to overwrite an existing one)."""
+    if os.path.exists(path):
+        raise FileExistsError(path)
+    log = RunLog(path)
+    log.append(dict(type="header", version=FORMAT_VERSION, **header))
+    _fsync_dir(path)
+    return log
+
+
+def read(path: str) -> tuple[dict, list[dict]]:
+    """(header, evaluation records) of a log, checked line by line.
+
+    Raises:
+      FileNotFoundError: no log.
+      TruncatedLogError: the last line is incomplete or not valid JSON (nothing is dropped here).
+      CorruptLogError: any other damage.
+    """
+    with open(path, "rb") as f:
+        data = f.read()
+    lines = data.split(b"\n")
+    ends_with_newline = data.endswith(b"\n")
+    if ends_with_newline:
+        lines = lines[:-1]
+    records, offset = [], 0
+    for i, raw in enumerate(lines):
+        line_no = i + 1
+        last = i == len(lines) - 1
+        complete = ends_with_newline or not last
+        try:
+            if not complete:
+                raise ValueError("no terminating newline")
+            rec = json.loads(raw.decode("utf-8"))
+            if not isinstance(rec, dict) or "type" not in rec:
+                raise ValueError("not a log record")
+        except (ValueError, UnicodeDecodeError) as e:
+            what = f"{path}: line {line_no} is truncated or corrupt ({e})"
+            if last and line_no > 1:
+                raise TruncatedLogError(
+                    what + "; the run was probably killed while writing it. It was NOT used. "
+                    "Re-run with --repair-log to move that line aside and resume from the "
+                    f"{line_no - 2} complete evaluations before it.", path, line_no, offset) from None
+            raise CorruptLogError(what + "; refusing to resume from a damaged log") from None
+        records.append(rec)
+        offset += len(raw) + 1
+    if not records or records[0].get("type") != "header":
+        raise CorruptLogError(f"{path}: line 1 is not a log header")
+    header = records[0]
+    if header.get("version") != FORMAT_VERSION:
+        raise CorruptLogError(f"{path}: log format version {header.get('version')!r}, "
+                              f"this tool reads version {FORMAT_VERSION}")
+    evals = records[1:]
+    for j, rec in enumerate(evals):
+        if rec.get("type") != "eval" or rec.get("index") != j:
+            raise CorruptLogError(f"{path}: line {j + 2}: expected evaluation {j}, got "
+                                  f"{rec.get('type')!r} #{rec.get('index')!r}")
+    return header, evals
+
+
+def repair_truncated_tail(err: TruncatedLogError) -> str:
+    """Move the bad last line of a log aside (to `<log>.bad-tail`) and keep the complete lines.
+
+    The original file is first copied to `<log>.bak`. Returns the path of the saved tail."""
+    shutil.copyfile(err.path, err.path + ".bak")
+    with open(err.path, "rb") as f:
+        f.seek(err.good_bytes)
+        tail = f.read()
+    tail_path = err.path + ".bad-tail"
+    with open(tail_path, "wb") as f:
+        f.write(tail)
+    with open(err.path, "r+b") as f:
+        f.truncate(err.good_bytes)
+        f.flush()
+        os.fsync(f.fileno())
+    return tail_path

@@ -1,0 +1,145 @@
+"""Checkpoint and resume of `mjx-hexa learn`: kill -9 a real subprocess, resume, compare histories."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from mjx_hexa import cli, learn, runlog
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+TINY = os.path.join(ROOT, "mjx_hexa", "configs", "tiny.toml")
+BUDGET = 8  # tiny.toml
+
+
+def _env(**extra):
+    env = dict(os.environ, JAX_PLATFORMS="cpu", CI="true",
+               JAX_COMPILATION_CACHE_DIR=os.environ.get("JAX_COMPILATION_CACHE_DIR",
+                                                        os.path.join(ROOT, ".jax_cache")))
+    env.pop(learn._DELAY_ENV, None)
+    env.update(extra)
+    return env
+
+
+def _cmd(*args):
+    return [sys.executable, "-m", "mjx_hexa.cli", "learn", "-c", TINY, "-q", *args]
+
+
+def _lines(path):
+    try:
+        with open(path, "rb") as f:
+            return f.read().count(b"\n")
+    except FileNotFoundError:
+        return 0
+
+
+@pytest.fixture(scope="module")
+def reference_run(tmp_path_factory):
+    out = str(tmp_path_factory.mktemp("ref"))
+    p = subprocess.run(_cmd("--out", out), env=_env(), capture_output=True, text=True, timeout=300,
+                       cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-2000:]
+    return out
+
+
+def test_kill9_then_resume_equals_uninterrupted_run(reference_run, tmp_path):
+    out = str(tmp_path / "crash")
+    log_path = os.path.join(out, learn.LOG_NAME)
+    proc = subprocess.Popen(_cmd("--out", out), env=_env(**{learn._DELAY_ENV: "0.7"}), cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    t0 = time.time()
+    while _lines(log_path) < 1 + 4 and proc.poll() is None and time.time() - t0 < 240:
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be killed: " + proc.stderr.read().decode()[-1000:]
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    _, before = runlog.read(log_path)  # every line written before the kill is complete
+    assert 4 <= len(before) < BUDGET
+
+    p = subprocess.run([sys.executable, "-m", "mjx_hexa.cli", "learn", "--out", out, "--resume", "-q"],
+                       env=_env(), capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert f"({len(before)} from the log)" in p.stdout
+
+    resumed = learn.read_history(out)
+    # Nothing lost, nothing repeated: indices 0..budget-1 once each, and the pre-kill lines kept.
+    assert [r["index"] for r in resumed] == list(range(BUDGET))
+    assert resumed[: len(before)] == learn.history(before)
+    # And the whole history equals an uninterrupted run with the same seed (CPU backend).
+    assert resumed == learn.read_history(reference_run)
+    with open(os.path.join(out, "result.json")) as f, open(os.path.join(reference_run, "result.json")) as g:
+        a, b = json.load(f), json.load(g)
+    assert a["y"] == b["y"] and a["best_x"] == b["best_x"]
+
+
+def _truncate_last_line(path, keep_bytes=-15):
+    with open(path, "rb") as f:
+        data = f.read()
+    with open(path, "wb") as f:
+        f.write(data[:keep_bytes])
+
+
+def test_truncated_last_line_is_refused_then_repaired(reference_run, tmp_path, capsys):
+    out = str(tmp_path / "trunc")
+    shutil.copytree(reference_run, out)
+    log_path = os.path.join(out, learn.LOG_NAME)
+    _truncate_last_line(log_path)
+    with pytest.raises(runlog.TruncatedLogError, match=f"line {BUDGET + 1} is truncated"):
+        runlog.read(log_path)
+
+    rc = cli.main(["learn", "--out", out, "--resume", "-q", "--progress", "never"])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "truncated" in err and "--repair-log" in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+
+    rc = cli.main(["learn", "--out", out, "--resume", "--repair-log", "-q", "--progress", "never"])
+    assert rc == 0
+    assert os.path.exists(log_path + ".bad-tail") and os.path.exists(log_path + ".bak")
+    # The cut evaluation was simulated again, and the history matches the reference.
+    assert learn.read_history(out) == learn.read_history(reference_run)
+
+
+def test_corrupt_middle_line_is_refused(reference_run, tmp_path, capsys):
+    out = str(tmp_path / "corrupt")
+    shutil.copytree(reference_run, out)
+    log_path = os.path.join(out, learn.LOG_NAME)
+    with open(log_path) as f:
+        lines = f.readlines()
+    lines[3] = lines[3][:20] + "\n"
+    with open(log_path, "w") as f:
+        f.writelines(lines)
+    rc = cli.main(["learn", "--out", out, "--resume", "--repair-log", "-q"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "line 4 is truncated or corrupt" in err and "refusing" in err
+
+
+def test_resume_with_a_changed_config_is_refused(reference_run, tmp_path, capsys):
+    out = str(tmp_path / "changed")
+    shutil.copytree(reference_run, out)
+    rc = cli.main(["learn", "-c", TINY, "--out", out, "--resume", "--set", "learn.budget=9", "-q"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "learn.budget: 8 != 9" in err
+
+
+def test_existing_log_without_resume_is_refused(reference_run, capsys):
+    rc = cli.main(["learn", "-c", TINY, "--out", reference_run, "-q"])
+    assert rc == 2 and "--resume" in capsys.readouterr().err
+
+
+def test_same_seed_same_history_in_process(reference_run, tmp_path):
+    """Determinism on CPU: an in-process run equals the subprocess run; another seed differs."""
+    from mjx_hexa import config as cfgm
+
+    cfg = cfgm.load(TINY, {"run.out": str(tmp_path / "a")})
+    a = learn.learn(cfg, show_progress="never", echo=None)
+    assert learn.history(a.records) == learn.read_history(reference_run)
+    cfg1 = cfgm.load(TINY, {"run.out": str(tmp_path / "b"), "run.seed": 1})
+    b = learn.learn(cfg1, show_progress="never", echo=None)
+    assert [r["x"] for r in b.records] != [r["x"] for r in a.records]
