@@ -41,6 +41,7 @@ TIMING_KEYS = ("elapsed_s",)
 
 # --------------------------------------------------------------------------- config -> objects
 def build_task(cfg: dict) -> Task:
+    """The validated Task of the config's [task] section."""
     t = cfg["task"]
     extra = {k: t[k] for k in ("radius_m", "speed_mps", "depth_m", "center_y_m", "center_z_m")
              if t[k] is not None}
@@ -48,6 +49,7 @@ def build_task(cfg: dict) -> Task:
 
 
 def build_spec(cfg: dict, task: Task, record_every: int = 0) -> EpisodeSpec:
+    """EpisodeSpec of [episode]: `spec_for(task, phases)` with the set keys as overrides."""
     e = cfg["episode"]
     over = {k: v for k, v in e.items() if k not in ("phases", "trace_s") and v is not None}
     try:
@@ -70,6 +72,7 @@ def base_gains(cfg: dict) -> np.ndarray:
 
 
 def build_space(cfg: dict) -> SearchSpace:
+    """The learned gains of learn.space, with [gains] as the fixed values and learn.bounds."""
     space = search_space(cfg["learn"]["space"])
     space = dataclasses.replace(space, base=tuple(float(x) for x in base_gains(cfg)))
     if cfg["learn"]["bounds"] is not None:
@@ -78,6 +81,7 @@ def build_space(cfg: dict) -> SearchSpace:
 
 
 def build_bo_config(cfg: dict, dims: int) -> bo.BOConfig:
+    """gp_jax BOConfig from [learn]; its errors come back as ConfigError("learn: ...")."""
     lc = cfg["learn"]
     keys = ("budget", "n_init", "q", "acquisition", "acq_param", "optimizer", "conditioning",
             "kernel", "design", "logistic_l", "box_frac", "fit_restarts", "fit_steps",
@@ -342,5 +346,6 @@ def history(records: list[dict]) -> list[dict]:
 
 
 def read_history(out_dir: str) -> list[dict]:
+    """`history` of the log in out_dir (checked by `runlog.read`)."""
     _, evals = runlog.read(os.path.join(out_dir, LOG_NAME))
     return history(evals)
