@@ -9,7 +9,7 @@ export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 1
 export MPLBACKEND ?= Agg
 
 .PHONY: help venv demo test test-slow bench bench-bo lint study-random study-random-small \
-        study-hexa study-hexa-small render clean
+        study-hexa study-hexa-small render gl-deps api-docs clean
 
 help:
 	@echo "make demo                short episode batch: default vs expert gains, writes results/demo/*.png"
@@ -19,6 +19,9 @@ help:
 	@echo "make bench-bo            gp_jax vs BoTorch vs bayes_opt -> results/bench_bo/"
 	@echo "make study-random(-small) random-function study (thesis ch. 3)"
 	@echo "make study-hexa(-small)   hexarotor gain-learning study (thesis ch. 4)"
+	@echo "make render              frames + GIF of an episode -> results/render/ (MUJOCO_GL=egl|osmesa)"
+	@echo "make gl-deps             headless OpenGL libraries for rendering (apt-get, only if missing)"
+	@echo "make api-docs            regenerate docs/api.md from the docstrings"
 	@echo "make lint                ruff"
 
 $(STAMP): pyproject.toml
@@ -32,7 +35,7 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m mjx_hexa.demo
 
-test: $(STAMP)
+test: $(STAMP) gl-deps
 	$(PY) -m pytest -q
 
 test-slow: $(STAMP)
@@ -67,6 +70,26 @@ study-hexa: $(STAMP)
 study-hexa-small: $(STAMP)
 	$(PY) -m experiments.hexarotor.run --config experiments/hexarotor/small.toml
 	$(PY) -m experiments.hexarotor.plot --results results/hexarotor/small
+
+# Headless OpenGL (Mesa's OSMesa and EGL) for `mjx-hexa render` and its test. Installs only what is
+# missing and only where apt-get may run (root on Debian/Ubuntu, as on the CI machine); otherwise
+# it says so and the render test skips with that reason.
+GL_PKGS := libosmesa6 libegl1 libgl1
+gl-deps:
+	@if ! ldconfig -p 2>/dev/null | grep -q 'libOSMesa\.so' || ! ldconfig -p 2>/dev/null | grep -q 'libEGL\.so\.1'; then \
+	  if command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
+	    export DEBIAN_FRONTEND=noninteractive; \
+	    (apt-get install -y -qq $(GL_PKGS) >/dev/null 2>&1 || \
+	     (apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq $(GL_PKGS) >/dev/null 2>&1)) \
+	    || echo "gl-deps: could not install $(GL_PKGS); rendering tests will skip"; \
+	  else echo "gl-deps: $(GL_PKGS) missing and apt-get unavailable (not root?); rendering tests will skip"; fi; \
+	fi
+
+render: $(STAMP) gl-deps
+	MUJOCO_GL=$${MUJOCO_GL:-egl} $(VENV)/bin/mjx-hexa render --config mjx_hexa/configs/render_fast.toml
+
+api-docs: $(STAMP)
+	$(PY) docs/gen_api.py > docs/api.md
 
 clean:
 	rm -rf $(VENV) .jax_cache results .pytest_cache
