@@ -1,0 +1,56 @@
+"""Write the API reference (Markdown) from the docstrings: `python docs/gen_api.py > docs/api.md`."""
+
+import importlib
+import inspect
+import os
+import sys
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+MODULES = [
+    ("mjx_hexa", None),  # the package's re-exported names
+    ("mjx_hexa.evaluation", ["chunk_plan", "evaluate_in_chunks"]),
+    ("mjx_hexa.learn", ["learn", "LearnResult", "history", "read_history", "build_task", "build_spec",
+                        "build_space", "build_bo_config"]),
+    ("mjx_hexa.config", ["load", "validate", "parse_override", "to_toml", "diff", "ConfigError"]),
+    ("mjx_hexa.runlog", ["create", "read", "repair_truncated_tail", "RunLog", "CorruptLogError",
+                         "TruncatedLogError"]),
+    ("mjx_hexa.render", ["replay_episode", "render_frames", "write_outputs", "tracking_error_m",
+                         "is_blank"]),
+    ("mjx_hexa.progress", ["enabled", "bar"]),
+    ("gp_jax", ["BOConfig", "BOState", "init", "ask", "tell", "run_bo", "run_random_search",
+                "best_observation", "best_so_far", "metrics"]),
+]
+
+
+def _sig(obj):
+    try:
+        return str(inspect.signature(obj))
+    except (TypeError, ValueError):
+        return ""
+
+
+def main():
+    print("# API reference\n")
+    print("Generated from the docstrings by `docs/gen_api.py` (`make api-docs`); do not edit by hand.\n")
+    for modname, names in MODULES:
+        mod = importlib.import_module(modname)
+        print(f"## `{modname}`\n")
+        doc = inspect.getdoc(mod)
+        if doc:
+            print(doc + "\n")
+        if names is None:
+            names = sorted(n for n in getattr(mod, "__all__", dir(mod))
+                           if not n.startswith("_") and (inspect.isfunction(getattr(mod, n))
+                                                         or inspect.isclass(getattr(mod, n))))
+        for n in names:
+            obj = getattr(mod, n)
+            kind = "class" if inspect.isclass(obj) else "def"
+            print(f"### `{kind} {n}{_sig(obj)}`\n")
+            d = inspect.getdoc(obj)
+            print((d or "(no docstring)") + "\n")
+
+
+if __name__ == "__main__":
+    main()
