@@ -82,6 +82,13 @@ class SearchSpace:
         z = jnp.asarray(z)
         return jnp.asarray(b, z.dtype) + z @ jnp.asarray(p.T, z.dtype)
 
+    def learned_mask(self) -> np.ndarray:
+        """(12,) 1 on the first column of each learned value, so that the reward's gains term
+        (a masked mean over the 12 gains) is the mean of the learned values (SPEC §4)."""
+        m = np.zeros(NUM_GAINS)
+        m[[cols[0] for cols in self.columns]] = 1.0
+        return m
+
     def project(self, gains) -> np.ndarray:
         """Full gains (..., 12) -> learned values (..., dim) (first column of each tie)."""
         g = np.asarray(gains)

@@ -94,11 +94,8 @@ def build_bo_config(cfg: dict, dims: int) -> bo.BOConfig:
 
 
 def learned_mask(space: SearchSpace) -> np.ndarray:
-    """(12,) 1 on the gains the space sets (the reward's gains term is over these only)."""
-    m = np.zeros(NUM_GAINS)
-    for cols in space.columns:
-        m[list(cols)] = 1.0
-    return m
+    """(12,) mask of the reward's gains term: the mean of the learned values (see SearchSpace)."""
+    return space.learned_mask()
 
 
 def task_record(cfg: dict, task: Task) -> dict:

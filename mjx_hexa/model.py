@@ -5,11 +5,18 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import contextlib
+import io
+
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco import mjx
+
+# MJX prints "Failed to import warp" to stdout when its optional Warp backend is absent; we use the
+# JAX backend only, so that line is noise in every command's output.
+with contextlib.redirect_stdout(io.StringIO()):
+    from mujoco import mjx
 
 # Sliding friction coefficient tool-tip/wall of the four surfaces (SPEC §2, thesis Table 4.1).
 FRICTION_PRESETS: dict[str, float] = {

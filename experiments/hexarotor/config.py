@@ -110,4 +110,16 @@ def load_config(path: str | None, overrides: dict[str, Any] | None = None) -> St
     for k, v in list(data.items()):
         if isinstance(v, list):
             data[k] = tuple(v)
+        default = fields[k].default
+        expected = type(default) if default is not None else None
+        if expected in (int, float) and not (isinstance(v, (int, float)) and not isinstance(v, bool)):
+            raise ValueError(f"config.{k}: expected a number, got {v!r}")
+        if expected is int and isinstance(v, float):
+            raise ValueError(f"config.{k}: expected an integer, got {v!r}")
+        if expected is str and not isinstance(v, str):
+            raise ValueError(f"config.{k}: expected a string, got {v!r}")
+        if expected is bool and not isinstance(v, bool):
+            raise ValueError(f"config.{k}: expected true or false, got {v!r}")
+        if expected is tuple and not isinstance(data[k], tuple):
+            raise ValueError(f"config.{k}: expected a list, got {v!r}")
     return StudyConfig(**data)
