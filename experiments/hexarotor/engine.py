@@ -123,59 +123,96 @@ def _put_aux(aux: Aux, count, info, k):
                peak_force_n=put(aux.peak_force_n, info["peak_force_n"]))
 
 
-def run_lockstep(scene: Scene, spec: EpisodeSpec, options: RolloutOptions, methods: tuple[Method, ...],
-                 run_tasks: Task, keys, robust_frictions, chunk_size=None, first_point_default=True):
-    """All methods on all runs, in lock-step rounds. Pure; jit from outside.
-
-    run_tasks: Task with (R,) leaves; keys: (R, 2) PRNG keys shared by the methods, so that methods
-    with the same space and design start from the same initial points (paired comparisons).
-    Returns a tuple of (BOState with leading R, Aux) per method.
-    """
+def _check_phase(methods):
     rounds = {m.config.num_rounds for m in methods}
     qs = {m.config.q for m in methods}
     if len(rounds) != 1 or len(qs) != 1:
         raise ValueError(f"methods: a lock-step phase needs one round count and q, got {rounds}, {qs}")
-    num_rounds = rounds.pop()
-    q = qs.pop()
-    nrun = keys.shape[0]
+    return rounds.pop(), qs.pop()
 
+
+def _tell_all(scene, spec, options, methods, run_tasks, robust_frictions, chunk_size, states, auxs, xs):
+    results = simulate(scene, spec, options, methods, xs, run_tasks, robust_frictions, chunk_size)
+    new_states, new_auxs = [], []
+    for m, s, a, x, (y, f, info) in zip(methods, states, auxs, xs, results):
+        a = _put_aux(a, s.count, info, x.shape[1])
+        s = jax.vmap(lambda s_, x_, y_, f_, m=m: bo.tell(m.config, s_, x_, y_, f_))(s, x, y, f)
+        new_states.append(s)
+        new_auxs.append(a)
+    return tuple(new_states), tuple(new_auxs)
+
+
+def lockstep_init(scene: Scene, spec: EpisodeSpec, options: RolloutOptions, methods: tuple[Method, ...],
+                  run_tasks: Task, keys, robust_frictions, chunk_size=None, first_point_default=True):
+    """Initial designs of all methods and runs, simulated as one batch. Pure; jit from outside.
+
+    run_tasks: Task with (R,) leaves; keys: (R, 2) PRNG keys shared by the methods, so that methods
+    with the same space and design start from the same initial points (paired comparisons).
+    Returns (states, auxs): tuples with one BOState / Aux (leading axis R) per method.
+    """
+    _check_phase(methods)
+    nrun = keys.shape[0]
     states, auxs = [], []
     for m in methods:
         b = _bounds(m.space)
         init_pts = jnp.asarray(m.space.project(DEFAULT_GAINS)[None], F64) if first_point_default else None
-        s = jax.vmap(lambda k, b=b, m=m, p=init_pts: bo.init(m.config, b, k, p))(keys)
-        states.append(s)
+        states.append(jax.vmap(lambda k, b=b, m=m, p=init_pts: bo.init(m.config, b, k, p))(keys))
         budget = m.config.budget
         auxs.append(Aux(jnp.zeros((nrun, budget), F64), jnp.zeros((nrun, budget), jnp.int32),
                         jnp.zeros((nrun, budget), F64)))
-
-    def tell_all(states, auxs, xs):
-        results = simulate(scene, spec, options, methods, xs, run_tasks, robust_frictions, chunk_size)
-        new_states, new_auxs = [], []
-        for m, s, a, x, (y, f, info) in zip(methods, states, auxs, xs, results):
-            a = _put_aux(a, s.count, info, x.shape[1])
-            s = jax.vmap(lambda s_, x_, y_, f_, m=m: bo.tell(m.config, s_, x_, y_, f_))(s, x, y, f)
-            new_states.append(s)
-            new_auxs.append(a)
-        return tuple(new_states), tuple(new_auxs)
-
     x0 = [s.X[:, : m.config.n_init] for m, s in zip(methods, states)]
-    states, auxs = tell_all(tuple(states), tuple(auxs), x0)
+    return _tell_all(scene, spec, options, methods, run_tasks, robust_frictions, chunk_size,
+                     tuple(states), tuple(auxs), x0)
 
-    def round_(carry, _):
-        states, auxs = carry
-        xs, new_states = [], []
-        for m, s in zip(methods, states):
-            ks = jax.vmap(jax.random.split)(s.key)  # (R, 2, 2)
-            s = dataclasses.replace(s, key=ks[:, 0])
-            if m.kind == "random":
-                b = _bounds(m.space)
-                x = jax.vmap(lambda k, b=b: design.uniform(k, q, b))(ks[:, 1])
-            else:
-                x = jax.vmap(lambda s_, k_, m=m: bo.ask(m.config, s_, k_))(s, ks[:, 1])
-            xs.append(x)
-            new_states.append(s)
-        return tell_all(tuple(new_states), auxs, xs), None
 
-    (states, auxs), _ = jax.lax.scan(round_, (states, auxs), None, length=num_rounds)
-    return tuple(zip(states, auxs))
+def lockstep_round(scene: Scene, spec: EpisodeSpec, options: RolloutOptions, methods: tuple[Method, ...],
+                   run_tasks: Task, robust_frictions, states, auxs, chunk_size=None):
+    """One round: every method asks (vmapped over runs), one MJX batch, every method is told."""
+    _, q = _check_phase(methods)
+    xs, new_states = [], []
+    for m, s in zip(methods, states):
+        ks = jax.vmap(jax.random.split)(s.key)  # (R, 2, 2)
+        s = dataclasses.replace(s, key=ks[:, 0])
+        if m.kind == "random":
+            b = _bounds(m.space)
+            x = jax.vmap(lambda k, b=b: design.uniform(k, q, b))(ks[:, 1])
+        else:
+            x = jax.vmap(lambda s_, k_, m=m: bo.ask(m.config, s_, k_))(s, ks[:, 1])
+        xs.append(x)
+        new_states.append(s)
+    return _tell_all(scene, spec, options, methods, run_tasks, robust_frictions, chunk_size,
+                     tuple(new_states), auxs, xs)
+
+
+def run_lockstep(scene: Scene, spec: EpisodeSpec, options: RolloutOptions, methods: tuple[Method, ...],
+                 run_tasks: Task, keys, robust_frictions, chunk_size=None, first_point_default=True,
+                 on_round=None):
+    """All methods on all runs, in lock-step rounds: a host loop over two jitted programs (the initial
+    design and one round; each compiled once), so long phases report progress per round.
+
+    on_round(i, num_rounds, seconds) is called after each round. Returns (results, compile_s, run_s)
+    with results a tuple of (BOState, Aux) per method.
+    """
+    import time
+
+    num_rounds, _ = _check_phase(methods)
+    init_fn = jax.jit(lambda t, k: lockstep_init(scene, spec, options, methods, t, k, robust_frictions,
+                                                  chunk_size, first_point_default))
+    round_fn = jax.jit(lambda t, s, a: lockstep_round(scene, spec, options, methods, t, robust_frictions,
+                                                       s, a, chunk_size))
+    t0 = time.perf_counter()
+    init_c = init_fn.lower(run_tasks, keys).compile()
+    states, auxs = jax.eval_shape(lambda t, k: lockstep_init(scene, spec, options, methods, t, k,
+                                                             robust_frictions, chunk_size,
+                                                             first_point_default), run_tasks, keys)
+    round_c = round_fn.lower(run_tasks, states, auxs).compile()
+    compile_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    states, auxs = init_c(run_tasks, keys)
+    for i in range(num_rounds):
+        t1 = time.perf_counter()
+        states, auxs = jax.block_until_ready(round_c(run_tasks, states, auxs))
+        if on_round is not None:
+            on_round(i + 1, num_rounds, time.perf_counter() - t1)
+    run_s = time.perf_counter() - t0
+    return tuple(zip(states, auxs)), compile_s, run_s

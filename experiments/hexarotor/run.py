@@ -160,15 +160,14 @@ def protocol_methods(cfg):
     return tuple(methods)
 
 
+def _round_progress(i, n, seconds):
+    if i == 1 or i == n or i % 5 == 0:
+        log(f"  round {i}/{n} ({seconds:.1f} s)")
+
+
 def _run_phase(cfg, scene, spec, methods, run_tasks, keys, robust_frictions):
-    fn = jax.jit(lambda t, k: run_lockstep(scene, spec, mh.RolloutOptions(), methods, t, k,
-                                           robust_frictions, cfg.chunk_size))
-    t0 = time.perf_counter()
-    compiled = fn.lower(run_tasks, keys).compile()
-    compile_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    results = jax.block_until_ready(compiled(run_tasks, keys))
-    return results, compile_s, time.perf_counter() - t0
+    return run_lockstep(scene, spec, mh.RolloutOptions(), methods, run_tasks, keys, robust_frictions,
+                        cfg.chunk_size, on_round=_round_progress)
 
 
 def phase_protocol(cfg, scene, out):
