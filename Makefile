@@ -68,7 +68,7 @@ study-hexa: $(STAMP)
 	$(PY) -m experiments.hexarotor.plot --results results/hexarotor/full
 
 study-hexa-small: $(STAMP)
-	$(PY) -m experiments.hexarotor.run --config experiments/hexarotor/small.toml
+	$(PY) -m experiments.hexarotor.run --config experiments/hexarotor/small.toml --phases baselines,batch,robust,gradient
 	$(PY) -m experiments.hexarotor.plot --results results/hexarotor/small
 
 # Headless OpenGL (Mesa's OSMesa and EGL) for `mjx-hexa render` and its test. Installs only what is

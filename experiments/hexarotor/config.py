@@ -85,8 +85,8 @@ class StudyConfig:
             bad("n_init", f"[1, budget - 1 = {self.budget - 1}]", self.n_init)
         if len(self.batch_q) != len(self.batch_rounds):
             bad("batch_rounds", "one entry per batch_q", self.batch_rounds)
-        if any(q < 2 for q in self.batch_q) or any(r < 1 for r in self.batch_rounds):
-            bad("batch_q/batch_rounds", "q >= 2 and rounds >= 1", (self.batch_q, self.batch_rounds))
+        if any(q < 1 for q in self.batch_q) or any(r < 1 for r in self.batch_rounds):
+            bad("batch_q/batch_rounds", "q >= 1 and rounds >= 1", (self.batch_q, self.batch_rounds))
         if not 0 < self.box_frac <= 1:
             bad("box_frac", "(0, 1]", self.box_frac)
         if self.unseen_friction < 0:

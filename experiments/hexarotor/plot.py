@@ -204,7 +204,8 @@ def batch_plot(res_batch, res_prot, npz_prot, results_dir, figdir):
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     main = res_prot["methods"][0] if res_prot else None
     curves = []
-    if main and main.startswith("4d"):
+    has_seq = any(v["q"] == 1 for v in res_batch["variants"])
+    if main and main.startswith("4d") and not has_seq:
         pcells = [tuple(c) for c in res_prot["cells"]]
         bcells = [tuple(c) for c in res_batch["cells"]]
         sel = np.isin(npz_prot["cell_idx"], [pcells.index(c) for c in bcells if c in pcells])
@@ -212,7 +213,8 @@ def batch_plot(res_batch, res_prot, npz_prot, results_dir, figdir):
         curves.append(("q = 1 (sequential)", y, npz_prot[f"{main}/obs_round"][sel]))
     for v in res_batch["variants"]:
         q = v["q"]
-        curves.append((f"q = {q}", bnpz[f"q{q}/y"], bnpz[f"q{q}/obs_round"]))
+        label = "q = 1 (sequential)" if q == 1 else f"q = {q}"
+        curves.append((label, bnpz[f"q{q}/y"], bnpz[f"q{q}/obs_round"]))
     for label, y, rounds in curves:
         mu, ci = mean_ci(best_so_far(y))
         n = np.arange(1, mu.size + 1)
@@ -277,6 +279,11 @@ def gradient_plot(res_grad, res_prot, npz_prot, figdir):
         best = np.maximum(np.maximum.accumulate(r, axis=1), start[:, None])
         eps = 50 + 5 * np.arange(1, r.shape[1] + 1)
         ax.plot(eps, best.mean(0), marker=".", label="BO (50 episodes) + smoothed polishing")
+    if res_prot is None and os.path.exists(os.path.join(os.path.dirname(figdir), "batch.npz")):
+        bnpz = np.load(os.path.join(os.path.dirname(figdir), "batch.npz"))
+        if "q1/y" in bnpz:
+            y = best_so_far(bnpz["q1/y"])
+            ax.plot(np.arange(1, y.shape[1] + 1), y.mean(0), "k-", label="BO 4d local+logistic (q = 1)")
     if res_prot and res_prot["methods"][0].startswith("4d"):
         pcells = [tuple(c) for c in res_prot["cells"]]
         sel = np.isin(npz_prot["cell_idx"], [pcells.index(tuple(c)) for c in res_grad["cells"]])

@@ -232,7 +232,7 @@ def phase_batch(cfg, scene, out):
         state, aux = _to_np(results[0])
         b = best_of(state, aux)
         res["variants"].append(dict(q=q, rounds=rounds, budget=budget, compile_s=compile_s, run_s=run_s,
-                                    best_reward=b["reward"].tolist(),
+                                    best_reward=b["reward"].tolist(), best_x=b["x"].tolist(),
                                     best_tracking_error_m=b["tracking_error_m"].tolist(),
                                     failures=np.asarray(state.failed).sum(1).tolist()))
         arrays[f"q{q}/y"] = np.asarray(state.y, np.float32)
@@ -274,6 +274,24 @@ def phase_robust(cfg, scene, out):
                         gains=gains, cell_idx=cell_idx)
     return dict(compile_s=compile_s, run_s=run_s, unseen_friction=cfg.unseen_friction,
                 best_mean_reward=b["reward"].tolist(), evaluations=evals)
+
+
+def _bo_starts(cfg, cells, protocol_summary, out):
+    """Best 4-D BO point (seed 0) per cell, from the protocol or from the batch phase's q = 1 runs."""
+    main = protocol_summary["methods"][0] if protocol_summary else None
+    if main is not None and main.startswith("4d"):
+        pcells = [tuple(c) for c in protocol_summary["cells"]]
+        best = protocol_summary["best"][main]
+        idx = [pcells.index(tuple(c)) * cfg.seeds for c in cells]
+        return [best["x"][i] for i in idx], [best["reward"][i] for i in idx]
+    path = os.path.join(out, "batch.json")
+    if os.path.exists(path):
+        bat = json.load(open(path))
+        seq = [v for v in bat["variants"] if v["q"] == 1]
+        if seq and [tuple(c) for c in bat["cells"]] == [tuple(c) for c in cells]:
+            idx = [i * cfg.seeds for i in range(len(cells))]
+            return [seq[0]["best_x"][i] for i in idx], [seq[0]["best_reward"][i] for i in idx]
+    return None, None
 
 
 def phase_gradient(cfg, scene, out, protocol_summary):
@@ -327,20 +345,14 @@ def phase_gradient(cfg, scene, out, protocol_summary):
     t0 = time.perf_counter()
     z_e, v_e = jax.jit(jax.vmap(lambda t, k: run(exact_step, z_default, t, k)))(task_b, keys)
     res["exact"] = dict(episodes_per_step=1, rewards=np.asarray(v_e).tolist(), wall_s=time.perf_counter() - t0)
-    # Hybrid: polish BO's best (first seed of the protocol's main method on the same cells).
-    main = protocol_summary["methods"][0] if protocol_summary else None
-    if main is not None and main.startswith("4d"):
-        pcells = [tuple(c) for c in protocol_summary["cells"]]
-        best = protocol_summary["best"][main]
-        x0 = []
-        for c in cells:
-            ci = pcells.index(tuple(c))
-            x0.append(best["x"][ci * cfg.seeds])
+    # Hybrid: polish BO's best (first seed of the protocol's main method on the same cells, or of the
+    # batch phase's sequential q = 1 variant when the protocol did not run).
+    x0, r0 = _bo_starts(cfg, cells, protocol_summary, out)
+    if x0 is not None:
         z0 = jnp.log(jnp.asarray(np.asarray(x0), F64))
         t0 = time.perf_counter()
         z_h, v_h = jax.jit(jax.vmap(lambda z, t, k: run(smoothed_step, z, t, k)))(z0, task_b, keys)
-        res["hybrid"] = dict(start_reward=[best["reward"][pcells.index(tuple(c)) * cfg.seeds] for c in cells],
-                             rewards=np.asarray(v_h).tolist(), wall_s=time.perf_counter() - t0)
+        res["hybrid"] = dict(start_reward=r0, rewards=np.asarray(v_h).tolist(), wall_s=time.perf_counter() - t0)
     # Final E_t of each method's last iterate.
     finals = {}
     for name, z in (("smoothed", z_s), ("exact", z_e)) + ((("hybrid", z_h),) if "hybrid" in res else ()):
