@@ -80,17 +80,31 @@ class Stationary(Kernel):
 
     @staticmethod
     def _safe_dist(r2):
-        # sqrt has an infinite derivative at 0; the double-where keeps gradients finite on the diagonal.
-        pos = r2 > 0.0
+        # sqrt has an infinite derivative at 0; the double-where keeps gradients finite on the diagonal
+        # (the threshold absorbs the rounding of the matmul form of gram, where r2 is ~1e-16, not 0).
+        pos = r2 > 1e-12
         return jnp.where(pos, jnp.sqrt(jnp.where(pos, r2, 1.0)), 0.0)
+
+    def evaluate(self, x1, x2):
+        return self.from_sqdist(self._scaled_sqdist(x1, x2))
+
+    def gram(self, X1, X2):
+        """Covariance matrix via |a|^2 + |b|^2 - 2 a.b of the scaled inputs: (n, d), (m, d) -> (n, m).
+
+        A matmul instead of a vmap over pairs, so neither the value nor its gradient builds
+        (n, m, d) arrays (they dominated the vmapped hyperparameter fit)."""
+        a = jnp.asarray(X1, _F64) / self.lengthscale
+        b = jnp.asarray(X2, _F64) / self.lengthscale
+        r2 = jnp.sum(a * a, -1)[:, None] + jnp.sum(b * b, -1)[None, :] - 2.0 * a @ b.T
+        return self.from_sqdist(jnp.maximum(r2, 0.0))
 
 
 @dataclasses.dataclass(frozen=True)
 class RBF(Stationary):
     """Squared-exponential kernel: variance * exp(-r^2 / 2)."""
 
-    def evaluate(self, x1, x2):
-        return self.variance * jnp.exp(-0.5 * self._scaled_sqdist(x1, x2))
+    def from_sqdist(self, r2):
+        return self.variance * jnp.exp(-0.5 * r2)
 
     # Spectral density of the unit-lengthscale kernel is a standard normal.
     nu = math.inf
@@ -102,8 +116,8 @@ class Matern32(Stationary):
 
     nu = 1.5
 
-    def evaluate(self, x1, x2):
-        r = math.sqrt(3.0) * self._safe_dist(self._scaled_sqdist(x1, x2))
+    def from_sqdist(self, r2):
+        r = math.sqrt(3.0) * self._safe_dist(r2)
         return self.variance * (1.0 + r) * jnp.exp(-r)
 
 
@@ -113,8 +127,7 @@ class Matern52(Stationary):
 
     nu = 2.5
 
-    def evaluate(self, x1, x2):
-        r2 = self._scaled_sqdist(x1, x2)
+    def from_sqdist(self, r2):
         r = math.sqrt(5.0) * self._safe_dist(r2)
         return self.variance * (1.0 + r + 5.0 * r2 / 3.0) * jnp.exp(-r)
 

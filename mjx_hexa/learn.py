@@ -27,7 +27,7 @@ import gp_jax.bo as bo
 from . import config as cfgm
 from . import progress, runlog
 from .evaluation import evaluate_in_chunks
-from .gains import DEFAULT_GAINS, EXPERT_GAINS, NUM_GAINS, SearchSpace, search_space
+from .gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
 from .rewards import FAILURE_NAMES
 from .rollout import RolloutOptions, make_scene
 from .task import SHAPES, EpisodeSpec, Task, make_task, spec_for
