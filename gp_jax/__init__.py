@@ -8,32 +8,79 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from .kernels import (  # noqa: E402
-    KERNELS, RBF, Kernel, Matern32, Matern52, Product, Stationary, Sum, inverse_softplus,
-    make_kernel, sample_spectral_frequencies, softplus,
-)
-from .gp import (  # noqa: E402
-    JITTER_LADDER, NOISE_FLOOR, DataScaling, GPParams, Posterior, cholesky_with_jitter,
-    joint_covariance, log_marginal_likelihood, masked_gram, masked_mean_std, mean_and_var,
-    posterior, predict, prepare_data, sample_joint,
-)
-from .fit import fit_gp, lengthscale_log_prior, log_posterior_objective  # noqa: E402
+from . import test_functions  # noqa: E402
 from .acquisition import (  # noqa: E402
-    ACQUISITIONS, acquisition_from_moments, expected_improvement, log_expected_improvement, log_h,
-    log_probability_of_improvement, make_acquisition, probability_of_improvement,
+    ACQUISITIONS,
+    acquisition_from_moments,
+    expected_improvement,
+    log_expected_improvement,
+    log_h,
+    log_probability_of_improvement,
+    make_acquisition,
+    probability_of_improvement,
     upper_confidence_bound,
 )
-from .optimize import (  # noqa: E402
-    evaluate_batch, local_boxes, optimize_global, optimize_local, projected_ascent,
-)
 from .batch import (  # noqa: E402
-    make_distinct, pathwise_posterior_samples, propose_batch_greedy, propose_batch_thompson,
+    make_distinct,
+    pathwise_posterior_samples,
+    propose_batch_greedy,
+    propose_batch_thompson,
     rff_features,
 )
-from .design import initial_design, latin_hypercube, sobol, uniform  # noqa: E402
 from .bo import (  # noqa: E402
-    BOConfig, BOState, ask, best_observation, best_so_far, init, initial_points, mean_seen,
-    metrics, num_failures, run_bo, run_random_search, tell, worst_seen,
+    BOConfig,
+    BOState,
+    ask,
+    best_observation,
+    best_so_far,
+    init,
+    initial_points,
+    mean_seen,
+    metrics,
+    num_failures,
+    run_bo,
+    run_random_search,
+    tell,
+    worst_seen,
 )
-from . import test_functions  # noqa: E402
+from .design import initial_design, latin_hypercube, sobol, uniform  # noqa: E402
+from .fit import fit_gp, lengthscale_log_prior, log_posterior_objective  # noqa: E402
+from .gp import (  # noqa: E402
+    JITTER_LADDER,
+    NOISE_FLOOR,
+    DataScaling,
+    GPParams,
+    Posterior,
+    cholesky_with_jitter,
+    joint_covariance,
+    log_marginal_likelihood,
+    masked_gram,
+    masked_mean_std,
+    mean_and_var,
+    posterior,
+    predict,
+    prepare_data,
+    sample_joint,
+)
+from .kernels import (  # noqa: E402
+    KERNELS,
+    RBF,
+    Kernel,
+    Matern32,
+    Matern52,
+    Product,
+    Stationary,
+    Sum,
+    inverse_softplus,
+    make_kernel,
+    sample_spectral_frequencies,
+    softplus,
+)
+from .optimize import (  # noqa: E402
+    evaluate_batch,
+    local_boxes,
+    optimize_global,
+    optimize_local,
+    projected_ascent,
+)
 from .test_functions import TestFunction, ackley, branin, hartmann6, rosenbrock  # noqa: E402

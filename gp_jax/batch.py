@@ -10,11 +10,10 @@ import jax
 import jax.numpy as jnp
 
 from . import acquisition as acqm
-from . import design
+from . import design, validation
 from . import gp as gpm
 from . import kernels as kern
 from . import optimize as opt
-from . import validation
 
 _F64 = jnp.float64
 LIARS = ("believer", "min", "mean", "max")

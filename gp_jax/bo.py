@@ -7,7 +7,6 @@ rounds and `jax.vmap(lambda k: run_bo(config, f, bounds, k))(keys)` runs many at
 from __future__ import annotations
 
 import dataclasses
-import functools
 import math
 
 import jax

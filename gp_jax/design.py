@@ -42,7 +42,7 @@ def latin_hypercube(key, n: int, bounds):
     return _scale(U, bounds)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def sobol_direction_numbers(d: int) -> np.ndarray:
     """(d, 32) uint32 Sobol direction numbers (Joe & Kuo), taken from SciPy on the host."""
     from scipy.stats import qmc

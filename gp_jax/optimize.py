@@ -12,8 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from . import design
-from . import validation
+from . import design, validation
 
 _F64 = jnp.float64
 

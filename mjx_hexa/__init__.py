@@ -2,12 +2,29 @@
 
 from .allocation import allocate, allocation_matrix
 from .controller import impedance_wrench, spring_energy, spring_wrench
-from .gains import (DEFAULT_GAINS, EXPERT_GAINS, GAIN_BOUNDS, GAIN_NAMES, NUM_GAINS, SEARCH_SPACES,
-                    SearchSpace, search_space, to_physical)
+from .gains import (
+                    DEFAULT_GAINS,
+                    EXPERT_GAINS,
+                    GAIN_BOUNDS,
+                    GAIN_NAMES,
+                    NUM_GAINS,
+                    SEARCH_SPACES,
+                    SearchSpace,
+                    search_space,
+                    to_physical,
+)
 from .model import FRICTION_PRESETS, HexaParams, build_mjcf, build_model, friction_of, put_model
 from .rewards import FAILURE_NAMES, RewardWeights, logistic_conditioning
-from .rollout import (Metrics, RolloutOptions, Scene, batch_rollout, evaluate, make_scene, rollout,
-                      validate_gains)
+from .rollout import (
+                    Metrics,
+                    RolloutOptions,
+                    Scene,
+                    batch_rollout,
+                    evaluate,
+                    make_scene,
+                    rollout,
+                    validate_gains,
+)
 from .task import EpisodeSpec, Task, broadcast_task, make_task, spec_for, stack_tasks, validate_task
 from .trajectories import CIRCLE, DEFAULT_PATHS, SQUARE, Path, circle_path, command, square_path
 

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import dataclasses
-import math
-
 import contextlib
+import dataclasses
 import io
+import math
 
 import jax
 import jax.numpy as jnp

@@ -317,7 +317,8 @@ def _compiled_evaluate(spec: EpisodeSpec, options: RolloutOptions, chunk_size: i
 
     if num_devices <= 1:
         return jax.jit(local), None
-    from jax.sharding import Mesh, PartitionSpec as P
+    from jax.sharding import Mesh
+    from jax.sharding import PartitionSpec as P
 
     mesh = Mesh(np.array(jax.devices()[:num_devices]), ("batch",))
     sharded = jax.shard_map(local, mesh=mesh, in_specs=(P(), P("batch"), P("batch"), P()),
@@ -362,7 +363,8 @@ def evaluate(scene: Scene, gains, tasks: Task, spec: EpisodeSpec,
     fn, mesh = _compiled_evaluate(spec, options, chunk_size, ndev)
     args = (scene, jnp.asarray(g, dtype), tasks, jnp.asarray(mask, dtype))
     if mesh is not None:
-        from jax.sharding import NamedSharding, PartitionSpec as P
+        from jax.sharding import NamedSharding
+        from jax.sharding import PartitionSpec as P
 
         rep, split = NamedSharding(mesh, P()), NamedSharding(mesh, P("batch"))
         args = (jax.device_put(args[0], rep), jax.device_put(args[1], split),

@@ -142,7 +142,6 @@ def drawn_shapes(res, results_dir, figdir):
     base = np.load(os.path.join(results_dir, "baseline_traces.npz"))
     learned = np.load(os.path.join(results_dir, "learned_traces.npz"))
     cells = [tuple(c) for c in res["cells"]]
-    n = len(cells)
     panels, series = [], []
     shapes = sorted({c[0] for c in cells}, key=lambda s: ["circle", "square"].index(s))
     base_et = json.load(open(os.path.join(results_dir, "baselines.json")))["default"]["tracking_error_m"]

@@ -206,7 +206,7 @@ def phase_protocol(cfg, scene, out):
                                        failed=rec.failed.tolist())
     # Cross-surface check: the main method's best gains of each (shape, surface) on every surface.
     cross = []
-    for i, (sh, s) in enumerate(cells):
+    for i, (sh, _) in enumerate(cells):
         sel = np.where(cell_idx == i)[0]
         g = gains[sel[np.argmax(b["reward"][sel])]]
         row_tasks = [mh.make_task(sh, s2, preset=cfg.preset) for s2 in cfg.surfaces]
