@@ -118,9 +118,10 @@ def best_of(state, aux):
                 tracking_error_m=np.asarray(aux.tracking_error_m)[r, i])
 
 
-def evaluate_gains(scene, spec, gains, tasks, record_every=0):
+def evaluate_gains(scene, spec, gains, tasks, record_every=0, learned_mask=None):
+    """Re-simulate gains (B, 12); learned_mask makes the reward's gains term match the study's score."""
     s = dataclasses.replace(spec, record_every=record_every)
-    return _to_np(mh.evaluate(scene, np.clip(gains, 0.01, 50.0), tasks, s))
+    return _to_np(mh.evaluate(scene, np.clip(gains, 0.01, 50.0), tasks, s, learned_mask=learned_mask))
 
 
 # ----------------------------------------------------------------------------- phases
@@ -194,7 +195,8 @@ def phase_protocol(cfg, scene, out):
     main = methods[0]
     b = best_of(*results[0])
     gains = np.asarray(main.space.expand(jnp.asarray(b["x"])))
-    rec = evaluate_gains(scene, spec, gains, jax.tree_util.tree_map(np.asarray, run_tasks), record_every=25)
+    rec = evaluate_gains(scene, spec, gains, jax.tree_util.tree_map(np.asarray, run_tasks), record_every=25,
+                         learned_mask=main.space.learned_mask())
     np.savez_compressed(os.path.join(out, "learned_traces.npz"),
                         tool_pos=rec.trace["tool_pos"].astype(np.float32),
                         surface_pos=rec.trace["surface_pos"].astype(np.float32),
@@ -210,7 +212,8 @@ def phase_protocol(cfg, scene, out):
         sel = np.where(cell_idx == i)[0]
         g = gains[sel[np.argmax(b["reward"][sel])]]
         row_tasks = [mh.make_task(sh, s2, preset=cfg.preset) for s2 in cfg.surfaces]
-        mm = evaluate_gains(scene, spec, np.tile(g, (len(row_tasks), 1)), mh.stack_tasks(row_tasks))
+        mm = evaluate_gains(scene, spec, np.tile(g, (len(row_tasks), 1)), mh.stack_tasks(row_tasks),
+                            learned_mask=main.space.learned_mask())
         cross.append(mm.tracking_error_m.tolist())
     summary["cross_surface_tracking_error_m"] = cross
     return summary
@@ -263,7 +266,7 @@ def phase_robust(cfg, scene, out):
         ts = mh.stack_tasks([mh.make_task(sh, mu, preset=cfg.preset) for mu in test_mus]
                             + [mh.make_task(sh, mu, preset=cfg.preset) for mu in test_mus])
         g = np.concatenate([np.tile(gains[r], (len(test_mus), 1)), np.tile(DEFAULT_GAINS, (len(test_mus), 1))])
-        mm = evaluate_gains(scene, spec, g, ts)
+        mm = evaluate_gains(scene, spec, g, ts, learned_mask=space.learned_mask())
         n = len(test_mus)
         evals.append(dict(shape=sh, seed=int(seed_idx[r]), frictions=test_mus,
                           robust_tracking_error_m=mm.tracking_error_m[:n].tolist(),
@@ -309,7 +312,7 @@ def phase_gradient(cfg, scene, out, protocol_summary):
     def reward_fn(sc, z, task):
         g = space.expand(jnp.clip(jnp.exp(z), lo, hi))
         m = mh.rollout(sc, g.astype(sc.dtype), task, spec, mh.RolloutOptions(), jnp.zeros(12))
-        gains_term = -0.15 * jnp.mean(jnp.clip(jnp.exp(z), lo, hi))
+        gains_term = -mh.RewardWeights().gains * jnp.mean(jnp.clip(jnp.exp(z), lo, hi))
         return jnp.where(m.failed, -100.0, m.terms["position"] + m.terms["rotation"] + gains_term)
 
     def smoothed_step(carry, key, task):
@@ -357,7 +360,7 @@ def phase_gradient(cfg, scene, out, protocol_summary):
     finals = {}
     for name, z in (("smoothed", z_s), ("exact", z_e)) + ((("hybrid", z_h),) if "hybrid" in res else ()):
         g = np.asarray(space.expand(jnp.clip(jnp.exp(z), lo, hi)))
-        mm = evaluate_gains(scene, spec, g, mh.stack_tasks(tasks))
+        mm = evaluate_gains(scene, spec, g, mh.stack_tasks(tasks), learned_mask=space.learned_mask())
         finals[name] = dict(reward=mm.reward.tolist(), tracking_error_m=mm.tracking_error_m.tolist())
     res["final"] = finals
     return res
