@@ -129,6 +129,34 @@ def masked_gram(params: GPParams, X, mask):
     return K + jnp.diag(jnp.where(m, params.noise, 1.0))
 
 
+def _factor_with_jitter(K, mask, ladder=JITTER_LADDER):
+    """Non-differentiable (L, jitter): the Cholesky factor of K + j I (j on observed rows) for
+    the first j in `ladder` that gives a finite factor, found in a while_loop that carries the
+    factor, so the common case costs one factorisation."""
+    n = K.shape[-1]
+    m = jnp.ones((n,), bool) if mask is None else jnp.asarray(mask, bool)
+    eye = jnp.diag(m.astype(K.dtype))
+    levels = jnp.asarray(ladder, K.dtype)
+    Ks = jax.lax.stop_gradient(K)
+
+    def cond(state):
+        i, done, _ = state
+        return (~done) & (i < len(ladder))
+
+    def body(state):
+        i, _, _ = state
+        L = jnp.linalg.cholesky(Ks + levels[i] * eye)
+        good = jnp.all(jnp.isfinite(L))
+        return jnp.where(good, i, i + 1), good, L
+
+    # Level 0 outside the loop: when it succeeds (the common case) the loop runs no iteration.
+    L0 = jnp.linalg.cholesky(Ks + levels[0] * eye)
+    good0 = jnp.all(jnp.isfinite(L0))
+    i0 = jnp.where(good0, 0, 1)
+    i, _, L = jax.lax.while_loop(cond, body, (i0, good0, L0))
+    return L, levels[jnp.minimum(i, len(ladder) - 1)]
+
+
 def cholesky_with_jitter(K, mask=None, ladder=JITTER_LADDER):
     """Cholesky factor of K + j I for the first j in `ladder` that gives a finite factor.
 
@@ -139,24 +167,7 @@ def cholesky_with_jitter(K, mask=None, ladder=JITTER_LADDER):
     n = K.shape[-1]
     m = jnp.ones((n,), bool) if mask is None else jnp.asarray(mask, bool)
     eye = jnp.diag(m.astype(K.dtype))
-    levels = jnp.asarray(ladder, K.dtype)
-    Ks = jax.lax.stop_gradient(K)
-
-    def ok(i):
-        L = jnp.linalg.cholesky(Ks + levels[i] * eye)
-        return jnp.all(jnp.isfinite(L))
-
-    def cond(state):
-        i, done = state
-        return (~done) & (i < len(ladder))
-
-    def body(state):
-        i, _ = state
-        good = ok(i)
-        return jnp.where(good, i, i + 1), good
-
-    i, _ = jax.lax.while_loop(cond, body, (jnp.asarray(0), jnp.asarray(False)))
-    jitter = levels[jnp.minimum(i, len(ladder) - 1)]
+    _, jitter = _factor_with_jitter(K, m, ladder)
     return jnp.linalg.cholesky(K + jitter * eye), jitter
 
 
@@ -172,31 +183,30 @@ def lower_triangular_inverse(L):
 
 
 @jax.custom_vjp
-def quad_and_logdet(K, r):
-    """(r^T K^-1 r, log det K) for symmetric positive-definite K: (n, n), r: (n,).
+def quad_and_logdet(K, r, L):
+    """(r^T K^-1 r, log det K) for symmetric positive-definite K: (n, n), r: (n,), given its
+    Cholesky factor L (treated as a function of K: no cotangent flows into L itself).
 
     Custom VJP: d/dK = -g_q a a^T + g_l K^-1 with a = K^-1 r, so no Cholesky derivative
     (and no slow triangular solves) is ever formed.
     """
-    L = jnp.linalg.cholesky(K)
     Li = lower_triangular_inverse(L)
     v = Li @ r
     return jnp.dot(v, v), 2.0 * jnp.sum(jnp.log(jnp.diagonal(L)))
 
 
-def _quad_logdet_fwd(K, r):
-    L = jnp.linalg.cholesky(K)
+def _quad_logdet_fwd(K, r, L):
     Li = lower_triangular_inverse(L)
     v = Li @ r
     Kinv = Li.T @ Li
     a = Li.T @ v
-    return (jnp.dot(v, v), 2.0 * jnp.sum(jnp.log(jnp.diagonal(L)))), (Kinv, a)
+    return (jnp.dot(v, v), 2.0 * jnp.sum(jnp.log(jnp.diagonal(L)))), (Kinv, a, L)
 
 
 def _quad_logdet_bwd(res, g):
-    Kinv, a = res
+    Kinv, a, L = res
     gq, gl = g
-    return (-gq * jnp.outer(a, a) + gl * Kinv, 2.0 * gq * a)
+    return (-gq * jnp.outer(a, a) + gl * Kinv, 2.0 * gq * a, jnp.zeros_like(L))
 
 
 quad_and_logdet.defvjp(_quad_logdet_fwd, _quad_logdet_bwd)
@@ -217,10 +227,10 @@ def log_marginal_likelihood(params: GPParams, X, y, mask):
     mask = jnp.asarray(mask, bool)
     r = _residual(params, y, mask)
     K = masked_gram(params, X, mask)
-    _, jitter = cholesky_with_jitter(jax.lax.stop_gradient(K), mask)
+    L, jitter = _factor_with_jitter(K, mask)  # one factorisation, reused by the VJP
     K = K + jnp.diag(jnp.where(mask, jitter, 0.0))
     # Padded rows are identity rows of K: they add 0 to both terms.
-    quad, logdet = quad_and_logdet(K, r)
+    quad, logdet = quad_and_logdet(K, r, L)
     n_obs = jnp.sum(mask)
     return -0.5 * quad - 0.5 * logdet - 0.5 * n_obs * jnp.log(2.0 * jnp.pi)
 
