@@ -58,10 +58,12 @@ lint: $(STAMP)
 study-random: $(STAMP)
 	$(PY) -m experiments.random_functions.run --config experiments/random_functions/full.toml
 	$(PY) -m experiments.random_functions.plot --results results/random_functions/full
+	$(PY) -m experiments.random_functions.findings --results results/random_functions/full > /dev/null
 
 study-random-small: $(STAMP)
 	$(PY) -m experiments.random_functions.run --config experiments/random_functions/small.toml
 	$(PY) -m experiments.random_functions.plot --results results/random_functions/small
+	$(PY) -m experiments.random_functions.findings --results results/random_functions/small > /dev/null
 
 study-hexa: $(STAMP)
 	$(PY) -m experiments.hexarotor.run --config experiments/hexarotor/full.toml

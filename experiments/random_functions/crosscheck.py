@@ -70,10 +70,25 @@ def main(argv=None):
         else:
             hills = fns.sample_batch(runm.function_keys(cfg.seed, d)[0], d, cfg.num_functions, cfg.family)
             X0 = np.asarray(runm.initial_designs(cfg.seed, d, cfg.sweep_n_init, "uniform", cfg.num_functions))
-            t0 = time.perf_counter()
-            yb = np.stack([bayes_opt_run(fns.take(hills, i), X0[i], cfg.budget, xi, cfg.seed + i)
-                           for i in range(cfg.num_functions)])
-            secs = time.perf_counter() - t0
+            # One file per finished function, so an interrupted run resumes where it stopped.
+            part_dir = out / f"bayes_opt_d{d}_parts"
+            part_dir.mkdir(exist_ok=True)
+            ys, secs = [], 0.0
+            for i in range(cfg.num_functions):
+                part = part_dir / f"f{i:03d}.npz"
+                if part.exists():
+                    with np.load(part) as z:
+                        y_i, s_i = z["y"], float(z["seconds"])
+                else:
+                    t0 = time.perf_counter()
+                    y_i = bayes_opt_run(fns.take(hills, i), X0[i], cfg.budget, xi, cfg.seed + i)
+                    s_i = time.perf_counter() - t0
+                    np.savez_compressed(part, y=y_i, seconds=s_i)
+                    print(f"bayes_opt d={d} function {i + 1}/{cfg.num_functions}: {s_i:.1f} s, "
+                          f"y_{cfg.budget}^+ {y_i.max():.3f}", flush=True)
+                ys.append(y_i)
+                secs += s_i
+            yb = np.stack(ys)
             np.savez_compressed(path, y=yb, seconds=secs)
             print(f"bayes_opt d={d}: {secs:.1f} s for {cfg.num_functions} runs", flush=True)
         b = np.maximum.accumulate(yb, axis=1)

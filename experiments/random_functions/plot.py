@@ -165,11 +165,37 @@ def curve_table(cells):
     return out
 
 
-def make_all(results_dir) -> list[Path]:
+def merged_cells(results_dirs) -> list[dict]:
+    """Cells of several results folders of one study (e.g. the d <= 5 GPU grid and a d = 8 run).
+
+    Folders must agree on every setting but the name, the dims and the time cap (otherwise their
+    cells are not comparable); a cell name found twice is taken from the first folder.
+    """
+    ignore = {"name", "dims", "max_minutes"}
+    cells, seen, ref = [], set(), None
+    for d in results_dirs:
+        for c in res.load_cells(d):
+            conf = {k: v for k, v in c["config"].items() if k not in ignore}
+            if ref is None:
+                ref = conf
+            elif conf != ref:
+                diff = sorted(k for k in set(ref) | set(conf) if ref.get(k) != conf.get(k))
+                raise SystemExit(f"{d}: cell {c['name']} has other settings ({', '.join(diff)})")
+            if c["name"] not in seen:
+                seen.add(c["name"])
+                cells.append(c)
+    return cells
+
+
+def make_all(results_dir, extra_dirs=(), out_dir=None) -> list[Path]:
+    """Figures and tables of `results_dir` (plus the cells of `extra_dirs`) under out_dir
+    (default results_dir)."""
     results_dir = Path(results_dir)
-    cells = res.load_cells(results_dir)
+    cells = merged_cells([results_dir, *map(Path, extra_dirs)])
     if not cells:
         raise SystemExit(f"no finished cells under {results_dir}/cells")
+    results_dir = Path(out_dir) if out_dir else results_dir
+    results_dir.mkdir(parents=True, exist_ok=True)
     figs, tabs = results_dir / "figures", results_dir / "tables"
     figs.mkdir(exist_ok=True)
     tabs.mkdir(exist_ok=True)
@@ -208,9 +234,11 @@ def make_all(results_dir) -> list[Path]:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--results", required=True, help="results folder written by run")
+    ap.add_argument("--results", required=True, nargs="+",
+                    help="results folder(s) written by run; cells of later folders are merged in")
+    ap.add_argument("--out", default=None, help="where figures/ and tables/ go (default: the first folder)")
     args = ap.parse_args(argv)
-    for p in make_all(args.results):
+    for p in make_all(args.results[0], args.results[1:], args.out):
         print(p)
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from experiments.random_functions import config as cfgm
+from experiments.random_functions import findings as findm
 from experiments.random_functions import functions as fns
 from experiments.random_functions import plot as plotm
 from experiments.random_functions import results as res
@@ -114,6 +115,18 @@ def test_tiny_run_and_plot_end_to_end_and_reproducible(tmp_path):
     assert {"acquisitions_best_global.png", "heatmap_y50_global.png", "init_random_vs_lhs_4.png",
             "cells.csv", "curves.csv", "best_settings.csv"} <= names
     assert all(p.exists() and p.stat().st_size > 0 for p in written)
+    # findings: the paired LHS - random difference is the per-function mean of the arrays
+    f = findm.findings(cells)
+    variants = [tuple(v) for v in c["cell"]["variants"]]
+    u, lh = variants.index((1e-3, "uniform")), variants.index((1e-3, "lhs"))
+    want = float(np.mean(best[lh, :, -1].astype(np.float64) - best[u, :, -1]))
+    got = f["per_dim"]["2"]["init"]["lhs_minus_random_4"]["y12"]["diff"]
+    assert got == pytest.approx(want, abs=1e-4)
+    # merging folders of other settings is refused, naming the setting
+    runm.run_study(cfgm.StudyConfig(**{**TINY, "seed": 1}), tmp_path / "seed1", log=lambda _: None)
+    with pytest.raises(SystemExit, match="seed"):
+        plotm.merged_cells([out, tmp_path / "seed1"])
+    assert len(plotm.merged_cells([out, tmp_path / "again"])) == 1  # same settings: merged, no duplicate
 
 
 def test_initial_points_shared_across_settings():
