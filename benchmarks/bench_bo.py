@@ -18,6 +18,7 @@ that the reported compile times are real compiles.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import json
 import math
@@ -53,8 +54,15 @@ GPJAX_SETTINGS = dict(
     num_raw_samples=512,
     num_restarts=10,
     num_steps=50,
-    fit_restarts=8,
-    fit_steps=100,
+    # One warm-started fit per round: restart 0 continues from the previous round's
+    # hyperparameters (50 Adam steps), with a log-normal prior on the unit-cube lengthscales
+    # (median 0.37). Chosen among 4 fits on seeds 0-19 (docs/benchmarks_bo.md); the efficiency
+    # part runs seeds 20-39.
+    fit_restarts=1,
+    fit_steps=50,
+    fit_warm_start=True,
+    lengthscale_prior="lognormal",
+    prior_params=(-1.0, 1.0),
 )
 
 
@@ -159,14 +167,26 @@ def gpjax_config(dims, budget, q, n_init=10):
 
 
 def gpjax_state(cfg, X, y, key):
+    """A BOState holding the n rows of X, y, as a BO loop would have it at this round.
+
+    With warm-started fits (cfg.fit_warm_start) the state also carries the previous round's
+    hyperparameters. Here they come from a thorough cold fit (8 restarts x 100 Adam steps) to the
+    rows before this round (all but the last q): the converged model of the loop so far.
+    """
     unit = np.stack([np.zeros(cfg.dims), np.ones(cfg.dims)])
     state = bo.init(cfg, unit, key)
+    if cfg.fit_warm_start:
+        q = cfg.q
+        prev = bo.tell(cfg, state, X[:-q], y[:-q])
+        cold = dataclasses.replace(cfg, fit_restarts=8, fit_steps=100, fit_warm_start=False)
+        params = jax.jit(lambda s, k: bo.fit_model(cold, s, k)[0])(prev, key)
+        state = dataclasses.replace(state, gp_params=params)
     return bo.tell(cfg, state, X, y)
 
 
 def gpjax_round_fn(cfg, state, key):
     """Compile `ask` for this state; returns (compile_s, round_fn(key) -> (q, d) numpy)."""
-    ask = jax.jit(functools.partial(bo.ask, cfg))
+    ask = jax.jit(lambda s, k: bo.propose(cfg, s, k)[0])
     t0 = _now()
     compiled = ask.lower(state, key).compile()
     compile_s = _now() - t0
@@ -354,8 +374,9 @@ def run_timing(args, out: Path):
         torch_threads=torch.get_num_threads(), loadavg_end=loadavg(), wall_s=_now() - t_part,
         objective="bumps: sum of 4 anisotropic Gaussian bumps on [0,1]^d (benchmarks/bench_bo.py)",
         settings=dict(
-            gp_jax=dict(GPJAX_SETTINGS, note="jitted bo.ask on a BOState holding exactly n observations "
-                        "(buffer size n) in a child process (so a cap can kill it); time excludes compile and the "
+            gp_jax=dict(GPJAX_SETTINGS, note="jitted bo.propose on a BOState holding exactly n observations "
+                        "(buffer size n) and, for the warm start, the hyperparameters of a cold 8 x 100 fit to the "
+                        "first n - q rows, in a child process (so a cap can kill it); time excludes compile and the "
                         "first execution; q=64 is "
                         "sequential greedy Kriging believer with hyperparameters fixed over the batch"),
             botorch=dict(model="SingleTaskGP (defaults: RBF with dimension-scaled log-normal lengthscale "
@@ -423,7 +444,7 @@ def run_efficiency(args, out: Path):
         num_seeds, budget, n_init, names = 2, 16, 10, ["branin"]
     else:
         num_seeds, budget, n_init, names = args.seeds, args.budget, args.n_init, ["branin", "hartmann6"]
-    seeds = list(range(num_seeds))
+    seeds = list(range(args.seed_offset, args.seed_offset + num_seeds))
     load_start = loadavg()
     t_part = _now()
     funcs = {}
@@ -491,7 +512,7 @@ def run_gpu_round(args, out: Path):
     states = jax.vmap(lambda k, Xi, yi: bo.tell(cfg, bo.init(cfg, bounds, k), Xi, yi))(keys, X, y)
 
     def one_round(state, key):
-        x = bo.ask(cfg, state, key)
+        x, state = bo.propose(cfg, state, key)
         return bo.tell(cfg, state, x, f(x))
 
     step = jax.jit(jax.vmap(one_round))
@@ -634,6 +655,8 @@ def main(argv=None):
     ap.add_argument("--compile-timeout-s", type=float, default=120.0, help="cap on gp_jax compile [s]")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--seed-offset", type=int, default=20,
+                    help="first seed of the efficiency part; seeds 0-19 were used to choose gp_jax's settings")
     ap.add_argument("--budget", type=int, default=50)
     ap.add_argument("--n-init", type=int, default=10)
     args = ap.parse_args(argv)

@@ -31,6 +31,7 @@ from .bo import (  # noqa: E402
     BOConfig,
     BOState,
     ask,
+    propose,
     best_observation,
     best_so_far,
     init,

@@ -39,6 +39,10 @@ class BOConfig:
     "kriging_believer" | "constant_liar" (liar = min observed) | "thompson".
     conditioning: "none" | "logistic" (S = 1 / (1 + exp(-l (r - r0))), r0 the best
     initial reward). Non-finite or flagged-failed observations get failure_value.
+    GP fit: fit_restarts starts x fit_steps steps of fit_optimizer ("adam" | "lbfgs") at
+    fit_learning_rate (Adam). fit_warm_start: restart 0 starts from the hyperparameters of
+    the previous round's fit (state.gp_params, kept by `propose` / `run_bo`) instead of the
+    fixed default, so a few steps per round suffice; the other restarts are random.
     """
 
     dims: int
@@ -59,6 +63,8 @@ class BOConfig:
     fit_restarts: int = 8
     fit_steps: int = 100
     fit_learning_rate: float = 0.05
+    fit_optimizer: str = "adam"
+    fit_warm_start: bool = False
     lengthscale_prior: str = "none"
     prior_params: tuple = (0.0, 1.0)
     num_raw_samples: int = 4096
@@ -80,6 +86,11 @@ class BOConfig:
         validation.check_choice(self.design, "design", designm.DESIGNS)
         validation.check_choice(self.conditioning, "conditioning", CONDITIONINGS)
         validation.check_choice(self.lengthscale_prior, "lengthscale_prior", fitm.PRIORS)
+        validation.check_choice(self.fit_optimizer, "fit_optimizer", fitm.OPTIMIZERS)
+        if self.fit_restarts < 1:
+            raise ValueError(f"fit_restarts must be >= 1, got {self.fit_restarts}")
+        if self.fit_steps < 0:
+            raise ValueError(f"fit_steps must be >= 0, got {self.fit_steps}")
         if self.dims < 1:
             raise ValueError(f"dims must be >= 1, got {self.dims}")
         if not 1 <= self.n_init <= self.budget:
@@ -104,7 +115,9 @@ class BOState:
     failure hook (the reward used by the metrics); y_model: (budget,) after conditioning
     (what the GP sees); mask, failed: (budget,) bool; obs_round: (budget,) int, round each
     row was observed in (0 = initial design, -1 = not yet); count, round: scalars;
-    key; bounds (2, d); acq_param (xi or kappa, data); r0: logistic centre.
+    key; bounds (2, d); acq_param (xi or kappa, data); r0: logistic centre; gp_params:
+    hyperparameters of the last fit (`propose` / `run_bo` keep them; the fixed default
+    before any fit), the warm start of the next fit when config.fit_warm_start.
     """
 
     X: jax.Array
@@ -120,6 +133,7 @@ class BOState:
     bounds: jax.Array
     acq_param: jax.Array
     r0: jax.Array
+    gp_params: gpm.GPParams
 
 
 jax.tree_util.register_dataclass(
@@ -155,6 +169,7 @@ def init(config: BOConfig, bounds, key, initial_points=None, acq_param=None) -> 
         bounds=bounds,
         acq_param=jnp.asarray(ap, _F64),
         r0=jnp.zeros((), _F64),
+        gp_params=fitm.default_init(d, config.kernel, config.mean_kind, config.noise_floor),
     )
 
 
@@ -229,6 +244,8 @@ def fit_model(config: BOConfig, state: BOState, key):
         prior=config.lengthscale_prior,
         prior_params=config.prior_params,
         noise_floor=config.noise_floor,
+        optimizer=config.fit_optimizer,
+        init_params=state.gp_params if config.fit_warm_start else None,
     )
     return params, Xu, ys, scaling
 
@@ -252,8 +269,11 @@ def make_maximizer(config: BOConfig):
     return maximize
 
 
-def ask(config: BOConfig, state: BOState, key):
-    """Next candidates (q, d) in original units, inside the bounds.
+def propose(config: BOConfig, state: BOState, key):
+    """(candidates (q, d) in original units inside the bounds, state with the new fit).
+
+    The returned state differs from `state` only in gp_params (the hyperparameters just
+    fitted): pass it on to `tell` so the next fit can warm-start from them.
 
     Fits the GP (restarts), builds the acquisition from the posterior and the incumbent
     (max of y_model), maximises it (q == 1) or proposes a batch (q > 1, config.batch_method).
@@ -282,7 +302,14 @@ def ask(config: BOConfig, state: BOState, key):
             ka, params, Xu, ys, state.mask, config.q, maximize, config.acquisition,
             state.acq_param, liar,
         )
-    return jnp.clip(scaling.from_unit(U), state.bounds[0], state.bounds[1])
+    x = jnp.clip(scaling.from_unit(U), state.bounds[0], state.bounds[1])
+    return x, dataclasses.replace(state, gp_params=params)
+
+
+def ask(config: BOConfig, state: BOState, key):
+    """Next candidates (q, d) in original units, inside the bounds (`propose` without the
+    state update: with config.fit_warm_start, use `propose` to keep the fitted model)."""
+    return propose(config, state, key)[0]
 
 
 def _evaluate(objective, x):
@@ -309,7 +336,7 @@ def run_bo(config: BOConfig, objective, bounds, key, initial_points=None, acq_pa
     def round_(state, _):
         key, sub = jax.random.split(state.key)
         state = dataclasses.replace(state, key=key)
-        x = ask(config, state, sub)
+        x, state = propose(config, state, sub)
         y, f = _evaluate(objective, x)
         return tell(config, state, x, y, f), None
 

@@ -86,6 +86,7 @@ def fit_gp(
     prior: str = "none",
     prior_params=(0.0, 1.0),
     noise_floor: float = gpm.NOISE_FLOOR,
+    init_params: gpm.GPParams | None = None,
 ) -> gpm.GPParams:
     """Maximise the (penalised) LML from `num_restarts` starts at once; return the best.
 
@@ -93,7 +94,10 @@ def fit_gp(
       key: PRNG key. X: (n, d) unit-cube inputs; y: (n,) standardised outputs; mask: (n,).
       kernel_kind, mean_kind, optimizer ("adam" | "lbfgs"), prior, counts: static.
       learning_rate, prior_params: data.
-    Restart 0 is the deterministic `default_init`; the others are `random_init` draws.
+      init_params: optional GPParams (data) to start restart 0 from instead of
+        `default_init`, e.g. the previous round's fit (a warm start).
+    Restart 0 is `init_params` or the deterministic `default_init`; the others are
+    `random_init` draws.
     Non-finite objectives never win; a step with a non-finite gradient is skipped.
     Returns: GPParams (a pytree; jittable and vmappable).
     """
@@ -110,7 +114,7 @@ def fit_gp(
 
     keys = jax.random.split(key, num_restarts)
     inits = jax.vmap(lambda k: random_init(k, dims, kernel_kind, mean_kind, noise_floor))(keys)
-    first = default_init(dims, kernel_kind, mean_kind, noise_floor)
+    first = default_init(dims, kernel_kind, mean_kind, noise_floor) if init_params is None else init_params
     inits = jax.tree_util.tree_map(lambda a, b: a.at[0].set(b), inits, first)
 
     def loss(p):

@@ -177,7 +177,7 @@ def lockstep_round(scene: Scene, spec: EpisodeSpec, options: RolloutOptions, met
             b = _bounds(m.space)
             x = jax.vmap(lambda k, b=b: design.uniform(k, q, b))(ks[:, 1])
         else:
-            x = jax.vmap(lambda s_, k_, m=m: bo.ask(m.config, s_, k_))(s, ks[:, 1])
+            x, s = jax.vmap(lambda s_, k_, m=m: bo.propose(m.config, s_, k_))(s, ks[:, 1])
         xs.append(x)
         new_states.append(s)
     return _tell_all(scene, spec, options, methods, run_tasks, robust_frictions, chunk_size,

@@ -1,6 +1,7 @@
 """The BO loop: vmapped runs, performance against random search, hooks, recompilation, bad input."""
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -9,6 +10,7 @@ import pytest
 
 import gp_jax as gj
 from gp_jax import bo
+from gp_jax import fit as gj_fit
 
 SMALL = dict(fit_restarts=3, fit_steps=50, num_raw_samples=512, num_restarts=4, num_steps=20)
 
@@ -178,3 +180,36 @@ def test_test_functions_carry_their_facts():
         g = f.minimization()
         np.testing.assert_allclose(np.asarray(g(X)), -np.asarray(f(X)))
     assert dataclasses.is_dataclass(gj.branin())
+
+
+def test_propose_keeps_the_fit_and_warm_start_starts_from_it():
+    f = gj.branin()
+    base = dict(dims=2, budget=12, n_init=6, acquisition="ei", acq_param=0.0, fit_restarts=1,
+                fit_steps=0, num_raw_samples=64, num_restarts=2, num_steps=5)
+    X0 = np.asarray(f.bounds[0]) + np.linspace(0.1, 0.9, 6)[:, None] * np.ptp(np.asarray(f.bounds), 0)
+    key = jax.random.PRNGKey(3)
+    custom = gj.GPParams.create(gj.make_kernel("matern52", jnp.asarray([0.2, 0.7]), 1.7), 0.03)
+    leaves = lambda p: [np.asarray(a) for a in jax.tree_util.tree_leaves(p)]  # noqa: E731
+    for warm in (False, True):
+        cfg = bo.BOConfig(**base, fit_warm_start=warm)
+        s = bo.tell(cfg, bo.init(cfg, f.bounds, key), X0, f(jnp.asarray(X0)))
+        s = dataclasses.replace(s, gp_params=custom)
+        x, s2 = jax.jit(functools.partial(bo.propose, cfg))(s, key)
+        # Zero fit steps from one start: the fit is its starting point, the stored state's
+        # hyperparameters (warm) or the fixed default (cold); only gp_params changes.
+        want = custom if warm else gj_fit.default_init(2, "matern52")
+        for a, b in zip(leaves(s2.gp_params), leaves(want)):
+            np.testing.assert_allclose(a, b, rtol=1e-12)
+        np.testing.assert_array_equal(s2.X, s.X)
+        np.testing.assert_allclose(x, bo.ask(cfg, s, key), atol=1e-12)
+    # Inside run_bo the stored fit moves away from the default once there are fit steps.
+    cfg = bo.BOConfig(**dict(base, fit_steps=20), fit_warm_start=True)
+    s = jax.jit(lambda k: bo.run_bo(cfg, f, f.bounds, k))(key)
+    assert not np.allclose(s.gp_params.kernel.lengthscale, 0.3)
+
+
+def test_fit_options_are_validated():
+    with pytest.raises(ValueError, match="fit_optimizer"):
+        bo.BOConfig(dims=2, fit_optimizer="sgd")
+    with pytest.raises(ValueError, match="fit_restarts"):
+        bo.BOConfig(dims=2, fit_restarts=0)
