@@ -454,12 +454,15 @@ def run_efficiency(args, out: Path):
         best_gj, X0, compile_s, run_s = gpjax_efficiency(f, seeds, budget, n_init)
         curves = {"gp_jax": best_gj, "botorch": [], "bayes_opt": []}
         wall = {"gp_jax": run_s, "botorch": 0.0, "bayes_opt": 0.0}
-        for s in seeds:  # interleaved per seed
+        r_gj = f.optimum_value - np.asarray(best_gj)[:, -1]
+        print(f"[efficiency] {name}: gp_jax {len(seeds)} seeds in {run_s:.1f} s (compile {compile_s:.1f} s), "
+              f"final regret {r_gj.mean():.4g} +- {r_gj.std(ddof=1) / math.sqrt(len(seeds)):.2g}", flush=True)
+        for i, s in enumerate(seeds):  # interleaved per seed
             t0 = _now()
-            curves["botorch"].append(botorch_efficiency(f, X0[s], budget, s))
+            curves["botorch"].append(botorch_efficiency(f, X0[i], budget, s))
             wall["botorch"] += _now() - t0
             t0 = _now()
-            curves["bayes_opt"].append(bayes_opt_efficiency(f, X0[s], budget, s))
+            curves["bayes_opt"].append(bayes_opt_efficiency(f, X0[i], budget, s))
             wall["bayes_opt"] += _now() - t0
             print(f"[efficiency] {name} seed {s}: botorch {wall['botorch']:.0f}s  "
                   f"bayes_opt {wall['bayes_opt']:.0f}s (cumulative)", flush=True)
