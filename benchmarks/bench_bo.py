@@ -55,11 +55,11 @@ GPJAX_SETTINGS = dict(
     num_restarts=10,
     num_steps=50,
     # One warm-started fit per round: restart 0 continues from the previous round's
-    # hyperparameters (50 Adam steps), with a log-normal prior on the unit-cube lengthscales
-    # (median 0.37). Chosen among 4 fits on seeds 0-19 (docs/benchmarks_bo.md); the efficiency
-    # part runs seeds 20-39.
+    # hyperparameters (30 Adam steps), with a log-normal prior on the unit-cube lengthscales
+    # (median 0.37). Chosen among 5 fits on seeds 0-19 (benchmarks/bench_bo_settings.py,
+    # docs/benchmarks_bo.md); the efficiency part runs seeds 20-39.
     fit_restarts=1,
-    fit_steps=50,
+    fit_steps=30,
     fit_warm_start=True,
     lengthscale_prior="lognormal",
     prior_params=(-1.0, 1.0),
@@ -438,6 +438,28 @@ def bayes_opt_efficiency(f, X0, budget, seed):
     return np.maximum.accumulate(np.array(ys))
 
 
+def _reused_baselines(args, name, seeds, budget, n_init, X0):
+    """The BoTorch and bayes_opt entry of `name` from an earlier efficiency JSON (--reuse-baselines),
+    after checking that it ran the same seeds, budget and initial designs; None without the flag.
+
+    Their results do not depend on gp_jax's settings, so a gp_jax-only rerun can reuse them."""
+    if not args.reuse_baselines:
+        return None
+    old = json.loads(Path(args.reuse_baselines).read_text())["functions"][name]
+    if (old["seeds"], old["budget"], old["n_init"]) != (seeds, budget, n_init):
+        raise SystemExit(f"--reuse-baselines: {name} ran seeds {old['seeds'][0]}..{old['seeds'][-1]}, budget "
+                         f"{old['budget']}, n_init {old['n_init']}; this run asks for others")
+    if "initial_design_sha1" in old and old["initial_design_sha1"] != _sha1(X0):
+        raise SystemExit(f"--reuse-baselines: {name}'s initial designs differ from this run's")
+    return old
+
+
+def _sha1(a) -> str:
+    import hashlib
+
+    return hashlib.sha1(np.ascontiguousarray(np.asarray(a, np.float64)).tobytes()).hexdigest()
+
+
 def run_efficiency(args, out: Path):
     quiet_warnings()
     if args.quick:
@@ -457,7 +479,8 @@ def run_efficiency(args, out: Path):
         r_gj = f.optimum_value - np.asarray(best_gj)[:, -1]
         print(f"[efficiency] {name}: gp_jax {len(seeds)} seeds in {run_s:.1f} s (compile {compile_s:.1f} s), "
               f"final regret {r_gj.mean():.4g} +- {r_gj.std(ddof=1) / math.sqrt(len(seeds)):.2g}", flush=True)
-        for i, s in enumerate(seeds):  # interleaved per seed
+        reused = _reused_baselines(args, name, seeds, budget, n_init, X0)
+        for i, s in enumerate(seeds if reused is None else []):  # interleaved per seed
             t0 = _now()
             curves["botorch"].append(botorch_efficiency(f, X0[i], budget, s))
             wall["botorch"] += _now() - t0
@@ -468,8 +491,12 @@ def run_efficiency(args, out: Path):
                   f"bayes_opt {wall['bayes_opt']:.0f}s (cumulative)", flush=True)
         entry = dict(dims=f.dims, optimum_value=f.optimum_value, seeds=seeds, budget=budget, n_init=n_init,
                      gp_jax_compile_s=compile_s, wall_s=wall, loadavg_before=la0, loadavg_after=loadavg(),
-                     libraries={})
+                     initial_design_sha1=_sha1(X0), libraries={})
         for lib, c in curves.items():
+            if reused is not None and lib != "gp_jax":
+                entry["libraries"][lib] = reused["libraries"][lib]
+                entry["wall_s"][lib] = reused["wall_s"][lib]
+                continue
             regret = f.optimum_value - np.asarray(c, np.float64)  # (seeds, budget)
             final = regret[:, -1]
             entry["libraries"][lib] = dict(
@@ -481,6 +508,8 @@ def run_efficiency(args, out: Path):
                 final_regret_median=float(np.median(final)),
                 final_regret_per_seed=final.tolist(),
             )
+        if reused is not None:
+            entry["baselines_from"] = str(args.reuse_baselines)
         funcs[name] = entry
         print(f"[efficiency] {name}: final regret " + "  ".join(
             f"{lib} {v['final_regret_mean']:.3g}+-{v['final_regret_se']:.2g}" for lib, v in entry["libraries"].items()),
@@ -661,6 +690,9 @@ def main(argv=None):
     ap.add_argument("--seed-offset", type=int, default=20,
                     help="first seed of the efficiency part; seeds 0-19 were used to choose gp_jax's settings")
     ap.add_argument("--budget", type=int, default=50)
+    ap.add_argument("--reuse-baselines", type=Path,
+                    help="efficiency: take BoTorch's and bayes_opt's results from this earlier efficiency JSON "
+                         "(same seeds, budget and designs) and run only gp_jax")
     ap.add_argument("--n-init", type=int, default=10)
     args = ap.parse_args(argv)
     if args.worker:

@@ -27,6 +27,8 @@ SETTINGS = {
     "warm2x30": dict(fit_restarts=2, fit_steps=30, fit_warm_start=True, lengthscale_prior="none"),
     "warm1x50_ln": dict(fit_restarts=1, fit_steps=50, fit_warm_start=True, lengthscale_prior="lognormal",
                         prior_params=(-1.0, 1.0)),
+    "warm1x30_ln": dict(fit_restarts=1, fit_steps=30, fit_warm_start=True, lengthscale_prior="lognormal",
+                        prior_params=(-1.0, 1.0)),
 }
 
 
