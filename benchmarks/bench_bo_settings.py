@@ -19,6 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 import bench_bo as bb  # noqa: E402
+
 from gp_jax import bo  # noqa: E402
 
 SETTINGS = {
