@@ -1,6 +1,6 @@
 """How gp_jax's GP-fit settings change final regret (Branin, Hartmann-6; 20 seeds x 50 evaluations).
 
-  python benchmarks/bench_bo_settings.py [setting ...]     # default: all four settings
+  python benchmarks/bench_bo_settings.py [setting ...]     # default: every setting below
 
 The run that chose bench_bo.py's GPJAX_SETTINGS (seeds 0-19; bench_bo.py's efficiency part then
 uses seeds 20-39). Everything else is bench_bo.GPJAX_SETTINGS; each line prints the final simple
