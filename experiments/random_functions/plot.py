@@ -144,8 +144,9 @@ def fig_heatmap(rows, optimizer, path, key="y50_mean", sweep=(10, "uniform")):
     ax.set_yticks(range(len(ylab)), [f"{a.upper()} {p:g}" for a, p in ylab], fontsize=7)
     ax.set_xlabel("dimension")
     ax.set_ylabel("acquisition, setting")
-    fig.colorbar(im, ax=ax, label=f"mean {key.split('_')[0]}+".replace("y", "y_"))
-    ax.set_title(f"final y_50^+, {optimizer} optimiser", fontsize=9)
+    n = key.split("_")[0][1:]
+    fig.colorbar(im, ax=ax, label=f"mean normalised best value $y_{{{n}}}^+$ over functions")
+    ax.set_title(f"final $y_{{{n}}}^+$, {optimizer} optimiser", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
