@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import hashlib
 import json
 import math
 import os
@@ -185,10 +186,10 @@ def gpjax_state(cfg, X, y, key):
 
 
 def gpjax_round_fn(cfg, state, key):
-    """Compile `ask` for this state; returns (compile_s, round_fn(key) -> (q, d) numpy)."""
-    ask = jax.jit(lambda s, k: bo.propose(cfg, s, k)[0])
+    """Compile `propose` for this state; returns (compile_s, round_fn(key) -> (q, d) numpy)."""
+    candidates = jax.jit(lambda s, k: bo.propose(cfg, s, k)[0])
     t0 = _now()
-    compiled = ask.lower(state, key).compile()
+    compiled = candidates.lower(state, key).compile()
     compile_s = _now() - t0
     jax.block_until_ready(compiled(state, key))  # first execution (allocations) not timed
 
@@ -455,8 +456,6 @@ def _reused_baselines(args, name, seeds, budget, n_init, X0):
 
 
 def _sha1(a) -> str:
-    import hashlib
-
     return hashlib.sha1(np.ascontiguousarray(np.asarray(a, np.float64)).tobytes()).hexdigest()
 
 

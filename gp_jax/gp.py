@@ -129,13 +129,17 @@ def masked_gram(params: GPParams, X, mask):
     return K + jnp.diag(jnp.where(m, params.noise, 1.0))
 
 
+def _observed_eye(K, mask):
+    """Identity on the observed rows of K's buffer (all rows when mask is None): where jitter goes."""
+    m = jnp.ones((K.shape[-1],), bool) if mask is None else jnp.asarray(mask, bool)
+    return jnp.diag(m.astype(K.dtype))
+
+
 def _factor_with_jitter(K, mask, ladder=JITTER_LADDER):
     """Non-differentiable (L, jitter): the Cholesky factor of K + j I (j on observed rows) for
     the first j in `ladder` that gives a finite factor, found in a while_loop that carries the
     factor, so the common case costs one factorisation."""
-    n = K.shape[-1]
-    m = jnp.ones((n,), bool) if mask is None else jnp.asarray(mask, bool)
-    eye = jnp.diag(m.astype(K.dtype))
+    eye = _observed_eye(K, mask)
     levels = jnp.asarray(ladder, K.dtype)
     Ks = jax.lax.stop_gradient(K)
 
@@ -164,11 +168,8 @@ def cholesky_with_jitter(K, mask=None, ladder=JITTER_LADDER):
     first level succeeds); the returned factor is recomputed outside the loop so it stays
     differentiable. Jitter is added only on observed rows (mask). Returns (L, jitter).
     """
-    n = K.shape[-1]
-    m = jnp.ones((n,), bool) if mask is None else jnp.asarray(mask, bool)
-    eye = jnp.diag(m.astype(K.dtype))
-    _, jitter = _factor_with_jitter(K, m, ladder)
-    return jnp.linalg.cholesky(K + jitter * eye), jitter
+    _, jitter = _factor_with_jitter(K, mask, ladder)
+    return jnp.linalg.cholesky(K + jitter * _observed_eye(K, mask)), jitter
 
 
 def lower_triangular_inverse(L):

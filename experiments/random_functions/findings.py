@@ -51,16 +51,22 @@ def _first_n_reaching(best, level):
 def findings(cells) -> dict:
     rows = res.aggregate_rows(cells)
     conf = cells[0]["config"]
-    n0 = conf["sweep_n_init"]
+    n0, sd = conf["sweep_n_init"], conf["sweep_design"]
+
+    def sweep_rows(a, opt, d):
+        """Aggregate rows of every setting of acquisition a in the sweep cell (opt, d)."""
+        return [r for r in rows if (r["acquisition"], r["optimizer"], r["n_init"], r["dims"], r["design"])
+                == (a, opt, n0, d, sd)]
+
     dims = sorted({c["cell"]["dims"] for c in cells})
     out = {"dims": dims, "num_functions": int(cells[0]["arrays"]["best_so_far"].shape[1]),
            "best_settings": {}, "per_dim": {}}
     for opt in ("global", "local"):
-        out["best_settings"][opt] = best_settings(rows, opt, (n0, conf["sweep_design"]))
+        out["best_settings"][opt] = best_settings(rows, opt, (n0, sd))
     bs = out["best_settings"]
     for d in dims:
         e = {}
-        cur = {a: _variant(cells, a, "global", n0, d, bs["global"].get(a)) for a in ACQS}
+        cur = {a: _variant(cells, a, "global", n0, d, bs["global"].get(a), sd) for a in ACQS}
         if all(v is not None for v in cur.values()):
             # 1-2: speed: mean y_n^+ at n = 15, 20, 30 and the first n reaching 0.9 / 0.95.
             B = cur["pi"][0].shape[1]
@@ -79,20 +85,18 @@ def findings(cells) -> dict:
         e["safety_all_settings"] = {}
         for opt in ("global", "local"):
             for a in ACQS:
-                ms = [r["mean_seen_bo_mean"] for r in rows if (r["acquisition"], r["optimizer"], r["n_init"],
-                      r["dims"], r["design"]) == (a, opt, n0, d, "uniform")]
-                ws = [r["worst_seen_bo_mean"] for r in rows if (r["acquisition"], r["optimizer"], r["n_init"],
-                      r["dims"], r["design"]) == (a, opt, n0, d, "uniform")]
-                if ms:
-                    e["safety_all_settings"][f"{a}_{opt}"] = {"mean_seen_bo": round(float(np.mean(ms)), 4),
-                                                             "worst_seen_bo": round(float(np.mean(ws)), 4)}
+                sel = sweep_rows(a, opt, d)
+                if sel:
+                    e["safety_all_settings"][f"{a}_{opt}"] = {
+                        k: round(float(np.mean([r[f"{k}_mean"] for r in sel])), 4)
+                        for k in ("mean_seen_bo", "worst_seen_bo")}
         # 4: local minus global at each acquisition's best setting (best of each optimiser) and
         # at the same (global-best) setting.
         loc = {}
         for a in ACQS:
-            g = _variant(cells, a, "global", n0, d, bs["global"].get(a))
-            lb = _variant(cells, a, "local", n0, d, bs["local"].get(a))
-            ls = _variant(cells, a, "local", n0, d, bs["global"].get(a))
+            g = _variant(cells, a, "global", n0, d, bs["global"].get(a), sd)
+            lb = _variant(cells, a, "local", n0, d, bs["local"].get(a), sd)
+            ls = _variant(cells, a, "local", n0, d, bs["global"].get(a), sd)
             if g is None or lb is None or ls is None:
                 continue
             loc[a] = {"final_best_vs_best": _paired(lb[0][:, -1], g[0][:, -1]),
@@ -104,8 +108,7 @@ def findings(cells) -> dict:
         spread = {}
         for opt in ("global", "local"):
             for a in ACQS:
-                v = [r[f"y{conf['budget']}_mean"] for r in rows if (r["acquisition"], r["optimizer"], r["n_init"], r["dims"],
-                     r["design"]) == (a, opt, n0, d, "uniform")]
+                v = [r[f"y{conf['budget']}_mean"] for r in sweep_rows(a, opt, d)]
                 if v:
                     spread[f"{a}_{opt}"] = round(float(max(v) - min(v)), 4)
         e["final_spread_over_settings"] = spread
@@ -132,8 +135,7 @@ def findings(cells) -> dict:
         for a in ACQS:
             b = {}
             for d in dims:
-                sel = [r for r in rows if (r["acquisition"], r["optimizer"], r["n_init"], r["dims"], r["design"])
-                       == (a, opt, n0, d, "uniform")]
+                sel = sweep_rows(a, opt, d)
                 if sel:
                     b[str(d)] = max(sel, key=lambda r: r["auc_mean"])["param"]
             per_dim_best[f"{a}_{opt}"] = b

@@ -195,11 +195,10 @@ def make_all(results_dir, extra_dirs=(), out_dir=None) -> list[Path]:
     cells = merged_cells([results_dir, *map(Path, extra_dirs)])
     if not cells:
         raise SystemExit(f"no finished cells under {results_dir}/cells")
-    results_dir = Path(out_dir) if out_dir else results_dir
-    results_dir.mkdir(parents=True, exist_ok=True)
-    figs, tabs = results_dir / "figures", results_dir / "tables"
-    figs.mkdir(exist_ok=True)
-    tabs.mkdir(exist_ok=True)
+    out = Path(out_dir) if out_dir else results_dir
+    figs, tabs = out / "figures", out / "tables"
+    figs.mkdir(parents=True, exist_ok=True)
+    tabs.mkdir(parents=True, exist_ok=True)
     rows = res.aggregate_rows(cells)
     res.write_csv(tabs / "cells.csv", rows)
     res.write_csv(tabs / "curves.csv", curve_table(cells))

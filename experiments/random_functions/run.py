@@ -94,8 +94,11 @@ def plan_calls(num_runs: int, max_runs: int) -> tuple[int, int]:
     return calls, -(-num_runs // calls)
 
 
-def run_cell(cfg: cfgm.StudyConfig, cell: cfgm.Cell, hills: fns.Hills) -> tuple[dict, dict]:
-    """Run every (variant, function) pair of a cell. Returns (arrays (V, F, ...), timing)."""
+def run_cell(cfg: cfgm.StudyConfig, cell: cfgm.Cell, hills: fns.Hills,
+             compile_only: bool = False) -> tuple[dict, dict]:
+    """Run every (variant, function) pair of a cell. Returns (arrays (V, F, ...), timing).
+
+    compile_only: stop after compiling (arrays empty, timing holds compile_s only)."""
     V, F = len(cell.variants), cfg.num_functions
     R = V * F
     bcfg = bo_config(cfg, cell)
@@ -118,6 +121,8 @@ def run_cell(cfg: cfgm.StudyConfig, cell: cfgm.Cell, hills: fns.Hills) -> tuple[
     t0 = time.perf_counter()
     compiled = jax.jit(make_cell_fn(bcfg)).lower(*sl(0)).compile()
     t_compile = time.perf_counter() - t0
+    if compile_only:
+        return {}, {"compile_s": t_compile, "num_runs": R, "calls": calls, "runs_per_call": per_call}
     outs = []
     t1 = time.perf_counter()
     for i in range(calls):
@@ -216,6 +221,22 @@ def run_study(cfg: cfgm.StudyConfig, out_dir, only_dims=None, max_minutes=None, 
     return summary
 
 
+def compile_times(cfg: cfgm.StudyConfig, only_dims=None, log=print) -> list[dict]:
+    """Compile every cell (as `run_study` would) without running it or writing anything; a quick
+    way to see whether a backend compiles a dimension's cells in reasonable time."""
+    out, hills_by_dim = [], {}
+    for cell in cfg.cells():
+        if only_dims is not None and cell.dims not in only_dims:
+            continue
+        if cell.dims not in hills_by_dim:
+            hills_by_dim[cell.dims] = fns.sample_batch(
+                function_keys(cfg.seed, cell.dims)[0], cell.dims, cfg.num_functions, cfg.family)
+        _, timing = run_cell(cfg, cell, hills_by_dim[cell.dims], compile_only=True)
+        out.append({"cell": cell.name, **timing, "device": device_info()["device_kind"]})
+        log(json.dumps(out[-1]))
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--config", required=True, help="TOML study config")
@@ -224,9 +245,14 @@ def main(argv=None):
     ap.add_argument("--max-minutes", type=float, default=None,
                     help="do not start a cell that would end past this wall time (overrides config)")
     ap.add_argument("--num-functions", type=int, default=None, help="override num_functions")
+    ap.add_argument("--compile-only", action="store_true",
+                    help="only compile each cell and print its compile time (writes nothing)")
     args = ap.parse_args(argv)
     cfg = cfgm.load(args.config, num_functions=args.num_functions)
     only = tuple(int(x) for x in args.only_dims.split(",")) if args.only_dims else None
+    if args.compile_only:
+        compile_times(cfg, only, log=lambda s: print(s, flush=True))
+        return
     out = Path(args.out) if args.out else DEFAULT_ROOT / cfg.name
     print(f"config {args.config} -> {out}; devices {jax.devices()}", flush=True)
     run_study(cfg, out, only_dims=only, max_minutes=args.max_minutes,

@@ -129,6 +129,16 @@ def test_tiny_run_and_plot_end_to_end_and_reproducible(tmp_path):
     assert len(plotm.merged_cells([out, tmp_path / "again"])) == 1  # same settings: merged, no duplicate
 
 
+def test_compile_only_compiles_every_cell_and_writes_nothing(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cfg = cfgm.StudyConfig(**TINY)
+    lines = []
+    (t,) = runm.compile_times(cfg, log=lines.append)
+    assert t["cell"] == cfg.cells()[0].name and t["compile_s"] > 0 and t["num_runs"] == 6
+    assert len(lines) == 1 and json.loads(lines[0])["cell"] == t["cell"]
+    assert not any(tmp_path.iterdir())
+
+
 def test_initial_points_shared_across_settings():
     a = runm.initial_designs(0, 3, 10, "uniform", 5)
     b = runm.initial_designs(0, 3, 10, "uniform", 3)
