@@ -33,7 +33,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(PY) -m mjx_hexa.demo
+	$(PY) -m mjx_hexa.app.demo
 
 test: $(STAMP) gl-deps
 	$(PY) -m pytest -q

@@ -23,7 +23,7 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 import mjx_hexa as mh
-from mjx_hexa.rollout import _compiled_evaluate, control_law
+from mjx_hexa.sim.rollout import _compiled_evaluate, control_law
 
 
 def _now():

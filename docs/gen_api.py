@@ -10,15 +10,15 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 MODULES = [
     ("mjx_hexa", None),  # the package's re-exported names
-    ("mjx_hexa.evaluation", ["chunk_plan", "evaluate_in_chunks"]),
-    ("mjx_hexa.learn", ["learn", "LearnResult", "history", "read_history", "build_task", "build_spec",
+    ("mjx_hexa.sim.evaluation", ["chunk_plan", "evaluate_in_chunks"]),
+    ("mjx_hexa.app.learn", ["learn", "LearnResult", "history", "read_history", "build_task", "build_spec",
                         "build_space", "build_bo_config"]),
-    ("mjx_hexa.config", ["load", "validate", "parse_override", "to_toml", "diff", "ConfigError"]),
-    ("mjx_hexa.runlog", ["create", "read", "repair_truncated_tail", "RunLog", "CorruptLogError",
+    ("mjx_hexa.app.config", ["load", "validate", "parse_override", "to_toml", "diff", "ConfigError"]),
+    ("mjx_hexa.learning.runlog", ["create", "read", "repair_truncated_tail", "RunLog", "CorruptLogError",
                          "TruncatedLogError"]),
-    ("mjx_hexa.render", ["replay_episode", "render_frames", "write_outputs", "tracking_error_m",
+    ("mjx_hexa.app.render", ["replay_episode", "render_frames", "write_outputs", "tracking_error_m",
                          "is_blank"]),
-    ("mjx_hexa.progress", ["enabled", "bar"]),
+    ("mjx_hexa.app.progress", ["enabled", "bar"]),
     ("gp_jax", ["BOConfig", "BOState", "init", "ask", "tell", "run_bo", "run_random_search",
                 "best_observation", "best_so_far", "metrics"]),
 ]

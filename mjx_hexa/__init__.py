@@ -1,8 +1,8 @@
 """mjx_hexa: a fully-actuated hexarotor sliding a tool on a wall, simulated in batches with MuJoCo MJX."""
 
-from .allocation import allocate, allocation_matrix
-from .controller import impedance_wrench, spring_energy, spring_wrench
-from .gains import (
+from .sim.allocation import allocate, allocation_matrix
+from .sim.controller import impedance_wrench, spring_energy, spring_wrench
+from .sim.gains import (
                     DEFAULT_GAINS,
                     EXPERT_GAINS,
                     GAIN_BOUNDS,
@@ -13,9 +13,9 @@ from .gains import (
                     search_space,
                     to_physical,
 )
-from .model import FRICTION_PRESETS, HexaParams, build_mjcf, build_model, friction_of, put_model
-from .rewards import FAILURE_NAMES, RewardWeights, logistic_conditioning
-from .rollout import (
+from .sim.model import FRICTION_PRESETS, HexaParams, build_mjcf, build_model, friction_of, put_model
+from .sim.rewards import FAILURE_NAMES, RewardWeights, logistic_conditioning
+from .sim.rollout import (
                     Metrics,
                     RolloutOptions,
                     Scene,
@@ -25,11 +25,11 @@ from .rollout import (
                     rollout,
                     validate_gains,
 )
-from .task import EpisodeSpec, Task, broadcast_task, make_task, spec_for, stack_tasks, validate_task
-from .trajectories import CIRCLE, DEFAULT_PATHS, SQUARE, Path, circle_path, command, square_path
+from .sim.task import EpisodeSpec, Task, broadcast_task, make_task, spec_for, stack_tasks, validate_task
+from .sim.trajectories import CIRCLE, DEFAULT_PATHS, SQUARE, Path, circle_path, command, square_path
 
 __all__ = [n for n in dir() if not n.startswith("_")]
 
-from .gradients import finite_difference_gradient, reward_and_grad, smoothed_gradient  # noqa: E402
+from .sim.gradients import finite_difference_gradient, reward_and_grad, smoothed_gradient  # noqa: E402
 
 __all__ = [n for n in dir() if not n.startswith("_")]

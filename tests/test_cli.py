@@ -7,8 +7,8 @@ import sys
 
 import pytest
 
-from mjx_hexa import cli
-from mjx_hexa import config as cfgm
+from mjx_hexa.app import cli
+from mjx_hexa.app import config as cfgm
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = os.path.join(ROOT, "mjx_hexa", "configs", "tiny.toml")

@@ -10,9 +10,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import mjx_hexa as mh
-from mjx_hexa import cli, learn
-from mjx_hexa import config as cfgm
-from mjx_hexa.evaluation import chunk_plan, evaluate_in_chunks
+from mjx_hexa.app import cli, learn
+from mjx_hexa.app import config as cfgm
+from mjx_hexa.sim.evaluation import chunk_plan, evaluate_in_chunks
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = os.path.join(ROOT, "mjx_hexa", "configs", "tiny.toml")

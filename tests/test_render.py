@@ -32,7 +32,7 @@ def test_render_writes_frames_gif_and_a_non_blank_image(tmp_path):
     backend = _gl_backend()
     out = str(tmp_path / "render")
     env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend, JAX_PLATFORMS="cpu", CI="true")
-    p = subprocess.run([sys.executable, "-m", "mjx_hexa.cli", "render", "--gains", "expert", "--out", out, "-q",
+    p = subprocess.run([sys.executable, "-m", "mjx_hexa", "render", "--gains", "expert", "--out", out, "-q",
                         "--width", "160", "--height", "120", "--fps", "5"],
                        env=env, capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert p.returncode == 0, p.stderr[-2000:]

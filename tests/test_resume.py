@@ -10,7 +10,8 @@ import time
 
 import pytest
 
-from mjx_hexa import cli, learn, runlog
+from mjx_hexa.app import cli, learn
+from mjx_hexa.learning import runlog
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = os.path.join(ROOT, "mjx_hexa", "configs", "tiny.toml")
@@ -27,7 +28,7 @@ def _env(**extra):
 
 
 def _cmd(*args):
-    return [sys.executable, "-m", "mjx_hexa.cli", "learn", "-c", TINY, "-q", *args]
+    return [sys.executable, "-m", "mjx_hexa", "learn", "-c", TINY, "-q", *args]
 
 
 def _lines(path):
@@ -62,7 +63,7 @@ def test_kill9_then_resume_equals_uninterrupted_run(reference_run, tmp_path):
     _, before = runlog.read(log_path)  # every line written before the kill is complete
     assert 4 <= len(before) < BUDGET
 
-    p = subprocess.run([sys.executable, "-m", "mjx_hexa.cli", "learn", "--out", out, "--resume", "-q"],
+    p = subprocess.run([sys.executable, "-m", "mjx_hexa", "learn", "--out", out, "--resume", "-q"],
                        env=_env(), capture_output=True, text=True, timeout=300, cwd=ROOT)
     assert p.returncode == 0, p.stderr[-2000:]
     assert f"({len(before)} from the log)" in p.stdout
@@ -135,7 +136,7 @@ def test_existing_log_without_resume_is_refused(reference_run, capsys):
 
 def test_same_seed_same_history_in_process(reference_run, tmp_path):
     """Determinism on CPU: an in-process run equals the subprocess run; another seed differs."""
-    from mjx_hexa import config as cfgm
+    from mjx_hexa.app import config as cfgm
 
     cfg = cfgm.load(TINY, {"run.out": str(tmp_path / "a")})
     a = learn.learn(cfg, show_progress="never", echo=None)

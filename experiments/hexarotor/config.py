@@ -6,9 +6,9 @@ import dataclasses
 import tomllib
 from typing import Any
 
-from mjx_hexa.gains import SEARCH_SPACES
-from mjx_hexa.model import FRICTION_PRESETS
-from mjx_hexa.task import SHAPES
+from mjx_hexa.sim.gains import SEARCH_SPACES
+from mjx_hexa.sim.model import FRICTION_PRESETS
+from mjx_hexa.sim.task import SHAPES
 
 # The thesis's four ablations: (optimizer, conditioning).
 ABLATIONS = {

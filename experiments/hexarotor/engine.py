@@ -16,10 +16,10 @@ import numpy as np
 
 import gp_jax.bo as bo
 from gp_jax import design
-from mjx_hexa import rewards
-from mjx_hexa.gains import DEFAULT_GAINS, SearchSpace
-from mjx_hexa.rollout import RolloutOptions, Scene, batch_rollout
-from mjx_hexa.task import EpisodeSpec, Task
+from mjx_hexa.sim import rewards
+from mjx_hexa.sim.gains import DEFAULT_GAINS, SearchSpace
+from mjx_hexa.sim.rollout import RolloutOptions, Scene, batch_rollout
+from mjx_hexa.sim.task import EpisodeSpec, Task
 
 F64 = jnp.float64
 

@@ -30,7 +30,7 @@ import gp_jax.bo as bo
 import mjx_hexa as mh
 from experiments.hexarotor.config import ABLATIONS, StudyConfig, load_config
 from experiments.hexarotor.engine import F64, Method, run_lockstep
-from mjx_hexa.gains import DEFAULT_GAINS, EXPERT_GAINS, search_space
+from mjx_hexa.sim.gains import DEFAULT_GAINS, EXPERT_GAINS, search_space
 
 PHASES = ("baselines", "protocol", "batch", "robust", "gradient")
 

@@ -6,7 +6,7 @@ import mujoco
 import numpy as np
 
 import mjx_hexa as mh
-from mjx_hexa.controller import co_stiffness, skew, spring_energy, spring_wrench, vee
+from mjx_hexa.sim.controller import co_stiffness, skew, spring_energy, spring_wrench, vee
 
 
 def _rot(axis_angle):

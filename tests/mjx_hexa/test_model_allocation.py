@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import mjx_hexa as mh
-from mjx_hexa.model import rotor_geometry
+from mjx_hexa.sim.model import rotor_geometry
 
 
 def test_model_mass_and_presets():

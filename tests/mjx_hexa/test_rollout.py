@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import mjx_hexa as mh
-from mjx_hexa import rewards
-from mjx_hexa.rollout import _compiled_evaluate
+from mjx_hexa.sim import rewards
+from mjx_hexa.sim.rollout import _compiled_evaluate
 
 DESTABILISING = np.array([6, 6, 6, 50, 50, 50, 50, 50, 50, 8, 8, 8], float)
 

@@ -9,9 +9,9 @@ import math
 import tomllib
 from typing import Any
 
-from .gains import GAIN_BOUNDS, NUM_GAINS, SEARCH_SPACES
-from .model import FRICTION_PRESETS
-from .task import PHASES, SHAPES
+from ..sim.gains import GAIN_BOUNDS, NUM_GAINS, SEARCH_SPACES
+from ..sim.model import FRICTION_PRESETS
+from ..sim.task import PHASES, SHAPES
 
 
 class ConfigError(ValueError):

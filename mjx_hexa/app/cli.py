@@ -130,7 +130,8 @@ def resolve(args) -> dict:
         over["render.frames"] = False
     if args.command == "learn" and args.resume and not args.config and not over.keys() - {"run.out"}:
         # Resume with only --out: take the config from the log.
-        from . import learn, runlog
+        from ..learning import runlog
+        from . import learn
 
         out = over.get("run.out", cfgm.DEFAULTS["run"]["out"])
         try:
@@ -184,9 +185,9 @@ def cmd_evaluate(args) -> int:
 
     from . import config as cfgm
     from . import learn as L
-    from .evaluation import evaluate_in_chunks
+    from ..sim.evaluation import evaluate_in_chunks
     from .plots import plot_drawn_shapes, surface_label
-    from .rollout import make_scene
+    from ..sim.rollout import make_scene
 
     cfg = resolve(args)
     _print_config(cfg, args, ("run", "task", "episode", "gains", "evaluate"))
@@ -250,7 +251,7 @@ def cmd_render(args) -> int:
     except Exception as e:  # the GL backend is loaded when mujoco is imported
         raise UsageError(f"render: cannot load the OpenGL backend MUJOCO_GL="
                          f"{os.environ.get('MUJOCO_GL')!r}: {e}") from None
-    from .rollout import make_scene
+    from ..sim.rollout import make_scene
 
     rc = cfg["render"]
     gains = L.base_gains(cfg)

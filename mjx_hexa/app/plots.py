@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import FRICTION_PRESETS
+from ..sim.model import FRICTION_PRESETS
 
 _COLORS = ("tab:red", "tab:blue", "tab:green", "tab:purple", "tab:orange")
 

@@ -20,10 +20,10 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from .model import MIN_FRICTION, build_model
-from .rollout import Scene, control_law
-from .task import EpisodeSpec, Task
-from .trajectories import DEFAULT_PATHS, command
+from ..sim.model import MIN_FRICTION, build_model
+from ..sim.rollout import Scene, control_law
+from ..sim.task import EpisodeSpec, Task
+from ..sim.trajectories import DEFAULT_PATHS, command
 
 _TRACE_RGBA = np.array([0.85, 0.05, 0.05, 1.0], np.float32)
 _PATH_RGBA = np.array([0.1, 0.1, 0.1, 0.5], np.float32)
@@ -37,7 +37,7 @@ def replay_episode(scene: Scene, gains, task: Task, spec: EpisodeSpec, paths=DEF
     surface (K, 3), tracing (K,) bool, in_contact (K,) bool; K <= number of control steps (the
     replay stops early if the state stops being finite).
     """
-    from .gains import to_physical
+    from ..sim.gains import to_physical
 
     p = scene.params
     model = build_model(p)

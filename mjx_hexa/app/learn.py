@@ -25,12 +25,13 @@ import numpy as np
 import gp_jax.bo as bo
 
 from . import config as cfgm
-from . import progress, runlog
-from .evaluation import evaluate_in_chunks
-from .gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
-from .rewards import FAILURE_NAMES
-from .rollout import RolloutOptions, make_scene
-from .task import SHAPES, EpisodeSpec, Task, make_task, spec_for
+from ..learning import runlog
+from . import progress
+from ..sim.evaluation import evaluate_in_chunks
+from ..sim.gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
+from ..sim.rewards import FAILURE_NAMES
+from ..sim.rollout import RolloutOptions, make_scene
+from ..sim.task import SHAPES, EpisodeSpec, Task, make_task, spec_for
 
 LOG_NAME = "log.jsonl"
 # Test hook: seconds to sleep after each logged evaluation (lets a test kill a run mid-way).

@@ -11,7 +11,7 @@ import jax
 import numpy as np
 
 import mjx_hexa as mh
-from mjx_hexa.plots import plot_drawn_shapes, surface_label
+from mjx_hexa.app.plots import plot_drawn_shapes, surface_label
 
 
 def main(argv=None):
