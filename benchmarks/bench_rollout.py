@@ -23,7 +23,8 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 import mjx_hexa as mh
-from mjx_hexa.sim.rollout import _compiled_evaluate, control_law
+from mjx_hexa.sim.evaluation import _compiled_evaluate
+from mjx_hexa.sim.scene import control_law
 
 
 def _now():

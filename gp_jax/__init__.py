@@ -1,24 +1,26 @@
 """gp_jax: Gaussian processes and Bayesian optimisation in JAX.
 
-Importing gp_jax turns on float64 project-wide (`jax_enable_x64`): all GP algebra is
-float64 explicitly; simulations stay float32 by passing float32 arrays.
+All GP algebra is float64. Importing gp_jax changes nothing in the process: run GP work inside
+`with gp_jax.float64():` (JAX's 64-bit mode for that block; a float32 simulation called from it
+keeps its own dtype), or enable `jax_enable_x64` for a whole program. The entry points raise a clear
+error when called in 32-bit mode.
 """
 
 import jax
 
-jax.config.update("jax_enable_x64", True)
+
+def float64():
+    """Context manager: JAX's 64-bit mode for the block (`jax.enable_x64(True)`), which gp_jax needs
+    both while tracing and while calling its (jitted) functions."""
+    return jax.enable_x64(True)
+
 
 from . import test_functions  # noqa: E402
 from .acquisition import (  # noqa: E402
     ACQUISITIONS,
     acquisition_from_moments,
-    expected_improvement,
-    log_expected_improvement,
     log_h,
-    log_probability_of_improvement,
     make_acquisition,
-    probability_of_improvement,
-    upper_confidence_bound,
 )
 from .batch import (  # noqa: E402
     make_distinct,
@@ -37,6 +39,7 @@ from .bo import (  # noqa: E402
     initial_points,
     mean_seen,
     metrics,
+    next_candidates,
     num_failures,
     propose,
     run_bo,
@@ -85,3 +88,4 @@ from .optimize import (  # noqa: E402
     projected_ascent,
 )
 from .test_functions import TestFunction, ackley, branin, hartmann6, rosenbrock  # noqa: E402
+from .validation import FieldError  # noqa: E402

@@ -84,23 +84,3 @@ def make_acquisition(name: str, post: gpm.Posterior, y_best, param):
         return acquisition_from_moments(name, mu, jnp.sqrt(var), y_best, param)
 
     return acq
-
-
-def probability_of_improvement(post, y_best, xi=0.001):
-    return make_acquisition("pi", post, y_best, xi)
-
-
-def expected_improvement(post, y_best, xi=0.0):
-    return make_acquisition("ei", post, y_best, xi)
-
-
-def upper_confidence_bound(post, kappa=2.0):
-    return make_acquisition("ucb", post, 0.0, kappa)
-
-
-def log_expected_improvement(post, y_best, xi=0.0):
-    return make_acquisition("logei", post, y_best, xi)
-
-
-def log_probability_of_improvement(post, y_best, xi=0.001):
-    return make_acquisition("logpi", post, y_best, xi)

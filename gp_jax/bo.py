@@ -1,7 +1,10 @@
-"""Functional Bayesian optimisation: BOConfig (static), BOState (pytree), init / ask / tell, run_bo.
+"""Functional Bayesian optimisation: BOConfig (static), BOState (pytree), init / ask / tell, and one
+round (`next_candidates`, then the objective, then `tell`) that `run_bo` scans on the device and
+`mjx_hexa.learning.driver` runs from a host loop.
 
 State buffers have the full budget as their size, so a whole run is one `lax.scan` over
 rounds and `jax.vmap(lambda k: run_bo(config, f, bounds, k))(keys)` runs many at once.
+Everything here is float64: run it inside `with gp_jax.float64():`.
 """
 
 from __future__ import annotations
@@ -78,32 +81,92 @@ class BOConfig:
     chunk_size: int | None = None
 
     def __post_init__(self):
-        validation.check_choice(self.acquisition, "acquisition", acqm.ACQUISITIONS)
-        validation.check_choice(self.optimizer, "optimizer", OPTIMIZERS)
-        validation.check_choice(self.batch_method, "batch_method", BATCH_METHODS)
-        validation.check_choice(self.kernel, "kernel", kern.KERNELS)
-        validation.check_choice(self.mean_kind, "mean_kind", gpm.MEAN_KINDS)
-        validation.check_choice(self.design, "design", designm.DESIGNS)
-        validation.check_choice(self.conditioning, "conditioning", CONDITIONINGS)
-        validation.check_choice(self.lengthscale_prior, "lengthscale_prior", fitm.PRIORS)
-        validation.check_choice(self.fit_optimizer, "fit_optimizer", fitm.OPTIMIZERS)
-        if self.fit_restarts < 1:
-            raise ValueError(f"fit_restarts must be >= 1, got {self.fit_restarts}")
-        if self.fit_steps < 0:
-            raise ValueError(f"fit_steps must be >= 0, got {self.fit_steps}")
-        if self.dims < 1:
-            raise ValueError(f"dims must be >= 1, got {self.dims}")
+        """The one validation of BO settings (also of the CLI's [learn] and the studies' TOML keys):
+        types first (ints stay ints, numbers become floats, lists become tuples), then values.
+        Raises validation.FieldError naming the field."""
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, _check_type(f.name, getattr(self, f.name)))
+        for name, allowed in (("acquisition", acqm.ACQUISITIONS), ("optimizer", OPTIMIZERS),
+                              ("batch_method", BATCH_METHODS), ("kernel", kern.KERNELS),
+                              ("mean_kind", gpm.MEAN_KINDS), ("design", designm.DESIGNS),
+                              ("conditioning", CONDITIONINGS), ("lengthscale_prior", fitm.PRIORS),
+                              ("fit_optimizer", fitm.OPTIMIZERS)):
+            validation.check_choice(getattr(self, name), name, allowed)
+        _at_least(self, "dims", 1)
+        _at_least(self, "budget", 1)
         if not 1 <= self.n_init <= self.budget:
-            raise ValueError(f"n_init must be in [1, budget={self.budget}], got {self.n_init}")
-        if self.q < 1:
-            raise ValueError(f"q must be >= 1, got {self.q}")
+            raise validation.FieldError("n_init", f"must be in [1, budget={self.budget}], got {self.n_init}")
+        for name in ("q", "fit_restarts", "num_raw_samples", "num_restarts", "num_samples_per_box",
+                     "num_restarts_per_box", "thompson_features", "thompson_candidates"):
+            _at_least(self, name, 1)
+        for name in ("fit_steps", "num_steps", "acq_param"):
+            _at_least(self, name, 0)
+        for name in ("logistic_l", "noise_floor", "fit_learning_rate"):
+            if not getattr(self, name) > 0:
+                raise validation.FieldError(name, f"must be > 0, got {getattr(self, name)}")
+        if self.num_restarts > self.num_raw_samples:
+            raise validation.FieldError("num_restarts", f"must be <= num_raw_samples = "
+                                        f"{self.num_raw_samples}, got {self.num_restarts}")
         if not 0.0 < self.box_frac <= 1.0:
-            raise ValueError(f"box_frac must be in (0, 1], got {self.box_frac}")
+            raise validation.FieldError("box_frac", f"must be in (0, 1], got {self.box_frac}")
+        if len(self.prior_params) != 2:
+            raise validation.FieldError("prior_params", f"must be 2 numbers, got {self.prior_params}")
+        if self.chunk_size is not None:
+            _at_least(self, "chunk_size", 1)
 
     @property
     def num_rounds(self) -> int:
         """Rounds after the initial design (the last may be only partly stored)."""
         return math.ceil((self.budget - self.n_init) / self.q)
+
+
+def _at_least(config, name, lo):
+    v = getattr(config, name)
+    if not v >= lo:
+        raise validation.FieldError(name, f"must be >= {lo}, got {v}")
+
+
+def _check_type(name, v):
+    """v as the type of BOConfig field `name` (from its annotation), or FieldError."""
+    kind = _FIELD_TYPES[name]
+    optional = kind.endswith(" | None")
+    kind = kind.removesuffix(" | None")
+    if v is None and optional:
+        return v
+    if kind == "bool":
+        if not isinstance(v, (bool, np.bool_)):
+            raise validation.FieldError(name, f"must be true or false, got {v!r}")
+        return bool(v)
+    if kind == "str":
+        if not isinstance(v, str):
+            raise validation.FieldError(name, f"must be a string, got {v!r}")
+        return v
+    if kind.startswith("tuple"):
+        if not isinstance(v, (tuple, list)):
+            raise validation.FieldError(name, f"must be a list, got {v!r}")
+        return tuple(_check_type_number(f"{name}[{i}]", x, "float") for i, x in enumerate(v))
+    return _check_type_number(name, v, kind)
+
+
+def _check_type_number(name, v, kind):
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise validation.FieldError(name, f"must be a number, got {v!r}")
+    if not math.isfinite(v):
+        raise validation.FieldError(name, f"must be finite, got {v!r}")
+    if kind == "int":
+        if not float(v).is_integer():
+            raise validation.FieldError(name, f"must be an integer, got {v!r}")
+        return int(v)
+    return float(v)
+
+
+_FIELD_TYPES = {f.name: f.type for f in dataclasses.fields(BOConfig)}
+
+
+def settings(exclude=("dims",)) -> dict:
+    """{field: default} of the BOConfig fields a config file may set (all but `exclude`): the CLI's
+    [learn] section and the studies' TOML keys are these, validated by BOConfig itself."""
+    return {f.name: f.default for f in dataclasses.fields(BOConfig) if f.name not in exclude}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -147,6 +210,7 @@ def init(config: BOConfig, bounds, key, initial_points=None, acq_param=None) -> 
     initial_points: optional (k, d), k <= n_init, placed first (e.g. default gains).
     acq_param: optional override of config.acq_param (data: vmap over it freely).
     """
+    validation.check_float64("bo.init")
     validation.check_bounds(bounds, config.dims)
     bounds = jnp.asarray(bounds, _F64)
     kd, key = jax.random.split(key)
@@ -198,6 +262,7 @@ def tell(config: BOConfig, state: BOState, x, y, failed=None) -> BOState:
     Non-finite y or failed=True rows are flagged failed and get config.failure_value
     (never NaN into the GP); y_raw keeps what was returned. Rows past the budget are dropped.
     """
+    validation.check_float64("bo.tell")
     validation.check_matrix(x, "x", dims=config.dims)
     k = jnp.shape(x)[0]
     if not validation.is_traced(y):
@@ -279,6 +344,7 @@ def propose(config: BOConfig, state: BOState, key):
     (max of y_model), maximises it (q == 1) or proposes a batch (q > 1, config.batch_method).
     The "thompson" batch method searches the whole box regardless of config.optimizer.
     """
+    validation.check_float64("bo.propose")
     if not validation.is_traced(state.count) and int(state.count) < 1:
         raise ValueError("state has no observations: tell the initial design before ask")
     kf, ka = jax.random.split(key)
@@ -312,6 +378,13 @@ def ask(config: BOConfig, state: BOState, key):
     return propose(config, state, key)[0]
 
 
+def next_candidates(config: BOConfig, state: BOState):
+    """The first half of a BO round: split the state's key and propose. Returns (x (q, d), state)
+    with the new key and fit; the round ends with `tell(config, state, x, y, failed)`."""
+    key, sub = jax.random.split(state.key)
+    return propose(config, dataclasses.replace(state, key=key), sub)
+
+
 def _evaluate(objective, x):
     out = objective(x)
     if isinstance(out, (tuple, list)):
@@ -321,22 +394,22 @@ def _evaluate(objective, x):
 
 
 def run_bo(config: BOConfig, objective, bounds, key, initial_points=None, acq_param=None) -> BOState:
-    """A whole BO run: initial design, then config.num_rounds rounds of ask / evaluate / tell.
+    """A whole BO run: initial design, then config.num_rounds rounds of `next_candidates`, evaluate,
+    `tell`, as one `lax.scan` (the device-side form of the host driver's loop).
 
     objective: batched, x (k, d) -> y (k,) or (y, failed); float32 outputs are cast to float64.
     Pure and jittable; vmap over key (or acq_param) for many independent runs.
     Returns the final BOState (the full history).
     """
+    validation.check_float64("bo.run_bo")
     validation.check_bounds(bounds, config.dims)
     state = init(config, bounds, key, initial_points, acq_param)
-    X0 = initial_points_of(config, state)
+    X0 = state.X[: config.n_init]
     y0, f0 = _evaluate(objective, X0)
     state = tell(config, state, X0, y0, f0)
 
     def round_(state, _):
-        key, sub = jax.random.split(state.key)
-        state = dataclasses.replace(state, key=key)
-        x, state = propose(config, state, sub)
+        x, state = next_candidates(config, state)
         y, f = _evaluate(objective, x)
         return tell(config, state, x, y, f), None
 
@@ -344,11 +417,9 @@ def run_bo(config: BOConfig, objective, bounds, key, initial_points=None, acq_pa
     return state
 
 
-initial_points_of = initial_points
-
-
 def run_random_search(config: BOConfig, objective, bounds, key) -> BOState:
     """Baseline with the same bookkeeping: config.budget uniform points, one round."""
+    validation.check_float64("bo.run_random_search")
     validation.check_bounds(bounds, config.dims)
     state = init(config, bounds, key)
     X = designm.uniform(jax.random.fold_in(key, 1), config.budget, bounds)

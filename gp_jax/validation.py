@@ -6,6 +6,21 @@ import jax
 import numpy as np
 
 
+class FieldError(ValueError):
+    """A bad setting: `field` names it, `reason` says what is allowed ("must be >= 1, got 0")."""
+
+    def __init__(self, field: str, reason: str):
+        super().__init__(f"{field} {reason}")
+        self.field, self.reason = field, reason
+
+
+def check_float64(where: str):
+    """GP algebra is float64: refuse to run (or trace) it while JAX is in 32-bit mode."""
+    if not jax.config.read("jax_enable_x64"):
+        raise RuntimeError(f"{where}: gp_jax runs in float64; call it inside `with gp_jax.float64():` "
+                           "(or enable jax_enable_x64 for the whole program)")
+
+
 def is_traced(*xs) -> bool:
     """True when any argument is a JAX tracer (checks must then be skipped)."""
     return any(isinstance(leaf, jax.core.Tracer) for x in xs for leaf in jax.tree_util.tree_leaves(x))
@@ -79,7 +94,9 @@ def check_in_bounds(x, bounds, name: str = "x", tol: float = 1e-9):
 
 
 def check_data(X, y, mask, name_prefix: str = ""):
-    """A masked data buffer X: (n, d), y: (n,), mask: (n,) of matching length, y finite where observed."""
+    """A masked data buffer X: (n, d), y: (n,), mask: (n,) of matching length, y finite where observed
+    (and JAX in 64-bit mode, which the GP algebra that consumes the buffer needs)."""
+    check_float64("GP data")
     if is_traced(X, y, mask):
         return
     check_matrix(X, name_prefix + "X")
@@ -92,11 +109,4 @@ def check_data(X, y, mask, name_prefix: str = ""):
 
 def check_choice(value, name: str, allowed):
     if value not in allowed:
-        raise ValueError(f"{name} must be one of {sorted(allowed)}, got {value!r}")
-
-
-def check_positive(value, name: str):
-    if is_traced(value):
-        return
-    if not np.all(np.asarray(value) > 0):
-        raise ValueError(f"{name} must be > 0, got {value}")
+        raise FieldError(name, f"must be one of {sorted(allowed)}, got {value!r}")

@@ -1,35 +1,9 @@
-"""mjx_hexa: a fully-actuated hexarotor sliding a tool on a wall, simulated in batches with MuJoCo MJX."""
+"""mjx_hexa: a fully-actuated hexarotor sliding a tool on a wall, simulated in batches with MuJoCo MJX,
+and the Bayesian optimisation that learns its impedance gains.
 
-from .sim.allocation import allocate, allocation_matrix
-from .sim.controller import impedance_wrench, spring_energy, spring_wrench
-from .sim.gains import (
-                    DEFAULT_GAINS,
-                    EXPERT_GAINS,
-                    GAIN_BOUNDS,
-                    GAIN_NAMES,
-                    NUM_GAINS,
-                    SEARCH_SPACES,
-                    SearchSpace,
-                    search_space,
-                    to_physical,
-)
-from .sim.model import FRICTION_PRESETS, HexaParams, build_mjcf, build_model, friction_of, put_model
-from .sim.rewards import FAILURE_NAMES, RewardWeights, logistic_conditioning
-from .sim.rollout import (
-                    Metrics,
-                    RolloutOptions,
-                    Scene,
-                    batch_rollout,
-                    evaluate,
-                    make_scene,
-                    rollout,
-                    validate_gains,
-)
-from .sim.task import EpisodeSpec, Task, broadcast_task, make_task, spec_for, stack_tasks, validate_task
-from .sim.trajectories import CIRCLE, DEFAULT_PATHS, SQUARE, Path, circle_path, command, square_path
+Layers (arrows point one way): `app` (CLI, config, render, plots) -> `learning` (objective, driver,
+run log) -> `sim` (the simulator) and `gp_jax`. The names below are the simulator's public API.
+"""
 
-__all__ = [n for n in dir() if not n.startswith("_")]
-
-from .sim.gradients import finite_difference_gradient, reward_and_grad, smoothed_gradient  # noqa: E402
-
-__all__ = [n for n in dir() if not n.startswith("_")]
+from .sim import *  # noqa: F403
+from .sim import __all__  # noqa: F401

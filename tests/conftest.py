@@ -1,10 +1,8 @@
-"""Project-wide test setup: CPU backend, x64 on (gp_jax needs it; mjx_hexa runs float32 inside)."""
+"""Project-wide test setup: CPU backend, headless matplotlib. JAX stays in its default 32-bit mode:
+tests of float64 code enter `gp_jax.float64()` themselves (see tests/gp_jax/conftest.py), so a test
+run can never hide a missing float64 boundary behind a process-wide flag."""
 
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
-
-import jax  # noqa: E402
-
-jax.config.update("jax_enable_x64", True)

@@ -18,7 +18,8 @@ import gp_jax.bo as bo
 from gp_jax import design
 from mjx_hexa.sim import rewards
 from mjx_hexa.sim.gains import DEFAULT_GAINS, SearchSpace
-from mjx_hexa.sim.rollout import RolloutOptions, Scene, batch_rollout
+from mjx_hexa.sim.rollout import RolloutOptions, batch_rollout
+from mjx_hexa.sim.scene import Scene
 from mjx_hexa.sim.task import EpisodeSpec, Task
 
 F64 = jnp.float64

@@ -187,7 +187,7 @@ def cmd_evaluate(args) -> int:
     from . import learn as L
     from ..sim.evaluation import evaluate_in_chunks
     from .plots import plot_drawn_shapes, surface_label
-    from ..sim.rollout import make_scene
+    from ..sim.scene import make_scene
 
     cfg = resolve(args)
     _print_config(cfg, args, ("run", "task", "episode", "gains", "evaluate"))
@@ -251,7 +251,7 @@ def cmd_render(args) -> int:
     except Exception as e:  # the GL backend is loaded when mujoco is imported
         raise UsageError(f"render: cannot load the OpenGL backend MUJOCO_GL="
                          f"{os.environ.get('MUJOCO_GL')!r}: {e}") from None
-    from ..sim.rollout import make_scene
+    from ..sim.scene import make_scene
 
     rc = cfg["render"]
     gains = L.base_gains(cfg)

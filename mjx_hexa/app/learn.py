@@ -29,8 +29,9 @@ from ..learning import runlog
 from . import progress
 from ..sim.evaluation import evaluate_in_chunks
 from ..sim.gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
-from ..sim.rewards import FAILURE_NAMES
-from ..sim.rollout import RolloutOptions, make_scene
+from ..sim.failure import FAILURE_NAMES
+from ..sim.rollout import RolloutOptions
+from ..sim.scene import make_scene
 from ..sim.task import SHAPES, EpisodeSpec, Task, make_task, spec_for
 
 LOG_NAME = "log.jsonl"

@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from ..sim.model import MIN_FRICTION, build_model
-from ..sim.rollout import Scene, control_law
+from ..sim.scene import Scene, control_law
 from ..sim.task import EpisodeSpec, Task
 from ..sim.trajectories import DEFAULT_PATHS, command
 

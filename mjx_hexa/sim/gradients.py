@@ -13,7 +13,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .rollout import RolloutOptions, Scene, batch_rollout, rollout
+from .rollout import RolloutOptions, batch_rollout, rollout
+from .scene import Scene
 from .task import EpisodeSpec, Task
 
 

@@ -2,20 +2,14 @@
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
-import io
 import math
 
 import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-
-# MJX prints "Failed to import warp" to stdout when its optional Warp backend is absent; we use the
-# JAX backend only, so that line is noise in every command's output.
-with contextlib.redirect_stdout(io.StringIO()):
-    from mujoco import mjx
+from mujoco import mjx
 
 # Sliding friction coefficient tool-tip/wall of the four surfaces (SPEC §2, thesis Table 4.1).
 FRICTION_PRESETS: dict[str, float] = {
@@ -205,7 +199,7 @@ def friction_of(surface: str | float) -> float:
 
 def to_dtype(tree, dtype):
     """Cast floating leaves of a pytree to `dtype` and integer leaves to the matching width
-    (int32 for float32), so that MJX runs in float32 even in a process with x64 enabled."""
+    (int32 for float32): a scene made inside a 64-bit (x64) context is still a float32 scene."""
     int_dtype = jnp.int64 if jnp.dtype(dtype) == jnp.float64 else jnp.int32
 
     def cast(x):

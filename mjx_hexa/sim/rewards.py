@@ -1,26 +1,14 @@
-"""Reward of SPEC §4 as named terms, failure reasons, and the logistic reward conditioning."""
+"""The episode reward of SPEC §4: named terms, their weights and the failure reward, in one function."""
 
 from __future__ import annotations
 
 import dataclasses
 
+import jax
 import jax.numpy as jnp
 
-# Failure reason codes (Metrics.failure_reason). The earliest failure in an episode is reported.
-OK = 0
-NONFINITE = 1
-DIVERGED = 2
-CRASH_OR_FLIP = 3
-LOST_CONTACT = 4
-SATURATION = 5
-FAILURE_NAMES = {
-    OK: "ok",
-    NONFINITE: "nonfinite",
-    DIVERGED: "diverged",
-    CRASH_OR_FLIP: "crash_or_flip",
-    LOST_CONTACT: "lost_contact",
-    SATURATION: "saturation",
-}
+# The reward of a failed (or non-finite) episode, and what the GP is told for it.
+FAILURE_REWARD = -100.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,7 +18,7 @@ class RewardWeights:
     position: float = 100.0  # per metre of summed per-axis RMS position error
     rotation: float = 150.0  # per radian of summed per-axis RMS rotation error
     gains: float = 0.15  # per unit of mean learned gain value
-    failure_reward: float = -100.0
+    failure_reward: float = FAILURE_REWARD
 
 
 def position_term(rms_position_m, w: RewardWeights):
@@ -48,13 +36,20 @@ def gains_term(gains, learned_mask, w: RewardWeights):
     return -w.gains * jnp.sum(gains * mask, axis=-1) / jnp.maximum(jnp.sum(mask), 1.0)
 
 
-def total_reward(terms: dict, failed, w: RewardWeights):
-    """Sum of the terms, or the fixed failure reward; always finite."""
+def episode_reward(rms_position_m, rms_rotation_rad, gains, learned_mask, failed,
+                   w: RewardWeights = RewardWeights()):
+    """The reward of one episode and its named terms; the only place the reward is computed.
+
+    Args:
+      rms_position_m, rms_rotation_rad: (3,) per-axis RMS errors while tracing.
+      gains: (12,); learned_mask: (12,) which gains count in the gains term; failed: bool.
+    Returns:
+      (reward, terms): the sum of the terms, or `w.failure_reward` if the episode failed or a term
+      is not finite (always finite); terms: dict position, rotation, gains.
+    """
+    terms = dict(position=position_term(rms_position_m, w), rotation=rotation_term(rms_rotation_rad, w),
+                 gains=gains_term(gains, learned_mask, w))
+    terms = jax.tree_util.tree_map(lambda x: jnp.nan_to_num(x, nan=w.failure_reward), terms)
     r = sum(terms.values())
     r = jnp.where(jnp.isfinite(r), r, w.failure_reward)
-    return jnp.where(failed, jnp.asarray(w.failure_reward, r.dtype), r)
-
-
-def logistic_conditioning(reward, r0, steepness=0.5):
-    """S = 1 / (1 + exp(-l (r - r0))): the thesis's bounded reward the GP models (SPEC §4)."""
-    return 1.0 / (1.0 + jnp.exp(-steepness * (reward - r0)))
+    return jnp.where(failed, jnp.asarray(w.failure_reward, r.dtype), r), terms

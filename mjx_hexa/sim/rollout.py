@@ -1,7 +1,7 @@
-"""Batched episodes: one pure rollout (lax.scan over time), vmapped over a batch, chunked and sharded.
+"""One episode as a pure function (lax.scan over time) and its vmap over a batch of episodes.
 
-`rollout` and `batch_rollout` are pure and never jit: callers (the BO loop, a user's own jit) put the
-jit boundary on top. `evaluate` is the validated, jitted, chunked and sharded entry point.
+`rollout` and `batch_rollout` are pure and never jit: callers (the BO round, `evaluation.evaluate`,
+a user's own jit) put the jit boundary on top.
 """
 
 from __future__ import annotations
@@ -13,46 +13,16 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from mujoco import mjx
 from mujoco.mjx._src.math import quat_to_mat
 
-from . import rewards
-from .allocation import allocate, allocation_matrix
-from .controller import impedance_wrench, vee
-from .gains import GAIN_BOUNDS, NUM_GAINS, to_physical
-from .model import HexaParams, build_model, put_model, to_dtype, with_friction
-from .task import EpisodeSpec, Task, broadcast_task, validate_task
+from . import failure, rewards
+from .controller import vee
+from .gains import NUM_GAINS, to_physical
+from .model import with_friction
+from .scene import Scene, control_law
+from .task import EpisodeSpec, Task
 from .trajectories import DEFAULT_PATHS, Path, command
-
-
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class Scene:
-    """Everything an episode needs that is fixed for a robot: the MJX model and data template, the
-    inverse allocation and the hover thrusts. Array leaves are data; `params` is static."""
-
-    model: mjx.Model
-    data0: mjx.Data
-    alloc_inv: jax.Array  # (6, 6)
-    hover_thrust: jax.Array  # (6,) N
-    params: HexaParams = dataclasses.field(metadata=dict(static=True))
-
-    @property
-    def dtype(self):
-        return self.alloc_inv.dtype
-
-
-def make_scene(params: HexaParams = HexaParams(), dtype=jnp.float32) -> Scene:
-    """Compile the MJCF and build the scene in `dtype` (float32 is MJX's fast path)."""
-    mj_model = build_model(params)
-    alloc = allocation_matrix(mj_model)
-    alloc_inv = np.linalg.inv(alloc)
-    hover = alloc_inv @ np.array([0, 0, params.total_mass_kg * params.gravity_mps2, 0, 0, 0])
-    model = put_model(mj_model, dtype)
-    data0 = to_dtype(mjx.make_data(model), dtype)
-    return Scene(model=model, data0=data0, alloc_inv=jnp.asarray(alloc_inv, dtype),
-                 hover_thrust=jnp.asarray(hover, dtype), params=params)
 
 
 @jax.tree_util.register_dataclass
@@ -63,10 +33,12 @@ class Metrics:
     reward: total reward (fixed failure reward if failed); terms: the named reward terms;
     tracking_error_m: E_t, sum over axes of the RMS position error during the trace;
     rotation_error_rad: sum over axes of the RMS rotation error; failed / failure_reason /
-    failure_time_s: the earliest failure (reason codes in `rewards.FAILURE_NAMES`);
+    failure_time_s: the earliest failure (reason codes in `failure.FAILURE_NAMES`);
     peak_contact_force_n, mean_contact_force_n: normal force on the wall while tracing;
     contact_fraction, saturation_fraction: share of trace (resp. all) control steps in contact
-    (resp. with a clipped rotor); trace: None, or a dict of downsampled time series.
+    (resp. with a clipped rotor); trace: None, or a dict of time series sampled every
+    `spec.record_every` control steps (time_s, tool_pos, surface_pos, contact_force_n, tracing, and
+    qpos, the free-joint pose that `app.render` draws).
     """
 
     reward: Any
@@ -98,27 +70,12 @@ def _contact_normal_force(d: mjx.Data):
     return jnp.sum(d._impl.efc_force)
 
 
-def control_law(scene: Scene, physical_gains, qpos, qvel, cmd_pos, cmd_vel):
-    """Rotor thrusts (6,) and saturation flag from the free-joint state (qpos (7,), qvel (6,)) and the
-    command (identity orientation). Shared by the MJX rollout and the C MuJoCo benchmark baseline."""
-    p = scene.params
-    dtype = qpos.dtype
-    kt, kr, kw, kv = physical_gains
-    body_rot = quat_to_mat(qpos[3:7])
-    linvel_b = body_rot.T @ qvel[:3]  # free joint: world linear, body angular velocity
-    force, torque = impedance_wrench(body_rot, qpos[:3], qvel[3:6], linvel_b, jnp.eye(3, dtype=dtype),
-                                     cmd_pos, jnp.zeros(3, dtype), cmd_vel, kt, kr, kw, kv,
-                                     jnp.array([p.tool_length_m, 0.0, 0.0], dtype), p.total_mass_kg,
-                                     p.gravity_mps2)
-    return allocate(scene.alloc_inv.astype(dtype), jnp.concatenate([force, torque]), p.thrust_max_n)
-
-
 def rollout(scene: Scene, gains, task: Task, spec: EpisodeSpec,
             options: RolloutOptions = RolloutOptions(), learned_mask=None) -> Metrics:
     """Simulate one episode. Pure; trace with jit/vmap from outside.
 
-    The episode is traced with x64 switched to match the scene's dtype, so a float32 scene stays
-    float32 inside a float64 program (gp_jax enables x64 process-wide); outputs are in that dtype.
+    The episode runs in the scene's dtype whatever the caller's x64 mode, so a float32 scene stays
+    float32 inside the float64 program of a BO round.
 
     Args:
       scene: from `make_scene`.
@@ -158,7 +115,6 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
 
     n_no_contact = max(1, int(round(spec.max_no_contact_s / dt_ctrl)))
     n_saturation = max(1, int(round(spec.max_saturation_s / dt_ctrl)))
-    cos_tilt = math.cos(spec.max_tilt_rad)
     force_alpha = 1.0 - math.exp(-dt_ctrl / max(spec.force_filter_s, 1e-9))
     i32 = jnp.int32
 
@@ -198,21 +154,12 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         rot_new = quat_to_mat(q[3:7])
         tip_new = q[:3] + rot_new @ tool_offset
         in_contact = (tip_new[0] >= p.wall_x_m - spec.contact_margin_m) | (f_raw > 0.0)
-        nonfinite = ~(jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(v)))
-        diverged = ((jnp.linalg.norm(tip_new - cmd_pos) > spec.max_position_error_m)
-                    | (jnp.linalg.norm(v[:3]) > spec.max_speed_mps)
-                    | (jnp.linalg.norm(v[3:]) > spec.max_angular_speed_radps))
-        crash = ((rot_new[2, 2] < cos_tilt)
-                 | (tip_new[0] - p.wall_x_m > spec.max_penetration_m)
-                 | (q[0] > p.wall_x_m - p.arm_length_m))
         no_contact_run = jnp.where(tracing & ~in_contact, acc["no_contact_run"] + 1, 0)
         sat_run = jnp.where(saturated, acc["sat_run"] + 1, 0)
-        lost = no_contact_run >= n_no_contact
-        sat_long = sat_run >= n_saturation
-        reason_now = jnp.select([nonfinite, diverged, crash, lost, sat_long],
-                                [rewards.NONFINITE, rewards.DIVERGED, rewards.CRASH_OR_FLIP,
-                                 rewards.LOST_CONTACT, rewards.SATURATION], rewards.OK).astype(i32)
-        fail_now = (reason_now != rewards.OK) & ~acc["failed"]
+        reason_now = failure.failure_reason(spec, p, q, v, rot_new, tip_new, cmd_pos,
+                                            lost_contact=no_contact_run >= n_no_contact,
+                                            saturated_long=sat_run >= n_saturation)
+        fail_now = (reason_now != failure.OK) & ~acc["failed"]
         alive = ~acc["failed"]
         score = (tracing & alive).astype(dtype)
         new_acc = dict(
@@ -232,7 +179,8 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         # A failed episode is frozen at its last good state, so no NaN or blow-up propagates.
         keep_old = acc["failed"] | fail_now
         d_next = jax.tree_util.tree_map(lambda a, b: jnp.where(keep_old, a, b), d, d_new)
-        record = dict(time_s=t, tool_pos=tip, surface_pos=surface, contact_force_n=f_n, tracing=tracing)
+        record = dict(time_s=t, tool_pos=tip, surface_pos=surface, contact_force_n=f_n, tracing=tracing,
+                      qpos=d.qpos)
         return (d_next, new_acc), record
 
     n_ctrl = spec.num_control_steps(p.timestep_s)
@@ -253,13 +201,10 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
     # An episode that never traced (it failed first) has no error to report: mark it failed.
     failed = acc["failed"] | (acc["n_trace"] == 0)
     reason = jnp.where(acc["failed"], acc["reason"], jnp.where(acc["n_trace"] == 0,
-                                                                rewards.DIVERGED, rewards.OK))
-    w = options.weights
-    terms = dict(position=rewards.position_term(rms_pos, w), rotation=rewards.rotation_term(rms_rot, w),
-                 gains=rewards.gains_term(gains, learned_mask, w))
-    terms = jax.tree_util.tree_map(lambda x: jnp.nan_to_num(x, nan=w.failure_reward), terms)
+                                                                failure.DIVERGED, failure.OK))
+    reward, terms = rewards.episode_reward(rms_pos, rms_rot, gains, learned_mask, failed, options.weights)
     return Metrics(
-        reward=rewards.total_reward(terms, failed, w),
+        reward=reward,
         terms=terms,
         tracking_error_m=jnp.sum(rms_pos),
         rotation_error_rad=jnp.sum(rms_rot),
@@ -278,98 +223,15 @@ def batch_rollout(scene: Scene, gains, tasks: Task, spec: EpisodeSpec,
                   options: RolloutOptions = RolloutOptions(), learned_mask=None,
                   chunk_size: int | None = None) -> Metrics:
     """vmap of `rollout` over gains (B, 12) and tasks with (B,) leaves, in chunks of `chunk_size`
-    episodes (lax.map) so that memory stays bounded. Pure; jit from outside."""
-    fn = lambda args: rollout(scene, args[0], args[1], spec, options, learned_mask)  # noqa: E731
+    episodes (lax.map) so that memory stays bounded. learned_mask: (12,) for every episode, or
+    (B, 12), one per episode (a batch of several search spaces). Pure; jit from outside."""
     batch = gains.shape[0]
+    if learned_mask is not None and jnp.ndim(learned_mask) == 2:
+        fn = lambda args: rollout(scene, args[0], args[1], spec, options, args[2])  # noqa: E731
+        xs = (gains, tasks, learned_mask)
+    else:
+        fn = lambda args: rollout(scene, args[0], args[1], spec, options, learned_mask)  # noqa: E731
+        xs = (gains, tasks)
     if chunk_size is None or chunk_size >= batch:
-        return jax.vmap(lambda g, t: fn((g, t)))(gains, tasks)
-    return jax.lax.map(fn, (gains, tasks), batch_size=chunk_size)
-
-
-def validate_gains(gains, bounds=GAIN_BOUNDS) -> np.ndarray:
-    """Check gains (B, 12) or (12,) on the host; returns a (B, 12) float array."""
-    g = np.asarray(gains, dtype=np.float64)
-    if g.ndim == 1:
-        g = g[None]
-    if g.ndim != 2 or g.shape[1] != NUM_GAINS:
-        raise ValueError(f"gains: expected shape (B, {NUM_GAINS}) or ({NUM_GAINS},), got {np.shape(gains)}")
-    if g.shape[0] == 0:
-        raise ValueError("gains: batch is empty (B = 0); need at least one gain set")
-    if not np.all(np.isfinite(g)):
-        bad = np.argwhere(~np.isfinite(g))[0]
-        raise ValueError(f"gains: must be finite; gains[{bad[0]}, {bad[1]}] = {g[tuple(bad)]}")
-    lo, hi = bounds
-    if np.any(g < lo) or np.any(g > hi):
-        bad = np.argwhere((g < lo) | (g > hi))[0]
-        raise ValueError(f"gains: allowed range [{lo}, {hi}]; gains[{bad[0]}, {bad[1]}] = {g[tuple(bad)]}")
-    return g
-
-
-@functools.lru_cache(maxsize=32)
-def _compiled_evaluate(spec: EpisodeSpec, options: RolloutOptions, chunk_size: int | None,
-                       num_devices: int):
-    """One jitted program per static configuration; gains, tasks and scene arrays are arguments.
-
-    With several devices the batch axis is split over a 1-D mesh ("batch") with shard_map; each
-    device runs its share in chunks. Returns (jitted function, mesh or None)."""
-    def local(scene, g, t, m):
-        return batch_rollout(scene, g, t, spec, options, m, chunk_size)
-
-    if num_devices <= 1:
-        return jax.jit(local), None
-    from jax.sharding import Mesh
-    from jax.sharding import PartitionSpec as P
-
-    mesh = Mesh(np.array(jax.devices()[:num_devices]), ("batch",))
-    sharded = jax.shard_map(local, mesh=mesh, in_specs=(P(), P("batch"), P("batch"), P()),
-                            out_specs=P("batch"), check_vma=False)
-    return jax.jit(sharded), mesh
-
-
-def evaluate(scene: Scene, gains, tasks: Task, spec: EpisodeSpec,
-             options: RolloutOptions = RolloutOptions(), learned_mask=None,
-             chunk_size: int | None = 8192, num_devices: int | None = None,
-             gain_bounds=GAIN_BOUNDS) -> Metrics:
-    """Validated, jitted evaluation of a batch of episodes.
-
-    Args:
-      gains: (B, 12) (or (12,)), checked against `gain_bounds`.
-      tasks: a Task with () or (B,) leaves (broadcast), checked against its ranges.
-      spec: static episode spec; its trace window must cover the longest path (see `task.spec_for`).
-      chunk_size: episodes per vmapped chunk on each device (memory bound); None: all at once.
-      num_devices: shard the batch over this many devices (default: all visible ones).
-    Returns:
-      Metrics with leaves of shape (B, ...), as jax arrays.
-
-    New gains, frictions or task values reuse the compiled program (they are data).
-    """
-    g = validate_gains(gains, gain_bounds)
-    batch = g.shape[0]
-    tasks = broadcast_task(tasks, batch)
-    validate_task(tasks, num_paths=len(options.paths))
-    if chunk_size is not None and int(chunk_size) < 1:
-        raise ValueError(f"chunk_size: must be >= 1 or None, got {chunk_size}")
-    ndev = jax.device_count() if num_devices is None else int(num_devices)
-    if not 1 <= ndev <= jax.device_count():
-        raise ValueError(f"num_devices: allowed range [1, {jax.device_count()}], got {num_devices}")
-    pad = (-batch) % ndev
-    if pad:
-        g = np.concatenate([g, np.repeat(g[-1:], pad, axis=0)])
-        tasks = jax.tree_util.tree_map(lambda x: np.concatenate([x, np.repeat(x[-1:], pad)]), tasks)
-    mask = np.ones(NUM_GAINS) if learned_mask is None else np.asarray(learned_mask, np.float64)
-    dtype = scene.dtype
-    tasks = dataclasses.replace(jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), tasks),
-                                shape_id=jnp.asarray(tasks.shape_id, jnp.int32))
-    fn, mesh = _compiled_evaluate(spec, options, chunk_size, ndev)
-    args = (scene, jnp.asarray(g, dtype), tasks, jnp.asarray(mask, dtype))
-    if mesh is not None:
-        from jax.sharding import NamedSharding
-        from jax.sharding import PartitionSpec as P
-
-        rep, split = NamedSharding(mesh, P()), NamedSharding(mesh, P("batch"))
-        args = (jax.device_put(args[0], rep), jax.device_put(args[1], split),
-                jax.device_put(args[2], split), jax.device_put(args[3], rep))
-    out = fn(*args)
-    if pad:
-        out = jax.tree_util.tree_map(lambda x: x[:batch], out)
-    return out
+        return jax.vmap(lambda *a: fn(a))(*xs)
+    return jax.lax.map(fn, xs, batch_size=chunk_size)

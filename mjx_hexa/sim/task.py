@@ -163,21 +163,3 @@ PHASES = {
     "reference": dict(settle_s=1.0, ramp_s=1.0, hold_s=0.5),
     "fast": dict(settle_s=0.5, ramp_s=0.5, hold_s=0.25),
 }
-
-
-def spec_for(tasks: Task, paths=None, phases: str = "reference", **overrides) -> EpisodeSpec:
-    """An EpisodeSpec whose trace window covers the longest path of `tasks` (host-side).
-
-    `phases` picks the settle/ramp/hold durations of PHASES; keyword overrides win."""
-    if phases not in PHASES:
-        raise ValueError(f"phases: must be one of {sorted(PHASES)}, got {phases!r}")
-    overrides = {**PHASES[phases], **overrides}
-    from .trajectories import DEFAULT_PATHS
-
-    paths = DEFAULT_PATHS if paths is None else paths
-    flat = jax.tree_util.tree_map(lambda x: np.atleast_1d(np.asarray(x)), tasks)
-    sid = flat.shape_id.astype(np.int64)
-    durations = np.stack([np.broadcast_to(np.asarray(p.duration(flat), np.float64), sid.shape)
-                          for p in paths])  # (num_paths, B)
-    longest = float(np.max(np.take_along_axis(durations, sid[None], axis=0)))
-    return EpisodeSpec(trace_s=longest, **overrides)

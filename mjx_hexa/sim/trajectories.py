@@ -9,9 +9,11 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Callable
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 
-from .task import Task
+from .task import PHASES, EpisodeSpec, Task
 
 # A path: (t_s, task, wall_x_m) -> (surface position (3,), velocity (3,)); and its duration (task) -> s.
 PathFn = Callable[[jnp.ndarray, Task, float], tuple[jnp.ndarray, jnp.ndarray]]
@@ -100,6 +102,21 @@ def _switch_paths(shape_id, paths, fn):
     outs = [fn(p) for p in paths]
     if len(outs) == 1:
         return outs[0]
-    import jax
-
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs)[shape_id], *outs)
+
+
+def spec_for(tasks: Task, paths=None, phases: str = "reference", **overrides) -> EpisodeSpec:
+    """An EpisodeSpec whose trace window covers the longest path of `tasks` (host-side).
+
+    `phases` picks the settle/ramp/hold durations of PHASES; keyword overrides win."""
+    if phases not in PHASES:
+        raise ValueError(f"phases: must be one of {sorted(PHASES)}, got {phases!r}")
+    overrides = {**PHASES[phases], **overrides}
+    paths = DEFAULT_PATHS if paths is None else paths
+    flat = jax.tree_util.tree_map(lambda x: np.atleast_1d(np.asarray(x)), tasks)
+    sid = flat.shape_id.astype(np.int64)
+    with jax.enable_x64(True):  # the path durations are host arithmetic: keep it in float64
+        durations = np.stack([np.broadcast_to(np.asarray(p.duration(flat), np.float64), sid.shape)
+                              for p in paths])  # (num_paths, B)
+    longest = float(np.max(np.take_along_axis(durations, sid[None], axis=0)))
+    return EpisodeSpec(trace_s=longest, **overrides)

@@ -1,1 +1,11 @@
-import gp_jax  # noqa: F401  (turns on float64 before any test builds arrays)
+"""gp_jax is float64 throughout: every test here runs inside `gp_jax.float64()`."""
+
+import pytest
+
+import gp_jax
+
+
+@pytest.fixture(autouse=True)
+def _float64():
+    with gp_jax.float64():
+        yield

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import mjx_hexa as mh
-from mjx_hexa.sim import rewards
-from mjx_hexa.sim.rollout import _compiled_evaluate
+from mjx_hexa.sim import failure
+from mjx_hexa.sim.evaluation import _compiled_evaluate
 
 DESTABILISING = np.array([6, 6, 6, 50, 50, 50, 50, 50, 50, 8, 8, 8], float)
 
@@ -46,7 +46,7 @@ def test_metrics_are_complete_and_finite(fast_batch):
 def test_destabilising_gains_fail_with_finite_reward(fast_batch):
     _, _, _, m = fast_batch
     assert bool(m.failed[5])
-    assert int(m.failure_reason[5]) != rewards.OK
+    assert int(m.failure_reason[5]) != failure.OK
     assert float(m.reward[5]) == -100.0
     assert float(m.failure_time_s[5]) > 0
     assert not bool(np.any(np.asarray(m.failed)[[0, 1, 2, 3, 6]]))
