@@ -165,8 +165,20 @@ _FIELD_TYPES = {f.name: f.type for f in dataclasses.fields(BOConfig)}
 
 def settings(exclude=("dims",)) -> dict:
     """{field: default} of the BOConfig fields a config file may set (all but `exclude`): the CLI's
-    [learn] section and the studies' TOML keys are these, validated by BOConfig itself."""
+    [learn] section and the studies' TOML keys are these, validated by `check_settings`."""
     return {f.name: f.default for f in dataclasses.fields(BOConfig) if f.name not in exclude}
+
+
+def check_settings(values, exclude=("dims",)) -> dict:
+    """BO settings from a config file (field -> value, a subset of `settings(exclude)`), checked by
+    BOConfig's own validation. Returns every setting of `settings(exclude)`, defaults filled in and
+    values normalised; an unknown name or a bad value raises FieldError naming the field."""
+    allowed = settings(exclude)
+    for name in values:
+        if name not in allowed:
+            raise validation.FieldError(name, f"is not a BO setting here; allowed: {sorted(allowed)}")
+    config = BOConfig(**{"dims": 1, **values})
+    return {name: getattr(config, name) for name in allowed}
 
 
 @dataclasses.dataclass(frozen=True)

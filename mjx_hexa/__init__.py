@@ -2,8 +2,20 @@
 and the Bayesian optimisation that learns its impedance gains.
 
 Layers (arrows point one way): `app` (CLI, config, render, plots) -> `learning` (objective, driver,
-run log) -> `sim` (the simulator) and `gp_jax`. The names below are the simulator's public API.
+run log) -> `sim` (the simulator) and `gp_jax`. The package's own names are the simulator's public
+API (`mjx_hexa.sim`), loaded on first use so that `python -m mjx_hexa` can import MJX its own way.
 """
 
-from .sim import *  # noqa: F403
-from .sim import __all__  # noqa: F401
+import importlib
+
+
+def __getattr__(name):
+    sim = importlib.import_module("mjx_hexa.sim")
+    try:
+        return getattr(sim, name)
+    except AttributeError:
+        raise AttributeError(f"module 'mjx_hexa' has no attribute {name!r}") from None
+
+
+def __dir__():
+    return sorted(set(globals()) | set(importlib.import_module("mjx_hexa.sim").__all__))

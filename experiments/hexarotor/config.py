@@ -1,4 +1,8 @@
-"""Configuration of the hexarotor gain-learning study, read from TOML with validation."""
+"""Configuration of the hexarotor gain-learning study, read from TOML with validation.
+
+A TOML file holds flat keys: the study's own fields (StudyConfig) and BO settings, which are
+`gp_jax.BOConfig` fields (its defaults, its validation) except those the study sets per method.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +10,8 @@ import dataclasses
 import tomllib
 from typing import Any
 
+from gp_jax import bo
+from gp_jax.validation import FieldError
 from mjx_hexa.sim.gains import SEARCH_SPACES
 from mjx_hexa.sim.model import FRICTION_PRESETS
 from mjx_hexa.sim.task import SHAPES
@@ -17,6 +23,8 @@ ABLATIONS = {
     "logistic": ("global", "logistic"),
     "neither": ("global", "none"),
 }
+# BOConfig fields the study sets itself: per method (space, ablation, batch phase) or from the reward.
+BO_SET_BY_STUDY = ("dims", "failure_value", "optimizer", "conditioning", "q", "batch_method")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -27,25 +35,9 @@ class StudyConfig:
     surfaces: tuple[str, ...] = tuple(FRICTION_PRESETS)
     seeds: int = 2
     seed: int = 0
-    budget: int = 50
-    n_init: int = 10
-    acquisition: str = "pi"
-    acq_param: float = 0.001
-    kernel: str = "matern52"
-    design: str = "lhs"
     spaces: tuple[str, ...] = ("4d",)
     ablations: tuple[str, ...] = tuple(ABLATIONS)
-    box_frac: float = 0.1
-    logistic_l: float = 0.5
-    fit_restarts: int = 4
-    fit_steps: int = 60
-    num_raw_samples: int = 1024
-    num_restarts: int = 8
-    num_steps: int = 30
-    num_samples_per_box: int = 256
-    num_restarts_per_box: int = 2
-    chunk_size: int | None = None  # episodes per vmapped chunk of a round's MJX batch (None: all)
-    acq_chunk_size: int | None = None  # acquisition evaluations per chunk inside the optimisers
+    episode_chunk_size: int | None = None  # episodes per vmapped chunk of a round's MJX batch (None: all)
     # Beyond the thesis (each phase can be switched off).
     learn_12d: bool = True
     random_search: bool = True
@@ -60,6 +52,8 @@ class StudyConfig:
     gradient_sigma: float = 0.1
     gradient_lr: float = 0.08
     out_dir: str = "results/hexarotor"
+    # BO settings (BOConfig fields but BO_SET_BY_STUDY), every one filled in; see `load_config`.
+    bo: dict = dataclasses.field(default_factory=lambda: bo.check_settings({}, BO_SET_BY_STUDY))
 
     def __post_init__(self):
         def bad(field, allowed, value):
@@ -81,20 +75,39 @@ class StudyConfig:
                 bad("ablations", sorted(ABLATIONS), a)
         if self.seeds < 1:
             bad("seeds", ">= 1", self.seeds)
-        if not 1 <= self.n_init < self.budget:
+        if not self.n_init < self.budget:
             bad("n_init", f"[1, budget - 1 = {self.budget - 1}]", self.n_init)
         if len(self.batch_q) != len(self.batch_rounds):
             bad("batch_rounds", "one entry per batch_q", self.batch_rounds)
         if any(q < 1 for q in self.batch_q) or any(r < 1 for r in self.batch_rounds):
             bad("batch_q/batch_rounds", "q >= 1 and rounds >= 1", (self.batch_q, self.batch_rounds))
-        if not 0 < self.box_frac <= 1:
-            bad("box_frac", "(0, 1]", self.box_frac)
         if self.unseen_friction < 0:
             bad("unseen_friction", ">= 0", self.unseen_friction)
 
+    @property
+    def budget(self) -> int:
+        return self.bo["budget"]
+
+    @property
+    def n_init(self) -> int:
+        return self.bo["n_init"]
+
+    def bo_config(self, dims: int, ablation: str, q: int = 1, budget: int | None = None) -> bo.BOConfig:
+        """The BOConfig of one method: the study's settings, the ablation's optimizer and
+        conditioning, q candidates a round (Thompson sampling for q >= 64, Kriging believer below)."""
+        optimizer, conditioning = ABLATIONS[ablation]
+        settings = dict(self.bo, budget=budget or self.budget)
+        return bo.BOConfig(dims=dims, optimizer=optimizer, conditioning=conditioning, q=q,
+                           batch_method="thompson" if q >= 64 else "kriging_believer", **settings)
+
+    def to_dict(self) -> dict:
+        """Flat, as in the TOML file: the study's fields and the BO settings side by side."""
+        d = dataclasses.asdict(self)
+        return {**{k: v for k, v in d.items() if k != "bo"}, **self.bo}
+
 
 def load_config(path: str | None, overrides: dict[str, Any] | None = None) -> StudyConfig:
-    """Read a TOML file (flat keys = StudyConfig fields), apply overrides, validate."""
+    """Read a TOML file (flat keys: StudyConfig fields and BO settings), apply overrides, validate."""
     data: dict[str, Any] = {}
     if path:
         with open(path, "rb") as f:
@@ -103,13 +116,21 @@ def load_config(path: str | None, overrides: dict[str, Any] | None = None) -> St
             except tomllib.TOMLDecodeError as e:
                 raise ValueError(f"config {path}: malformed TOML: {e}") from None
     data.update(overrides or {})
-    fields = {f.name: f for f in dataclasses.fields(StudyConfig)}
+    fields = {f.name: f for f in dataclasses.fields(StudyConfig) if f.name != "bo"}
+    bo_keys = bo.settings(BO_SET_BY_STUDY)
     for k in data:
-        if k not in fields:
-            raise ValueError(f"config: unknown field {k!r}; allowed: {sorted(fields)}")
-    for k, v in list(data.items()):
+        if k not in fields and k not in bo_keys:
+            hint = " (set per method by the study)" if k in BO_SET_BY_STUDY else ""
+            raise ValueError(f"config: unknown field {k!r}{hint}; allowed: {sorted(fields)} and the "
+                             f"BO settings {sorted(bo_keys)}")
+    try:
+        settings = bo.check_settings({k: v for k, v in data.items() if k in bo_keys}, BO_SET_BY_STUDY)
+    except FieldError as e:
+        raise ValueError(f"config.{e.field}: {e.reason}") from None
+    study = {k: v for k, v in data.items() if k in fields}
+    for k, v in list(study.items()):
         if isinstance(v, list):
-            data[k] = tuple(v)
+            study[k] = tuple(v)
         default = fields[k].default
         expected = type(default) if default is not None else None
         if expected in (int, float) and not (isinstance(v, (int, float)) and not isinstance(v, bool)):
@@ -120,6 +141,6 @@ def load_config(path: str | None, overrides: dict[str, Any] | None = None) -> St
             raise ValueError(f"config.{k}: expected a string, got {v!r}")
         if expected is bool and not isinstance(v, bool):
             raise ValueError(f"config.{k}: expected true or false, got {v!r}")
-        if expected is tuple and not isinstance(data[k], tuple):
+        if expected is tuple and not isinstance(study[k], tuple):
             raise ValueError(f"config.{k}: expected a list, got {v!r}")
-    return StudyConfig(**data)
+    return StudyConfig(bo=settings, **study)

@@ -11,10 +11,10 @@ import os
 
 import numpy as np
 
-from mjx_hexa.sim.gains import search_space
-from mjx_hexa.sim.model import FRICTION_PRESETS
 from mjx_hexa.app.plots import plot_contact_forces, plot_drawn_shapes, surface_label
 from mjx_hexa.sim.failure import FAILURE_NAMES
+from mjx_hexa.sim.gains import search_space
+from mjx_hexa.sim.model import FRICTION_PRESETS
 
 
 def _plt():

@@ -3,7 +3,8 @@
   python -m experiments.hexarotor.run --config experiments/hexarotor/small.toml
   python -m experiments.hexarotor.run --config experiments/hexarotor/full.toml --phases protocol
 
-Phases (each resumable: a phase whose result file exists is skipped unless --force):
+Phases (each resumable: a phase whose result file exists is skipped unless --force; a phase cut
+short resumes at its last finished round, from out/rounds/):
   baselines  default and expert gains on every task variant (with traces for the figures)
   protocol   thesis protocol: spaces x 4 ablations, plus 12-D and random search, lock-step
   batch      batch BO with q candidates per round (Thompson for q >= 64, Kriging believer below)
@@ -18,6 +19,7 @@ import dataclasses
 import json
 import os
 import platform
+import shutil
 import sys
 import time
 
@@ -26,11 +28,14 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-import gp_jax.bo as bo
+import gp_jax
 import mjx_hexa as mh
-from experiments.hexarotor.config import ABLATIONS, StudyConfig, load_config
-from experiments.hexarotor.engine import F64, Method, run_lockstep
-from mjx_hexa.sim.gains import DEFAULT_GAINS, EXPERT_GAINS, search_space
+from experiments.hexarotor.config import StudyConfig, load_config
+from mjx_hexa.learning import driver, runlog
+from mjx_hexa.learning.objective import GainObjective, Robust
+from mjx_hexa.sim.gains import DEFAULT_GAINS, EXPERT_GAINS, GAIN_BOUNDS, search_space
+
+F64 = jnp.float64
 
 PHASES = ("baselines", "protocol", "batch", "robust", "gradient")
 
@@ -43,19 +48,6 @@ def device_info():
     d = jax.devices()[0]
     return dict(platform=d.platform, device_kind=getattr(d, "device_kind", str(d)),
                 device_count=jax.device_count(), jax=jax.__version__, python=platform.python_version())
-
-
-def bo_config(cfg: StudyConfig, dims: int, ablation: str, q: int = 1, budget: int | None = None):
-    optimizer, conditioning = ABLATIONS[ablation]
-    return bo.BOConfig(
-        dims=dims, budget=budget or cfg.budget, n_init=cfg.n_init, q=q,
-        acquisition=cfg.acquisition, acq_param=cfg.acq_param, optimizer=optimizer,
-        batch_method="thompson" if q >= 64 else "kriging_believer", kernel=cfg.kernel,
-        design=cfg.design, conditioning=conditioning, logistic_l=cfg.logistic_l,
-        fit_restarts=cfg.fit_restarts, fit_steps=cfg.fit_steps, num_raw_samples=cfg.num_raw_samples,
-        num_restarts=cfg.num_restarts, num_steps=cfg.num_steps, box_frac=cfg.box_frac,
-        num_samples_per_box=cfg.num_samples_per_box, num_restarts_per_box=cfg.num_restarts_per_box,
-        chunk_size=cfg.acq_chunk_size)
 
 
 def task_grid(cfg: StudyConfig, surfaces=None):
@@ -92,36 +84,46 @@ def _to_np(tree):
     return jax.tree_util.tree_map(np.asarray, tree)
 
 
-def save_methods(path, methods, results, extra=None):
+def save_methods(path, methods, result, extra=None):
     """Compact NPZ: per method the history (X, y, failed, E_t, reason, obs_round)."""
     arrays = {}
-    for m, (state, aux) in zip(methods, results):
+    for m, state, hist in zip(methods, result.states, result.history):
         p = m.name
         arrays[f"{p}/X"] = np.asarray(state.X, np.float32)
         arrays[f"{p}/y"] = np.asarray(state.y, np.float32)
         arrays[f"{p}/failed"] = np.asarray(state.failed)
         arrays[f"{p}/obs_round"] = np.asarray(state.obs_round, np.int16)
-        arrays[f"{p}/tracking_error_m"] = np.asarray(aux.tracking_error_m, np.float32)
-        arrays[f"{p}/failure_reason"] = np.asarray(aux.failure_reason, np.int8)
-        arrays[f"{p}/peak_force_n"] = np.asarray(aux.peak_force_n, np.float32)
+        arrays[f"{p}/tracking_error_m"] = np.asarray(hist.aux["tracking_error_m"], np.float32)
+        arrays[f"{p}/failure_reason"] = np.asarray(hist.aux["failure_reason"], np.int8)
+        arrays[f"{p}/peak_force_n"] = np.asarray(hist.aux["peak_contact_force_n"], np.float32)
     for k, v in (extra or {}).items():
         arrays[k] = np.asarray(v)
     np.savez_compressed(path, **arrays)
 
 
-def best_of(state, aux):
+def best_of(state, hist):
     """Per run: index of the best observation, its learned values, reward and E_t."""
     y = np.where(np.asarray(state.mask), np.asarray(state.y), -np.inf)
     i = np.argmax(y, axis=1)
     r = np.arange(y.shape[0])
     return dict(x=np.asarray(state.X)[r, i], reward=y[r, i],
-                tracking_error_m=np.asarray(aux.tracking_error_m)[r, i])
+                tracking_error_m=np.asarray(hist.aux["tracking_error_m"])[r, i])
 
 
 def evaluate_gains(scene, spec, gains, tasks, record_every=0, learned_mask=None):
     """Re-simulate gains (B, 12); learned_mask makes the reward's gains term match the study's score."""
     s = dataclasses.replace(spec, record_every=record_every)
-    return _to_np(mh.evaluate(scene, np.clip(gains, 0.01, 50.0), tasks, s, learned_mask=learned_mask))
+    return _to_np(mh.evaluate(scene, np.clip(gains, *GAIN_BOUNDS), tasks, s, learned_mask=learned_mask))
+
+
+def method(cfg, name, space, spec, config, kind="bo", robust_frictions=None):
+    """A study method: BO (or random search) of `space` on the study's objective, the default gains
+    first in its initial design; robust_frictions: score each candidate over these surfaces."""
+    objective = GainObjective(space, spec, mh.RolloutOptions(), cfg.episode_chunk_size)
+    if robust_frictions is not None:
+        objective = Robust(objective, tuple(float(mu) for mu in robust_frictions))
+    first = tuple(map(tuple, space.project(DEFAULT_GAINS)[None]))
+    return driver.Method(name, config, objective, kind=kind, initial_points=first)
 
 
 # ----------------------------------------------------------------------------- phases
@@ -146,42 +148,52 @@ def phase_baselines(cfg, scene, out):
     return res
 
 
-def protocol_methods(cfg):
+def protocol_methods(cfg, spec):
     methods = []
     for sp in cfg.spaces:
         space = search_space(sp)
         for abl in cfg.ablations:
-            methods.append(Method(f"{sp}:{abl}", space, bo_config(cfg, space.dim, abl)))
+            methods.append(method(cfg, f"{sp}:{abl}", space, spec, cfg.bo_config(space.dim, abl)))
     if cfg.learn_12d:
         s12 = search_space("12d")
-        methods.append(Method("12d:local+logistic", s12, bo_config(cfg, 12, "local+logistic")))
+        methods.append(method(cfg, "12d:local+logistic", s12, spec, cfg.bo_config(12, "local+logistic")))
     if cfg.random_search:
         s4 = search_space("4d")
-        methods.append(Method("4d:random", s4, bo_config(cfg, 4, "neither"), kind="random"))
+        methods.append(method(cfg, "4d:random", s4, spec, cfg.bo_config(4, "neither"), kind="random"))
     return tuple(methods)
 
 
-def _round_progress(i, n, seconds):
-    if i == 1 or i == n or i % 5 == 0:
-        log(f"  round {i}/{n} ({seconds:.1f} s)")
+def _run_phase(cfg, scene, methods, run_tasks, keys, out, tag):
+    """The lock-step run of a phase through the driver; every round is stored in out/rounds/<tag>
+    so that a phase cut short resumes at its last finished round (a replay)."""
+    store = runlog.RoundLog(os.path.join(out, "rounds", tag),
+                            meta=dict(config=cfg.to_dict(), methods=[m.name for m in methods],
+                                      runs=int(keys.shape[0])))
+    replay = store.replay()
+    if replay:
+        log(f"  resuming after round {len(replay) - 1} (replayed from {store.folder})")
 
+    def on_round(rnd):
+        store.append(rnd)
+        if rnd.index in (1, rnd.num_rounds) or rnd.index % 5 == 0:
+            log(f"  round {rnd.index}/{rnd.num_rounds} ({rnd.seconds:.1f} s)")
 
-def _run_phase(cfg, scene, spec, methods, run_tasks, keys, robust_frictions):
-    return run_lockstep(scene, spec, mh.RolloutOptions(), methods, run_tasks, keys, robust_frictions,
-                        cfg.chunk_size, on_round=_round_progress)
+    return driver.run(methods, scene, run_tasks, keys, on_round=on_round, replay=replay)
 
 
 def phase_protocol(cfg, scene, out):
     cells, tasks = task_grid(cfg)
     spec = episode_spec(cfg)
-    methods = protocol_methods(cfg)
+    methods = protocol_methods(cfg, spec)
     cell_idx, seed_idx, run_tasks = runs_for(cells, tasks, cfg.seeds)
     keys = run_keys(cfg, cells, cell_idx, seed_idx)
     log(f"protocol: {len(methods)} methods x {len(cell_idx)} runs x {cfg.budget} episodes, "
-        f"{methods[0].config.num_rounds + 1} lock-step rounds of {spec.num_control_steps(0.002)} steps")
-    results, compile_s, run_s = _run_phase(cfg, scene, spec, methods, run_tasks, keys, jnp.zeros(1))
-    results = _to_np(results)
-    save_methods(os.path.join(out, "protocol.npz"), methods, results,
+        f"{methods[0].config.num_rounds + 1} lock-step rounds of "
+        f"{spec.num_control_steps(scene.params.timestep_s)} steps")
+    result = _run_phase(cfg, scene, methods, run_tasks, keys, out, "protocol")
+    compile_s, run_s = result.compile_s, result.run_s
+    results = tuple(zip(result.states, result.history))
+    save_methods(os.path.join(out, "protocol.npz"), methods, result,
                  dict(cell_idx=cell_idx, seed_idx=seed_idx))
     # Re-evaluate each method's best gains on its task (with traces for the main method).
     summary = dict(cells=cells, methods=[m.name for m in methods], n_init=cfg.n_init,
@@ -194,9 +206,9 @@ def phase_protocol(cfg, scene, out):
                                        tracking_error_m=b["tracking_error_m"].tolist())
     main = methods[0]
     b = best_of(*results[0])
-    gains = np.asarray(main.space.expand(jnp.asarray(b["x"])))
+    gains = np.asarray(main.objective.space.expand(jnp.asarray(b["x"])))
     rec = evaluate_gains(scene, spec, gains, jax.tree_util.tree_map(np.asarray, run_tasks), record_every=25,
-                         learned_mask=main.space.learned_mask())
+                         learned_mask=main.objective.space.learned_mask())
     np.savez_compressed(os.path.join(out, "learned_traces.npz"),
                         tool_pos=rec.trace["tool_pos"].astype(np.float32),
                         surface_pos=rec.trace["surface_pos"].astype(np.float32),
@@ -213,7 +225,7 @@ def phase_protocol(cfg, scene, out):
         g = gains[sel[np.argmax(b["reward"][sel])]]
         row_tasks = [mh.make_task(sh, s2, preset=cfg.preset) for s2 in cfg.surfaces]
         mm = evaluate_gains(scene, spec, np.tile(g, (len(row_tasks), 1)), mh.stack_tasks(row_tasks),
-                            learned_mask=main.space.learned_mask())
+                            learned_mask=main.objective.space.learned_mask())
         cross.append(mm.tracking_error_m.tolist())
     summary["cross_surface_tracking_error_m"] = cross
     return summary
@@ -228,11 +240,12 @@ def phase_batch(cfg, scene, out):
     arrays = dict(cell_idx=cell_idx, seed_idx=seed_idx)
     for q, rounds in zip(cfg.batch_q, cfg.batch_rounds):
         budget = cfg.n_init + q * rounds
-        m = Method(f"4d:q{q}", space, bo_config(cfg, 4, "local+logistic", q=q, budget=budget))
+        m = method(cfg, f"4d:q{q}", space, spec, cfg.bo_config(4, "local+logistic", q=q, budget=budget))
         keys = run_keys(cfg, cells, cell_idx, seed_idx)
         log(f"batch: q = {q}, {rounds} rounds, {budget} episodes per run, {len(cell_idx)} runs")
-        results, compile_s, run_s = _run_phase(cfg, scene, spec, (m,), run_tasks, keys, jnp.zeros(1))
-        state, aux = _to_np(results[0])
+        result = _run_phase(cfg, scene, (m,), run_tasks, keys, out, f"batch-q{q}")
+        compile_s, run_s = result.compile_s, result.run_s
+        state, aux = result.states[0], result.history[0]
         b = best_of(state, aux)
         res["variants"].append(dict(q=q, rounds=rounds, budget=budget, compile_s=compile_s, run_s=run_s,
                                     best_reward=b["reward"].tolist(), best_x=b["x"].tolist(),
@@ -240,7 +253,7 @@ def phase_batch(cfg, scene, out):
                                     failures=np.asarray(state.failed).sum(1).tolist()))
         arrays[f"q{q}/y"] = np.asarray(state.y, np.float32)
         arrays[f"q{q}/obs_round"] = np.asarray(state.obs_round, np.int16)
-        arrays[f"q{q}/tracking_error_m"] = np.asarray(aux.tracking_error_m, np.float32)
+        arrays[f"q{q}/tracking_error_m"] = np.asarray(aux.aux["tracking_error_m"], np.float32)
     np.savez_compressed(os.path.join(out, "batch.npz"), **arrays)
     return res
 
@@ -250,13 +263,15 @@ def phase_robust(cfg, scene, out):
     tasks = [mh.make_task(sh, cfg.surfaces[0], preset=cfg.preset) for sh in cfg.shapes]
     spec = episode_spec(cfg)
     cell_idx, seed_idx, run_tasks = runs_for(cells, tasks, cfg.seeds)
-    frictions = jnp.asarray([mh.FRICTION_PRESETS[s] for s in cfg.surfaces])
+    frictions = [mh.FRICTION_PRESETS[s] for s in cfg.surfaces]
     space = search_space("4d")
-    m = Method("4d:robust", space, bo_config(cfg, 4, "local+logistic"), robust=True)
+    m = method(cfg, "4d:robust", space, spec, cfg.bo_config(4, "local+logistic"),
+               robust_frictions=frictions)
     keys = run_keys(cfg, cells, cell_idx, seed_idx)
     log(f"robust: mean reward over {len(cfg.surfaces)} surfaces, {len(cell_idx)} runs")
-    results, compile_s, run_s = _run_phase(cfg, scene, spec, (m,), run_tasks, keys, frictions)
-    state, aux = _to_np(results[0])
+    result = _run_phase(cfg, scene, (m,), run_tasks, keys, out, "robust")
+    compile_s, run_s = result.compile_s, result.run_s
+    state, aux = result.states[0], result.history[0]
     b = best_of(state, aux)
     gains = np.asarray(space.expand(jnp.asarray(b["x"])))
     test_mus = [mh.FRICTION_PRESETS[s] for s in cfg.surfaces] + [cfg.unseen_friction]
@@ -299,54 +314,59 @@ def _bo_starts(cfg, cells, protocol_summary, out):
 
 def phase_gradient(cfg, scene, out, protocol_summary):
     """Gradient ascent on the 4-D learned values in log space with optax Adam, at equal episode budgets:
-    smoothed (antithetic, 2 * pairs + 1 episodes a step) and exact reverse mode (float64, 1 a step).
-    Hybrid: BO's best point (protocol, 4d:local+logistic) polished by smoothed steps."""
+    smoothed (antithetic, 2 * pairs + 1 episodes a step) and exact reverse mode (float64, 1 a step),
+    both on the study's objective. Hybrid: BO's best point (protocol, 4d:local+logistic) polished by
+    smoothed steps."""
     cells, tasks = task_grid(cfg, cfg.batch_surfaces)
     spec = episode_spec(cfg)
     space = search_space("4d")
     lo, hi = space.bounds
+    objective = GainObjective(space, spec, mh.RolloutOptions())
     scene64 = mh.make_scene(dtype=jnp.float64)
     steps = cfg.gradient_steps
     opt = optax.adam(cfg.gradient_lr)
 
     def reward_fn(sc, z, task):
-        g = space.expand(jnp.clip(jnp.exp(z), lo, hi))
-        m = mh.rollout(sc, g.astype(sc.dtype), task, spec, mh.RolloutOptions(), jnp.zeros(12))
-        gains_term = -mh.RewardWeights().gains * jnp.mean(jnp.clip(jnp.exp(z), lo, hi))
-        return jnp.where(m.failed, -100.0, m.terms["position"] + m.terms["rotation"] + gains_term)
+        """The objective at the learned values exp(z) (clipped to the bounds): one episode."""
+        x = jnp.clip(jnp.exp(z), lo, hi)[None, None]
+        return objective(sc, x, jax.tree_util.tree_map(lambda a: a[None], task)).y[0, 0]
 
-    def smoothed_step(carry, key, task):
+    def smoothed_step(carry, key, sc, task):
         z, st = carry
         eps = jax.random.normal(key, (cfg.gradient_pairs, z.shape[0]), z.dtype)
         zz = jnp.concatenate([z + cfg.gradient_sigma * eps, z - cfg.gradient_sigma * eps, z[None]])
-        vals = jax.vmap(lambda zi: reward_fn(scene, zi.astype(jnp.float32), task))(zz).astype(F64)
+        vals = jax.vmap(lambda zi: reward_fn(sc, zi.astype(jnp.float32), task))(zz)
         n = cfg.gradient_pairs
         grad = jnp.mean(0.5 * (vals[:n] - vals[n:2 * n])[:, None] * eps, 0) / cfg.gradient_sigma
         upd, st = opt.update(-grad, st, z)
         return (optax.apply_updates(z, upd), st), vals[-1]
 
-    def exact_step(carry, _, task):
+    def exact_step(carry, _, sc, task):
         z, st = carry
-        val, grad = jax.value_and_grad(lambda zi: reward_fn(scene64, zi, task))(z)
+        val, grad = jax.value_and_grad(lambda zi: reward_fn(sc, zi, task))(z)
         grad = jnp.where(jnp.isfinite(grad), grad, 0.0)
         upd, st = opt.update(-grad, st, z)
         return (optax.apply_updates(z, upd), st), val
 
-    def run(step_fn, z0, task, key):
-        keys = jax.random.split(key, steps)
-        (z, _), vals = jax.lax.scan(lambda c, k: step_fn(c, k, task), (z0, opt.init(z0)), keys)
-        return z, vals
+    def runs(step_fn):
+        """jit of a vmap over (z0, task, key) of `steps` steps; the scene is an argument, not a constant."""
+        def one(sc, z0, task, key):
+            keys = jax.random.split(key, steps)
+            (z, _), vals = jax.lax.scan(lambda c, k: step_fn(c, k, sc, task), (z0, opt.init(z0)), keys)
+            return z, vals
+        return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
 
     task_b = jax.tree_util.tree_map(jnp.asarray, mh.stack_tasks(tasks))
     z_default = jnp.log(jnp.asarray(space.project(DEFAULT_GAINS), F64))
+    z_defaults = jnp.broadcast_to(z_default, (len(cells), z_default.shape[0]))
     keys = run_keys(cfg, cells, np.arange(len(cells)), np.zeros(len(cells), int))
     res = dict(cells=cells, steps=steps, pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma)
     t0 = time.perf_counter()
-    z_s, v_s = jax.jit(jax.vmap(lambda t, k: run(smoothed_step, z_default, t, k)))(task_b, keys)
+    z_s, v_s = runs(smoothed_step)(scene, z_defaults, task_b, keys)
     res["smoothed"] = dict(episodes_per_step=2 * cfg.gradient_pairs + 1, rewards=np.asarray(v_s).tolist(),
                            wall_s=time.perf_counter() - t0)
     t0 = time.perf_counter()
-    z_e, v_e = jax.jit(jax.vmap(lambda t, k: run(exact_step, z_default, t, k)))(task_b, keys)
+    z_e, v_e = runs(exact_step)(scene64, z_defaults, task_b, keys)
     res["exact"] = dict(episodes_per_step=1, rewards=np.asarray(v_e).tolist(), wall_s=time.perf_counter() - t0)
     # Hybrid: polish BO's best (first seed of the protocol's main method on the same cells, or of the
     # batch phase's sequential q = 1 variant when the protocol did not run).
@@ -354,7 +374,7 @@ def phase_gradient(cfg, scene, out, protocol_summary):
     if x0 is not None:
         z0 = jnp.log(jnp.asarray(np.asarray(x0), F64))
         t0 = time.perf_counter()
-        z_h, v_h = jax.jit(jax.vmap(lambda z, t, k: run(smoothed_step, z, t, k)))(z0, task_b, keys)
+        z_h, v_h = runs(smoothed_step)(scene, z0, task_b, keys)
         res["hybrid"] = dict(start_reward=r0, rewards=np.asarray(v_h).tolist(), wall_s=time.perf_counter() - t0)
     # Final E_t of each method's last iterate.
     finals = {}
@@ -389,20 +409,27 @@ def main(argv=None):
     out = args.out or os.path.join(cfg.out_dir, cfg.name)
     os.makedirs(out, exist_ok=True)
     with open(os.path.join(out, "config.json"), "w") as f:
-        json.dump(dict(dataclasses.asdict(cfg), device=device_info()), f, indent=1)
+        json.dump(dict(cfg.to_dict(), device=device_info()), f, indent=1)
     phases = [p.strip() for p in args.phases.split(",") if p.strip()]
     for p in phases:
         if p not in PHASES:
             print(f"error: --phases: unknown phase {p!r}; allowed: {list(PHASES)}", file=sys.stderr)
             return 2
+    with gp_jax.float64():  # BO and the float64 gradient scene; the MJX episodes stay float32
+        return _run_phases(cfg, phases, out, args.force)
+
+
+def _run_phases(cfg, phases, out, force):
     scene = mh.make_scene()
     log(f"study {cfg.name!r} on {device_info()['device_kind']}, results in {out}")
     t_all = time.perf_counter()
     for p in phases:
         path = os.path.join(out, f"{p}.json")
-        if os.path.exists(path) and not args.force:
+        if os.path.exists(path) and not force:
             log(f"{p}: done already ({path}); skipping")
             continue
+        if force:
+            shutil.rmtree(os.path.join(out, "rounds"), ignore_errors=True)
         t0 = time.perf_counter()
         if p == "gradient":
             prot = os.path.join(out, "protocol.json")

@@ -1,7 +1,9 @@
 """Study configuration: a frozen dataclass loaded from TOML, validated, expanded into cells.
 
 A cell is one set of static settings (acquisition name, optimiser, design, n_init, dims);
-all its acquisition parameters and functions run as one vmapped computation.
+all its acquisition parameters and functions run as one vmapped computation. The TOML's flat keys
+are the study's own fields and BO settings (`gp_jax.BOConfig` fields, its defaults and validation)
+but those the grid sweeps (BO_SET_BY_STUDY).
 """
 
 from __future__ import annotations
@@ -10,7 +12,13 @@ import dataclasses
 import tomllib
 from pathlib import Path
 
+from gp_jax import bo
+from gp_jax.validation import FieldError
+
 from .functions import SUPPORTED_DIMS, HillsFamily
+
+# BOConfig fields the grid sets per cell (or that hills functions never need: failure_value).
+BO_SET_BY_STUDY = ("dims", "failure_value", "acquisition", "acq_param", "optimizer", "n_init", "design")
 
 ACQUISITIONS = ("pi", "ei", "ucb")
 OPTIMIZERS = ("global", "local")
@@ -52,7 +60,6 @@ class StudyConfig:
     seed: int = 0
     dims: tuple = (1, 2, 3, 4, 5)
     num_functions: int = 100
-    budget: int = 50
     # acquisition sweep: every acquisition x every optimiser, random init with sweep_n_init
     acquisitions: tuple = ACQUISITIONS
     pi_params: tuple = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)
@@ -67,29 +74,24 @@ class StudyConfig:
     init_acquisition: str = "pi"
     init_param: float = 1e-3
     init_optimizer: str = "global"
-    # surrogate and acquisition optimisers (gp_jax.BOConfig fields)
-    kernel: str = "matern52"
-    fit_restarts: int = 8
-    fit_steps: int = 100
-    num_raw_samples: int = 4096
-    num_restarts: int = 16
-    num_steps: int = 50
-    box_frac: float = 0.1
-    num_samples_per_box: int = 2000
-    num_restarts_per_box: int = 5
-    # compute layout: at most max_runs_per_call runs per compiled call; chunk_size bounds
-    # the acquisition evaluations held at once per run (None: all at once)
+    # compute layout: at most max_runs_per_call runs per compiled call
     max_runs_per_call: int = 4096
-    chunk_size: int | None = None
     # stop starting new cells once the grid's wall time would pass this (None: no limit)
     max_minutes: float | None = None
     # function family
     family: HillsFamily = HillsFamily()
+    # BO settings: budget, the surrogate fit and the acquisition optimisers, chunk_size (acquisition
+    # evaluations held at once per run); any BOConfig field but BO_SET_BY_STUDY. Unset: BOConfig's.
+    bo: dict = dataclasses.field(default_factory=dict)
 
     def __post_init__(self):
         def fail(field, msg):
             raise ValueError(f"config field '{field}': {msg}")
 
+        try:
+            object.__setattr__(self, "bo", bo.check_settings(self.bo, BO_SET_BY_STUDY))
+        except FieldError as e:
+            fail(e.field, e.reason)
         if not self.name or not all(c.isalnum() or c in "-_" for c in self.name):
             fail("name", f"must be non-empty letters, digits, '-' or '_', got {self.name!r}")
         for d in self.dims:
@@ -121,18 +123,21 @@ class StudyConfig:
                 fail("init_n_inits", f"initial points must be in [1, budget), got {n}")
         if self.init_acquisition not in ACQUISITIONS:
             fail("init_acquisition", f"{self.init_acquisition!r} not in {ACQUISITIONS}")
-        for f in ("fit_restarts", "fit_steps", "num_raw_samples", "num_restarts", "num_steps",
-                  "num_samples_per_box", "num_restarts_per_box", "max_runs_per_call"):
-            if getattr(self, f) < 1:
-                fail(f, f"must be >= 1, got {getattr(self, f)}")
-        if self.num_restarts > self.num_raw_samples:
-            fail("num_restarts", "must not exceed num_raw_samples")
-        if not 0.0 < self.box_frac <= 1.0:
-            fail("box_frac", f"must be in (0, 1], got {self.box_frac}")
+        if self.max_runs_per_call < 1:
+            fail("max_runs_per_call", f"must be >= 1, got {self.max_runs_per_call}")
         if self.max_minutes is not None and not self.max_minutes > 0:
             fail("max_minutes", f"must be > 0 or absent, got {self.max_minutes}")
-        if self.chunk_size is not None and self.chunk_size < 1:
-            fail("chunk_size", f"must be >= 1 or absent, got {self.chunk_size}")
+
+    @property
+    def budget(self) -> int:
+        return self.bo["budget"]
+
+    def bo_config(self, cell: Cell) -> bo.BOConfig:
+        """gp_jax static config of a cell. acq_param and the initial points (so the design) are
+        passed to run_bo per run as data; BOConfig.design is then unused."""
+        return bo.BOConfig(dims=cell.dims, n_init=cell.n_init, acquisition=cell.acquisition,
+                           acq_param=cell.params[0], optimizer=cell.optimizer, design="uniform",
+                           **self.bo)
 
     # ------------------------------------------------------------------ cells
     def acq_params(self, acquisition: str) -> tuple:
@@ -162,17 +167,23 @@ class StudyConfig:
         return out
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """Flat, as in the TOML file: the study's fields and the BO settings side by side."""
+        d = dataclasses.asdict(self)
+        settings = {k: list(v) if isinstance(v, tuple) else v for k, v in d.pop("bo").items()}
+        return {**d, **settings}
 
 
 def from_dict(raw: dict) -> StudyConfig:
     """Build a StudyConfig from a plain dict (TOML tables flattened as documented)."""
     raw = dict(raw)
-    known = {f.name for f in dataclasses.fields(StudyConfig)}
+    known = {f.name for f in dataclasses.fields(StudyConfig)} - {"bo"}
+    bo_keys = bo.settings(BO_SET_BY_STUDY)
     fam = raw.pop("family", {})
-    unknown = sorted(set(raw) - known)
+    unknown = sorted(set(raw) - known - set(bo_keys))
     if unknown:
-        raise ValueError(f"config field '{unknown[0]}': unknown field (known: {sorted(known)})")
+        raise ValueError(f"config field '{unknown[0]}': unknown field (known: {sorted(known)} and "
+                         f"the BO settings {sorted(bo_keys)})")
+    settings = {k: raw.pop(k) for k in list(raw) if k in bo_keys}
     fam_known = {f.name for f in dataclasses.fields(HillsFamily)}
     bad = sorted(set(fam) - fam_known)
     if bad:
@@ -182,12 +193,10 @@ def from_dict(raw: dict) -> StudyConfig:
     kw = {}
     for k, v in raw.items():
         kw[k] = tuple(v) if isinstance(v, list) else v
-    for k in ("seed", "num_functions", "budget", "sweep_n_init", "fit_restarts", "fit_steps",
-              "num_raw_samples", "num_restarts", "num_steps", "num_samples_per_box",
-              "num_restarts_per_box", "max_runs_per_call"):
+    for k in ("seed", "num_functions", "sweep_n_init", "max_runs_per_call"):
         if k in kw and (not isinstance(kw[k], int) or isinstance(kw[k], bool)):
             raise ValueError(f"config field '{k}': must be an integer, got {kw[k]!r}")
-    return StudyConfig(family=HillsFamily(**fam), **kw)
+    return StudyConfig(family=HillsFamily(**fam), bo=settings, **kw)
 
 
 def load(path, **overrides) -> StudyConfig:

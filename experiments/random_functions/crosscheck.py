@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+import gp_jax
+
 from . import config as cfgm
 from . import functions as fns
 from . import results as res
@@ -55,6 +57,11 @@ def main(argv=None):
     ap.add_argument("--num-functions", type=int, default=None,
                     help="override the config's 20 functions (bayes_opt takes ~1-2 min a run on 2 cores)")
     args = ap.parse_args(argv)
+    with gp_jax.float64():
+        return _main(args)
+
+
+def _main(args):
     cfg = cfgm.load(args.config, num_functions=args.num_functions)
     out = Path(args.out) if args.out else runm.DEFAULT_ROOT / cfg.name
     runm.run_study(cfg, out, log=lambda s: print(s, flush=True))

@@ -15,7 +15,6 @@ import math
 import jax
 import jax.numpy as jnp
 
-import gp_jax  # noqa: F401  (float64 on)
 from gp_jax import design, optimize
 
 _F64 = jnp.float64

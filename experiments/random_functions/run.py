@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import gp_jax  # noqa: F401  (float64 on)
+import gp_jax
 from gp_jax import bo
 from gp_jax import design as gdesign
 
@@ -28,20 +28,6 @@ from . import functions as fns
 from . import results as res
 
 DEFAULT_ROOT = Path("results/random_functions")
-
-
-def bo_config(cfg: cfgm.StudyConfig, cell: cfgm.Cell) -> bo.BOConfig:
-    """gp_jax static config of a cell. acq_param and the initial points (so the design) are
-    passed to run_bo per run as data; BOConfig.design is then unused."""
-    return bo.BOConfig(
-        dims=cell.dims, budget=cfg.budget, n_init=cell.n_init, acquisition=cell.acquisition,
-        acq_param=cell.params[0], optimizer=cell.optimizer, kernel=cfg.kernel,
-        design="uniform", fit_restarts=cfg.fit_restarts, fit_steps=cfg.fit_steps,
-        num_raw_samples=cfg.num_raw_samples, num_restarts=cfg.num_restarts,
-        num_steps=cfg.num_steps, box_frac=cfg.box_frac,
-        num_samples_per_box=cfg.num_samples_per_box,
-        num_restarts_per_box=cfg.num_restarts_per_box, chunk_size=cfg.chunk_size,
-    )
 
 
 def run_metrics(bcfg: bo.BOConfig, state: bo.BOState) -> dict:
@@ -101,7 +87,7 @@ def run_cell(cfg: cfgm.StudyConfig, cell: cfgm.Cell, hills: fns.Hills,
     compile_only: stop after compiling (arrays empty, timing holds compile_s only)."""
     V, F = len(cell.variants), cfg.num_functions
     R = V * F
-    bcfg = bo_config(cfg, cell)
+    bcfg = cfg.bo_config(cell)
     keys = per_function_keys(function_keys(cfg.seed, cell.dims)[1], F)
     X0 = {d: initial_designs(cfg.seed, cell.dims, cell.n_init, d, F) for d in set(cell.designs)}
     # Flatten (V, F) -> R runs, variant-major.
@@ -248,6 +234,11 @@ def main(argv=None):
     ap.add_argument("--compile-only", action="store_true",
                     help="only compile each cell and print its compile time (writes nothing)")
     args = ap.parse_args(argv)
+    with gp_jax.float64():  # the grid is BO on float64 functions
+        return _main(args)
+
+
+def _main(args):
     cfg = cfgm.load(args.config, num_functions=args.num_functions)
     only = tuple(int(x) for x in args.only_dims.split(",")) if args.only_dims else None
     if args.compile_only:

@@ -1,4 +1,4 @@
-"""`mjx-hexa`: evaluate gains, learn gains with BO, run a study, render an episode.
+"""`mjx-hexa`: evaluate gains, learn gains with BO, render an episode.
 
 Every subcommand reads a TOML config (--config; defaults otherwise), applies flag overrides
 (--set SECTION.KEY=VALUE and the shortcut flags), prints the resolved config and saves it beside
@@ -9,6 +9,8 @@ the results. Exit codes: 0 ok, 2 bad usage or bad input (one line on stderr nami
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import os
 import sys
@@ -18,7 +20,7 @@ EPILOG = """examples:
   mjx-hexa learn --config mjx_hexa/configs/learn_fast.toml --out results/learn/run1
   mjx-hexa learn --out results/learn/run1 --resume      # after a crash or kill
   mjx-hexa render --from-run results/learn/run1
-  mjx-hexa study hexarotor --config experiments/hexarotor/small.toml
+studies: python -m experiments.hexarotor.run | experiments.random_functions.run --config FILE
 
 config sections: [run] [task] [episode] [gains] [learn] [evaluate] [render];
 see docs/cli.md for every key, and mjx_hexa/configs/*.toml for examples."""
@@ -69,17 +71,10 @@ def build_parser() -> argparse.ArgumentParser:
     le.add_argument("--repair-log", action="store_true",
                     help="with --resume: move a truncated last log line aside instead of refusing")
 
-    st = sub.add_parser("study", help="a named study from its config (experiments/)",
-                        description="Run a study: `hexarotor` (experiments/hexarotor/run.py) or "
-                        "`random-functions` (experiments/random_functions/run.py). Arguments after "
-                        "the name go to the study's own runner; see its --help. The hexarotor "
-                        "study resumes phase by phase on its own (--resume is accepted and implied).")
-    st.add_argument("study", choices=("hexarotor", "random-functions"))
-    st.add_argument("args", nargs=argparse.REMAINDER, help="passed to the study runner")
-
     re_ = sub.add_parser("render", help="frames and a GIF of an episode (MuJoCo offscreen)",
-                         description="Replay one episode and draw it with MuJoCo's offscreen "
-                         "renderer: the drone, the wall and the trace drawn on it. Writes "
+                         description="Simulate one episode (MJX, recording its poses) and draw "
+                         "it with MuJoCo's offscreen renderer: the drone, the wall and the trace "
+                         "drawn on it. Writes "
                          "out/frames/*.png, out/final.png and out/episode.gif. Headless: set "
                          "MUJOCO_GL=egl (default here) or MUJOCO_GL=osmesa.")
     _common(re_)
@@ -183,11 +178,12 @@ def cmd_evaluate(args) -> int:
     import jax
     import numpy as np
 
+    from ..learning.objective import observation
+    from ..sim.evaluation import evaluate_in_chunks
+    from ..sim.scene import make_scene
     from . import config as cfgm
     from . import learn as L
-    from ..sim.evaluation import evaluate_in_chunks
     from .plots import plot_drawn_shapes, surface_label
-    from ..sim.scene import make_scene
 
     cfg = resolve(args)
     _print_config(cfg, args, ("run", "task", "episode", "gains", "evaluate"))
@@ -197,12 +193,12 @@ def cmd_evaluate(args) -> int:
     spec = L.build_spec(cfg, task, record_every=10 if figure else 0)
     m = evaluate_in_chunks(make_scene(), gains[None], task, spec, chunk_size=cfg["evaluate"]["chunk_size"],
                            max_batch=cfg["evaluate"]["max_batch"])
-    rec = L.metrics_records(m, 1)[0]
+    rec = L.observation_records(jax.tree_util.tree_map(np.asarray, observation(m, (1,))), 1)[0]
     out = cfg["run"]["out"]
     os.makedirs(out, exist_ok=True)
-    L._atomic_write(os.path.join(out, "config.toml"), cfgm.to_toml(cfg))
+    L.atomic_write(os.path.join(out, "config.toml"), cfgm.to_toml(cfg))
     result = dict(gains=gains.tolist(), task=L.task_record(cfg, task), **rec, device=L.device_info())
-    L._atomic_write(os.path.join(out, "metrics.json"), json.dumps(result, indent=1))
+    L.atomic_write(os.path.join(out, "metrics.json"), json.dumps(result, indent=1))
     mt = rec["metrics"]
     print(f"reward {rec['reward']:.4f}  E_t {100 * mt['tracking_error_m']:.2f} cm  rotation error "
           f"{mt['rotation_error_rad']:.4f} rad  peak force {mt['peak_contact_force_n']:.2f} N  "
@@ -227,6 +223,7 @@ def cmd_render(args) -> int:
         os.environ.setdefault("MUJOCO_GL", "egl")
         if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
             os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+    _import_mjx_quietly()
     from . import config as cfgm
     from . import learn as L
     from . import progress
@@ -256,10 +253,9 @@ def cmd_render(args) -> int:
     rc = cfg["render"]
     gains = L.base_gains(cfg)
     task = L.build_task(cfg)
-    spec = L.build_spec(cfg, task)
+    spec = L.build_spec(cfg, task, record_every=render.RECORD_EVERY)
     scene = make_scene()
-    episode = render.replay_episode(scene, gains, task, spec)
-    et = render.tracking_error_m(episode)
+    episode, et = render.record_episode(scene, gains, task, spec)
     bars = []
 
     def on_frame(i, n):
@@ -269,7 +265,7 @@ def cmd_render(args) -> int:
 
     try:
         frames, times = render.render_frames(
-            scene, episode, rc["width"], rc["height"], rc["fps"], rc["max_frames"], rc["azimuth"],
+            scene.params, episode, rc["width"], rc["height"], rc["fps"], rc["max_frames"], rc["azimuth"],
             rc["elevation"], rc["distance"], on_frame=on_frame)
     except Exception as e:
         if "GL" in type(e).__name__ or "GL" in str(e) or "context" in str(e).lower():
@@ -285,30 +281,28 @@ def cmd_render(args) -> int:
     out = cfg["run"]["out"]
     paths = render.write_outputs(frames, times, out, label=f"E_t = {100 * et:.1f} cm",
                                  gif=rc["gif"], png=rc["frames"], fps=rc["fps"])
-    L._atomic_write(os.path.join(out, "config.toml"), cfgm.to_toml(cfg))
-    print(f"{len(frames)} frames of {times[-1]:.2f} s (replayed in C MuJoCo, E_t = {100 * et:.2f} cm, "
+    L.atomic_write(os.path.join(out, "config.toml"), cfgm.to_toml(cfg))
+    print(f"{len(frames)} frames of {times[-1]:.2f} s (the MJX episode, E_t = {100 * et:.2f} cm, "
           f"MUJOCO_GL={os.environ.get('MUJOCO_GL')})")
     for k, v in paths.items():
         print(f"wrote {k}: {v}")
     return 0
 
 
-def cmd_study(args) -> int:
-    argv = [a for a in args.args if a != "--resume"]
-    if args.study == "hexarotor":
-        from experiments.hexarotor import run
-    else:
-        from experiments.random_functions import run
-    if not hasattr(run, "main"):
-        raise UsageError(f"study {args.study}: its runner has no main(argv)")
-    rc = run.main(argv)
-    return 0 if rc is None else int(rc)
+def _import_mjx_quietly():
+    # MJX prints "Failed to import warp" to stdout when its optional Warp backend is absent; the CLI
+    # uses the JAX backend only, so that line would be noise before every command's output.
+    if "mujoco.mjx" not in sys.modules:
+        with contextlib.redirect_stdout(io.StringIO()):
+            import mujoco.mjx  # noqa: F401
 
 
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    handler = dict(evaluate=cmd_evaluate, learn=cmd_learn, study=cmd_study, render=cmd_render)
+    handler = dict(evaluate=cmd_evaluate, learn=cmd_learn, render=cmd_render)
+    if args.command != "render":  # render picks its GL backend before mujoco is imported
+        _import_mjx_quietly()
     try:
         return handler[args.command](args)
     except KeyboardInterrupt:

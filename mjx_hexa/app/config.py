@@ -1,5 +1,9 @@
 """Run configuration of the `mjx-hexa` tool: a TOML file of sections, flag overrides, validation that
-names the field, and the resolved config written back as TOML and JSON."""
+names the field, and the resolved config written back as TOML and JSON.
+
+The BO keys of [learn] are the fields of `gp_jax.BOConfig` (its defaults, its validation); only the
+learning run's own keys (space, bounds, first_point_default) are defined here.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +13,9 @@ import math
 import tomllib
 from typing import Any
 
+from gp_jax import bo
+from gp_jax.validation import FieldError
+
 from ..sim.gains import GAIN_BOUNDS, NUM_GAINS, SEARCH_SPACES
 from ..sim.model import FRICTION_PRESETS
 from ..sim.task import PHASES, SHAPES
@@ -17,6 +24,11 @@ from ..sim.task import PHASES, SHAPES
 class ConfigError(ValueError):
     """A bad config value; the message names the field (`section.key`)."""
 
+
+# BOConfig fields that a [learn] section does not set: the search space gives dims, and the reward
+# gives the failure score (`sim.rewards.FAILURE_REWARD`).
+BO_NOT_IN_CONFIG = ("dims", "failure_value")
+BO_KEYS = tuple(bo.settings(exclude=BO_NOT_IN_CONFIG))
 
 # Every key the tool reads, with its default. None means "not set" (left out of the written TOML).
 # Types are taken from the defaults; `_TYPES` lists the keys whose default is None.
@@ -28,11 +40,9 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "episode": dict(phases="fast", trace_s=None, settle_s=None, ramp_s=None, hold_s=None,
                     control_decimation=1, max_no_contact_s=None, max_saturation_s=None),
     "gains": dict(base="default", values=None),
-    "learn": dict(space="4d", budget=30, n_init=8, q=1, bounds=None, acquisition="pi",
-                  acq_param=0.001, optimizer="local", conditioning="logistic", kernel="matern52",
-                  design="lhs", logistic_l=0.5, box_frac=0.1, fit_restarts=4, fit_steps=60,
-                  num_raw_samples=1024, num_restarts=8, num_steps=30, num_samples_per_box=256,
-                  num_restarts_per_box=2, first_point_default=True, eval_batch=1),
+    "learn": dict(space="4d", bounds=None, first_point_default=True,
+                  **{k: list(v) if isinstance(v, tuple) else v
+                     for k, v in bo.settings(exclude=BO_NOT_IN_CONFIG).items()}),
     "evaluate": dict(chunk_size=1024, max_batch=1_000_000, figure=True),
     "render": dict(width=480, height=360, fps=20, frames=True, gif=True, max_frames=400,
                    azimuth=-30.0, elevation=-12.0, distance=None),
@@ -44,19 +54,11 @@ _TYPES = {"task.radius_m": float, "task.speed_mps": float, "task.depth_m": float
           "gains.values": list, "learn.bounds": list, "render.distance": float}
 _CHOICES = {
     "task.shape": SHAPES, "task.preset": ("reference", "fast"), "episode.phases": tuple(PHASES),
-    "learn.space": tuple(SEARCH_SPACES), "learn.acquisition": ("pi", "ei", "ucb", "logei", "logpi"),
-    "learn.optimizer": ("global", "local"), "learn.conditioning": ("none", "logistic"),
-    "learn.kernel": ("matern52", "matern32", "rbf"), "learn.design": ("lhs", "sobol", "uniform"),
+    "learn.space": tuple(SEARCH_SPACES),
 }
 # (lowest allowed, highest allowed) of numeric keys; None = unbounded on that side.
 _RANGES = {
-    "run.seed": (0, 2**31 - 1), "learn.budget": (1, 1_000_000), "learn.n_init": (1, None),
-    "learn.q": (1, 1_000_000), "learn.eval_batch": (1, 1_000_000), "learn.acq_param": (0.0, None),
-    "learn.logistic_l": (1e-9, None), "learn.box_frac": (1e-9, 1.0), "learn.fit_restarts": (1, 10_000),
-    "learn.fit_steps": (1, 100_000), "learn.num_raw_samples": (1, 10_000_000),
-    "learn.num_restarts": (1, 100_000), "learn.num_steps": (0, 100_000),
-    "learn.num_samples_per_box": (1, 10_000_000), "learn.num_restarts_per_box": (1, 100_000),
-    "episode.control_decimation": (1, 1000), "evaluate.chunk_size": (1, 10_000_000),
+    "run.seed": (0, 2**31 - 1), "episode.control_decimation": (1, 1000), "evaluate.chunk_size": (1, 10_000_000),
     "evaluate.max_batch": (1, 1_000_000_000), "render.width": (16, 4096),
     "render.height": (16, 4096), "render.fps": (1, 240), "render.max_frames": (1, 100_000),
     "render.elevation": (-90.0, 90.0), "render.distance": (0.1, 100.0),
@@ -164,7 +166,9 @@ def validate(cfg: dict) -> dict:
             field = f"{sec}.{key}"
             if key not in DEFAULTS[sec]:
                 raise ConfigError(f"{field}: unknown key; allowed in [{sec}]: {sorted(DEFAULTS[sec])}")
-            if field == "task.surface":
+            if sec == "learn" and key in BO_KEYS:
+                out[sec][key] = v  # checked below, by BOConfig
+            elif field == "task.surface":
                 out[sec][key] = _check_surface(v)
             elif field == "gains.base":
                 out[sec][key] = _check_gains_base(v)
@@ -173,9 +177,12 @@ def validate(cfg: dict) -> dict:
             else:
                 out[sec][key] = _check_value(field, v)
     learn = out["learn"]
-    if learn["n_init"] > learn["budget"]:
-        raise ConfigError(f"learn.n_init: must be <= learn.budget = {learn['budget']}, "
-                          f"got {learn['n_init']}")
+    try:
+        checked = bo.check_settings({k: learn[k] for k in BO_KEYS}, exclude=BO_NOT_IN_CONFIG)
+    except FieldError as e:
+        raise ConfigError(f"learn.{e.field}: {e.reason}") from None
+    for k, v in checked.items():  # normalised values (numbers as floats, lists for tuples)
+        learn[k] = list(v) if isinstance(v, tuple) else v
     if learn["bounds"] is not None:
         b = learn["bounds"]
         if len(b) != 2:

@@ -30,7 +30,7 @@ def main(argv=None):
     spec = mh.spec_for(tasks, phases="reference" if args.preset == "reference" else "fast",
                        record_every=25)
     scene = mh.make_scene()
-    print(f"{len(gains)} episodes of {spec.num_control_steps(0.002)} steps at 500 Hz on "
+    print(f"{len(gains)} episodes of {spec.num_control_steps(scene.params.timestep_s)} steps at 500 Hz on "
           f"{jax.devices()[0].platform} (first call compiles)...", flush=True)
     t0 = time.perf_counter()
     m = jax.tree_util.tree_map(np.asarray, mh.evaluate(scene, gains, tasks, spec))

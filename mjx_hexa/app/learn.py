@@ -1,17 +1,15 @@
-"""One BO learning run on one task: a host loop of jitted ask / evaluate / tell that appends every
-finished evaluation to a durable log, and resumes from that log after a crash.
+"""`mjx-hexa learn`: one BO learning run on one task from a resolved config, with a durable log.
 
-Resume replays the log: the BO state is rebuilt by telling the logged observations round by round
-(tell is deterministic and the GP is only fitted inside ask), the PRNG key is advanced exactly as
-the original run advanced it and checked against the key stored in the log, and only evaluations
-missing from the log are simulated. So a resumed run's history equals an uninterrupted one with the
-same seed on the same backend.
+The run is the learning driver with one method and one run; its `on_round` hook appends every
+round's evaluations to out/log.jsonl (fsynced) before the next round starts. Resume replays the
+logged rounds through the same driver (`learning.driver`: ask is re-run and checked against the
+logged candidates, the logged observations are told) and continues; so a resumed run's history
+equals an uninterrupted one with the same seed on the same backend.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import math
 import os
@@ -22,23 +20,24 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-import gp_jax.bo as bo
+from gp_jax import bo
 
-from . import config as cfgm
-from ..learning import runlog
-from . import progress
-from ..sim.evaluation import evaluate_in_chunks
-from ..sim.gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
+from ..learning import driver, runlog
+from ..learning.objective import GainObjective, Observation
 from ..sim.failure import FAILURE_NAMES
+from ..sim.gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
 from ..sim.rollout import RolloutOptions
 from ..sim.scene import make_scene
-from ..sim.task import SHAPES, EpisodeSpec, Task, make_task, spec_for
+from ..sim.task import SHAPES, EpisodeSpec, Task, broadcast_task, make_task
+from ..sim.trajectories import spec_for
+from . import config as cfgm
+from . import progress
 
 LOG_NAME = "log.jsonl"
-# Test hook: seconds to sleep after each logged evaluation (lets a test kill a run mid-way).
-_DELAY_ENV = "MJX_HEXA_TEST_DELAY_S"
 # Keys of a log record that legitimately differ between two runs of the same config.
 TIMING_KEYS = ("elapsed_s",)
+METRIC_KEYS = ("tracking_error_m", "rotation_error_rad", "peak_contact_force_n", "mean_contact_force_n",
+               "contact_fraction", "saturation_fraction", "failure_time_s")
 
 
 # --------------------------------------------------------------------------- config -> objects
@@ -83,21 +82,12 @@ def build_space(cfg: dict) -> SearchSpace:
 
 
 def build_bo_config(cfg: dict, dims: int) -> bo.BOConfig:
-    """gp_jax BOConfig from [learn]; its errors come back as ConfigError("learn: ...")."""
-    lc = cfg["learn"]
-    keys = ("budget", "n_init", "q", "acquisition", "acq_param", "optimizer", "conditioning",
-            "kernel", "design", "logistic_l", "box_frac", "fit_restarts", "fit_steps",
-            "num_raw_samples", "num_restarts", "num_steps", "num_samples_per_box",
-            "num_restarts_per_box")
-    try:
-        return bo.BOConfig(dims=dims, **{k: lc[k] for k in keys})
-    except ValueError as err:
-        raise cfgm.ConfigError(f"learn: {err}") from None
+    """gp_jax BOConfig of [learn] (validated already by `config.validate`)."""
+    return bo.BOConfig(dims=dims, **{k: cfg["learn"][k] for k in cfgm.BO_KEYS})
 
 
-def learned_mask(space: SearchSpace) -> np.ndarray:
-    """(12,) mask of the reward's gains term: the mean of the learned values (see SearchSpace)."""
-    return space.learned_mask()
+def build_objective(cfg: dict, space: SearchSpace, spec: EpisodeSpec) -> GainObjective:
+    return GainObjective(space, spec, RolloutOptions(), chunk_size=cfg["evaluate"]["chunk_size"])
 
 
 def task_record(cfg: dict, task: Task) -> dict:
@@ -113,27 +103,21 @@ def _finite_or_none(v):
     return v if math.isfinite(v) else None
 
 
-def metrics_records(m, n: int) -> list[dict]:
-    """Per-episode JSON-ready dicts from Metrics with (>= n,) leaves; non-finite values -> None."""
+def observation_records(obs: Observation, n: int) -> list[dict]:
+    """Per-candidate JSON-ready dicts from an Observation of one run ((k,) leaves, k >= n); non-finite
+    values become None, and a non-finite reward is logged as a failure."""
     out = []
     for i in range(n):
-        reward = float(m.reward[i])
-        failed = bool(m.failed[i])
-        code = int(m.failure_reason[i])
+        reward = float(obs.y[i])
+        failed = bool(obs.failed[i])
+        code = int(obs.aux["failure_reason"][i])
         reason = FAILURE_NAMES.get(code, f"code{code}")
         if not math.isfinite(reward):  # never hand a NaN to the GP: flag it as a failure
             failed, reason = True, "nonfinite_reward"
-        out.append(dict(
-            reward=_finite_or_none(reward), failed=failed, failure_reason=reason,
-            metrics=dict(
-                tracking_error_m=_finite_or_none(m.tracking_error_m[i]),
-                rotation_error_rad=_finite_or_none(m.rotation_error_rad[i]),
-                peak_contact_force_n=_finite_or_none(m.peak_contact_force_n[i]),
-                mean_contact_force_n=_finite_or_none(m.mean_contact_force_n[i]),
-                contact_fraction=_finite_or_none(m.contact_fraction[i]),
-                saturation_fraction=_finite_or_none(m.saturation_fraction[i]),
-                failure_time_s=_finite_or_none(m.failure_time_s[i]),
-                terms={k: _finite_or_none(v[i]) for k, v in m.terms.items()})))
+        metrics = {k: _finite_or_none(obs.aux[k][i]) for k in METRIC_KEYS}
+        metrics["terms"] = {k: _finite_or_none(v[i]) for k, v in obs.aux["terms"].items()}
+        out.append(dict(reward=_finite_or_none(reward), failed=failed, failure_reason=reason,
+                        metrics=metrics))
     return out
 
 
@@ -153,7 +137,7 @@ class LearnResult:
     summary: dict
 
 
-def _atomic_write(path, text):
+def atomic_write(path, text):
     tmp = path + ".tmp"
     with open(tmp, "w", encoding="utf-8") as f:
         f.write(text)
@@ -167,24 +151,67 @@ def _key_list(key) -> list[int]:
         key.dtype, jax.dtypes.prng_key) else key).ravel()]
 
 
-@functools.lru_cache(maxsize=8)
-def _jitted(config: bo.BOConfig):
-    return (jax.jit(functools.partial(bo.ask, config)),
-            jax.jit(functools.partial(bo.tell, config)))
+def _replay(logged: list[dict], config: bo.BOConfig) -> list:
+    """The complete rounds of a log as driver replay entries ((x, Observation) of one method)."""
+    rounds, r = [], 0
+    count = 0
+    while True:
+        recs = [e for e in logged if e["round"] == r]
+        want = config.n_init if r == 0 else min(config.q, config.budget - count)
+        if want <= 0 or len(recs) < want:
+            return rounds
+        x = np.asarray([[e["x"] for e in recs]], np.float64)
+        y = np.asarray([[np.nan if e["reward"] is None else e["reward"] for e in recs]])
+        failed = np.asarray([[e["failed"] for e in recs]])
+        rounds.append(((x, Observation(y=y, failed=failed, aux=None)),))
+        count += len(recs)
+        r += 1
+
+
+def _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo):
+    """(RunLog, logged evaluation records): a new log, or the checked log of a run to resume."""
+    if not resume:
+        os.makedirs(out_dir, exist_ok=True)
+        if os.path.exists(log_path):
+            raise FileExistsError(f"out: {log_path} exists; pass --resume to continue it or choose "
+                                  "another run.out")
+        return runlog.create(log_path, header), []
+    try:
+        old_header, logged = runlog.read(log_path)
+    except runlog.TruncatedLogError as err:
+        if not repair_log:
+            raise
+        tail = runlog.repair_truncated_tail(err)
+        if echo:
+            echo(f"warning: {err.path} line {err.line_no} was truncated; moved it to {tail} "
+                 f"(original kept as {err.path}.bak)")
+        old_header, logged = runlog.read(log_path)
+    except FileNotFoundError:
+        raise cfgm.ConfigError(f"--resume: no log at {log_path}") from None
+    changed = cfgm.diff(old_header["config"], cfg, sections=("task", "episode", "gains", "learn"))
+    if old_header["config"]["run"]["seed"] != cfg["run"]["seed"]:
+        changed.append(f"run.seed: {old_header['config']['run']['seed']} != {cfg['run']['seed']}")
+    if changed:
+        raise cfgm.ConfigError("--resume: the config differs from the log's: " + "; ".join(changed))
+    if old_header["device"]["platform"] != header["device"]["platform"] and echo:
+        echo(f"warning: log written on {old_header['device']['platform']}, resuming on "
+             f"{header['device']['platform']}: later rounds will not match an uninterrupted run")
+    return runlog.RunLog(log_path), logged
 
 
 def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_log: bool = False,
-          show_progress: str = "auto", evaluate_fn=None, scene=None, echo=print) -> LearnResult:
+          show_progress: str = "auto", objective=None, scene=None, echo=print) -> LearnResult:
     """Run (or resume) one learning run described by a resolved config (see `config.load`).
 
     Args:
-      cfg: resolved config dict; its [task], [episode], [gains] and [learn] sections are used.
-      out_dir: folder of the log and results (default cfg["run"]["out"]); None and no log: in memory.
+      cfg: resolved config dict; its [task], [episode], [gains], [learn] and [evaluate] sections
+        are used.
+      out_dir: folder of the log and results (default cfg["run"]["out"]).
       resume: continue from out_dir/log.jsonl; the log's config must equal cfg.
       repair_log: on resume, move a truncated last line aside instead of refusing.
       show_progress: "auto" | "always" | "never" (bar with rate/ETA and a line per round).
-      evaluate_fn: optional stand-in for the simulator, (gains (k, 12)) -> Metrics-like with (k,)
-        leaves; used by tests.
+      objective: stand-in for the simulator objective (bounds, failure_value and
+        `__call__(scene, x (1, k, d), tasks) -> Observation`); used by tests.
       echo: where warnings go (None: nowhere).
     Returns:
       LearnResult.
@@ -196,146 +223,86 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
     spec = build_spec(cfg, task)
     space = build_space(cfg)
     config = build_bo_config(cfg, space.dim)
-    lc = cfg["learn"]
-    lo, hi = space.lower_upper()
-    bounds = np.stack([lo, hi])
-    mask = learned_mask(space)
-    eval_batch = lc["eval_batch"]
+    objective = build_objective(cfg, space, spec) if objective is None else objective
     log_path = os.path.join(out_dir, LOG_NAME)
-
     header = dict(config=cfg, device=device_info(), space=space.name, dims=space.dim,
                   gain_names_learned=list(space.names))
-    logged: list[dict] = []
-    if resume:
-        try:
-            old_header, logged = runlog.read(log_path)
-        except runlog.TruncatedLogError as err:
-            if not repair_log:
-                raise
-            tail = runlog.repair_truncated_tail(err)
-            if echo:
-                echo(f"warning: {err.path} line {err.line_no} was truncated; moved it to {tail} "
-                     f"(original kept as {err.path}.bak)")
-            old_header, logged = runlog.read(log_path)
-        except FileNotFoundError:
-            raise cfgm.ConfigError(f"--resume: no log at {log_path}") from None
-        changed = cfgm.diff(old_header["config"], cfg, sections=("task", "episode", "gains", "learn"))
-        if old_header["config"]["run"]["seed"] != cfg["run"]["seed"]:
-            changed.append(f"run.seed: {old_header['config']['run']['seed']} != {cfg['run']['seed']}")
-        if changed:
-            raise cfgm.ConfigError("--resume: the config differs from the log's: " + "; ".join(changed))
-        if old_header["device"]["platform"] != header["device"]["platform"] and echo:
-            echo(f"warning: log written on {old_header['device']['platform']}, resuming on "
-                 f"{header['device']['platform']}: later rounds will not match an uninterrupted run")
-        log = runlog.RunLog(log_path)
-    else:
-        os.makedirs(out_dir, exist_ok=True)
-        if os.path.exists(log_path):
-            raise FileExistsError(f"out: {log_path} exists; pass --resume to continue it or choose "
-                                  "another run.out")
-        log = runlog.create(log_path, header)
-    _atomic_write(os.path.join(out_dir, "config.toml"), cfgm.to_toml(cfg))
-    _atomic_write(os.path.join(out_dir, "config.json"), json.dumps(cfg, indent=1))
+    log, logged = _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo)
+    atomic_write(os.path.join(out_dir, "config.toml"), cfgm.to_toml(cfg))
+    atomic_write(os.path.join(out_dir, "config.json"), json.dumps(cfg, indent=1))
 
-    if evaluate_fn is None:
-        scene = make_scene() if scene is None else scene
-        options = RolloutOptions()
-
-        def evaluate_fn(gains):
-            return evaluate_in_chunks(scene, gains, task, spec, options, mask, chunk_size=len(gains))
-
-    jask, jtell = _jitted(config)
-    key = jax.random.PRNGKey(cfg["run"]["seed"])
     first = None
-    if lc["first_point_default"]:
-        first = np.clip(space.project(np.asarray(space.base)), lo, hi)[None]
-    state = bo.init(config, bounds, key, first)
+    if cfg["learn"]["first_point_default"]:
+        lo, hi = space.lower_upper()
+        first = tuple(map(tuple, np.clip(space.project(np.asarray(space.base)), lo, hi)[None]))
+    method = driver.Method("learn", config, objective, initial_points=first)
+    expand, base = space.expansion()
     t_record = task_record(cfg, task)
-    delay = float(os.environ.get(_DELAY_ENV, "0") or 0)
-
     on = progress.enabled(show_progress)
     pbar = progress.bar(config.budget, initial=min(len(logged), config.budget), desc="learn", on=on)
     # Per-round lines only with the bar: under CI or a non-TTY the run stays quiet (the log has it all).
     say = pbar.write if on else (lambda s: None)
     records = list(logged)
+
+    def on_round(rnd: driver.Round):
+        state = rnd.states[0]
+        k = min(rnd.x[0].shape[1], config.budget - rnd.first_row[0])
+        key_now = _key_list(state.key[0])
+        xs = rnd.x[0][0, :k]
+        obs = jax.tree_util.tree_map(lambda a: a[0], rnd.obs[0])
+        for j, r in enumerate(r for r in logged if r["round"] == rnd.index):
+            if r["rng_key"] != key_now:
+                raise runlog.CorruptLogError(
+                    f"{log_path}: evaluation {r['index']}: its PRNG key does not match the replay "
+                    "(a different seed or program wrote this log)")
+            if not rnd.replayed and not np.array_equal(np.asarray(r["x"], np.float64), xs[j]):
+                raise runlog.CorruptLogError(
+                    f"{log_path}: evaluation {r['index']}: logged point {r['x']} != replayed "
+                    f"{xs[j].tolist()} (log written by another backend or program version)")
+        if rnd.replayed:
+            return
+        start = rnd.first_row[0]
+        new = observation_records(obs, k)
+        for j in range(len(records) - start, k):  # a partly logged round keeps its logged lines
+            gains = base + xs[j] @ expand.T
+            full = dict(type="eval", index=start + j, round=rnd.index, slot=j,
+                        x=[float(v) for v in xs[j]], gains=[float(v) for v in gains],
+                        task=t_record, **new[j], rng_key=key_now, elapsed_s=rnd.seconds / k)
+            log.append(full)
+            records.append(full)
+            pbar.update(1)
+        y = np.asarray(state.y[0])[np.asarray(state.mask[0])]
+        nf = int(np.sum(np.asarray(state.failed[0]) & np.asarray(state.mask[0])))
+        best = float(np.max(y))
+        pbar.set_postfix_str(f"best {best:.3f}, failures {nf}")
+        say(f"round {rnd.index:3d}: {k} eval{'s' if k != 1 else ''}, reward "
+            f"{max(float(v) for v in obs.y[:k]):9.4f}, best so far {best:9.4f}, "
+            f"failures {nf}/{int(state.count[0])}")
+
+    scene = make_scene() if scene is None else scene
+    tasks = broadcast_task(task, 1)
+    keys = jax.random.PRNGKey(cfg["run"]["seed"])[None]
     t0 = time.perf_counter()
-    rnd = 0
     try:
-        while int(state.count) < config.budget:
-            if rnd == 0:
-                X = np.asarray(state.X[: config.n_init])
-            else:
-                key, sub = jax.random.split(state.key)
-                state = dataclasses.replace(state, key=key)
-                past = [r for r in logged if r["round"] == rnd]
-                need = min(config.q, config.budget - int(state.count))
-                if len(past) == need:  # a finished round: the log holds its points
-                    X = np.asarray([r["x"] for r in past] + [past[-1]["x"]] * (config.q - need))
-                else:
-                    X = np.asarray(jask(state, sub))
-            k = min(len(X), config.budget - int(state.count))
-            key_now = _key_list(state.key)
-            past = [r for r in logged if r["round"] == rnd]
-            for j, r in enumerate(past):
-                if r["rng_key"] != key_now:
-                    raise runlog.CorruptLogError(
-                        f"{log_path}: evaluation {r['index']}: its PRNG key does not match the replay "
-                        "(a different seed or program wrote this log)")
-                if not np.array_equal(np.asarray(r["x"], np.float64), X[j]):
-                    raise runlog.CorruptLogError(
-                        f"{log_path}: evaluation {r['index']}: logged point {r['x']} != replayed "
-                        f"{X[j].tolist()} (log written by another backend or program version)")
-            results = [dict(reward=r["reward"], failed=r["failed"]) for r in past]
-            for s in range(len(past), k, eval_batch):
-                xs = X[s:min(s + eval_batch, k)]
-                n = len(xs)
-                gains = np.asarray(space.expand(jnp.asarray(xs, jnp.float64)))
-                if n < eval_batch:  # one compiled batch size
-                    gains = np.concatenate([gains, np.repeat(gains[-1:], eval_batch - n, 0)])
-                t_eval = time.perf_counter()
-                recs = metrics_records(evaluate_fn(gains), n)
-                dt = (time.perf_counter() - t_eval) / n
-                for j, rec in enumerate(recs):
-                    full = dict(type="eval", index=len(records), round=rnd, slot=s + j,
-                                x=[float(v) for v in xs[j]], gains=[float(v) for v in gains[j]],
-                                task=t_record, **rec, rng_key=key_now, elapsed_s=dt)
-                    log.append(full)
-                    records.append(full)
-                    results.append(dict(reward=rec["reward"], failed=rec["failed"]))
-                    pbar.update(1)
-                    if delay:
-                        time.sleep(delay)
-            y = np.array([config.failure_value if (r["failed"] or r["reward"] is None) else r["reward"]
-                          for r in results] + [0.0] * (len(X) - k), np.float64)
-            failed = np.array([bool(r["failed"]) for r in results] + [False] * (len(X) - k))
-            state = jtell(state, jnp.asarray(X, jnp.float64), jnp.asarray(y), jnp.asarray(failed))
-            ym = np.asarray(state.y_model)[np.asarray(state.mask)]
-            if not np.all(np.isfinite(ym)):  # defence in depth: tell must never store NaN
-                raise RuntimeError("internal: non-finite value in the GP's training data")
-            best = float(np.max(np.asarray(state.y)[np.asarray(state.mask)]))
-            nf = int(bo.num_failures(state))
-            line = (f"round {rnd:3d}: {k} eval{'s' if k != 1 else ''}, reward "
-                    f"{max(float(v) for v in y[:k]):9.4f}, best so far {best:9.4f}, "
-                    f"failures {nf}/{int(state.count)}")
-            pbar.set_postfix_str(f"best {best:.3f}, failures {nf}")
-            if len(past) < k:  # a round replayed from the log is not reported again
-                say(line)
-            rnd += 1
+        result = driver.run([method], scene, tasks, keys, on_round=on_round,
+                            replay=_replay(logged, config))
     finally:
         pbar.close()
         log.close()
 
-    xb, yb = bo.best_observation(state)
-    ib = int(np.argmax(np.where(np.asarray(state.mask), np.asarray(state.y), -np.inf)))
+    state = jax.tree_util.tree_map(lambda a: a[0], result.states[0])
+    with_y = np.where(state.mask, state.y, -np.inf)
+    ib = int(np.argmax(with_y))
     summary = dict(
-        evaluations=int(state.count), rounds=rnd, best_index=ib, best_reward=float(yb),
-        best_x=[float(v) for v in np.asarray(xb)], best_gains=records[ib]["gains"],
-        learned=list(space.names), failures=int(bo.num_failures(state)),
-        best_so_far=[float(v) for v in np.asarray(bo.best_so_far(state))],
-        y=[float(v) for v in np.asarray(state.y)], resumed_from=len(logged),
+        evaluations=int(state.count), rounds=result.rounds + 1, best_index=ib,
+        best_reward=float(state.y[ib]), best_x=[float(v) for v in state.X[ib]],
+        best_gains=records[ib]["gains"], learned=list(space.names),
+        failures=int(np.sum(state.failed & state.mask)),
+        best_so_far=[float(v) for v in np.maximum.accumulate(with_y)],
+        y=[float(v) for v in state.y], resumed_from=len(logged),
         best_tracking_error_m=records[ib]["metrics"]["tracking_error_m"],
         wall_s=time.perf_counter() - t0, device=device_info())
-    _atomic_write(os.path.join(out_dir, "result.json"), json.dumps(summary, indent=1))
+    atomic_write(os.path.join(out_dir, "result.json"), json.dumps(summary, indent=1))
     return LearnResult(state=state, records=records, summary=summary)
 
 

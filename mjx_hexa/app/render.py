@@ -1,9 +1,8 @@
 """Frames of an episode from MuJoCo's offscreen renderer: the drone, the wall and the drawn trace.
 
-The episode is replayed in C MuJoCo with the same controller (`rollout.control_law`) and command
-as the MJX rollout, recording the full pose each control step (the MJX rollout keeps only
-downsampled tool positions). Contact in C MuJoCo and MJX differs at the micrometre scale, so the
-replayed path is close to, not bit-equal with, the simulated one; the figure is an illustration.
+What is drawn is the MJX episode itself: `record_episode` simulates it with `sim.evaluate`, whose
+trace records the free-joint pose (qpos) every RECORD_EVERY control steps, and `render_frames`
+poses a C MuJoCo model of the same scene at each recorded pose (no physics is run here).
 
 Headless rendering needs an OpenGL backend chosen before `mujoco` is imported: MUJOCO_GL=egl
 (GPU machines, or Mesa's EGL on a CPU) or MUJOCO_GL=osmesa (CPU, libosmesa6).
@@ -16,91 +15,35 @@ import math
 import os
 
 import jax
-import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from ..sim.model import MIN_FRICTION, build_model
-from ..sim.scene import Scene, control_law
+from ..sim.evaluation import evaluate
+from ..sim.model import HexaParams, build_model
+from ..sim.scene import Scene
 from ..sim.task import EpisodeSpec, Task
-from ..sim.trajectories import DEFAULT_PATHS, command
 
+# Control steps between recorded poses: 10 ms at 500 Hz, fine enough for the drawn trace.
+RECORD_EVERY = 5
 _TRACE_RGBA = np.array([0.85, 0.05, 0.05, 1.0], np.float32)
 _PATH_RGBA = np.array([0.1, 0.1, 0.1, 0.5], np.float32)
 
 
-def replay_episode(scene: Scene, gains, task: Task, spec: EpisodeSpec, paths=DEFAULT_PATHS,
-                   parameterisation="source") -> dict:
-    """Run one episode in C MuJoCo and record every control step.
+def record_episode(scene: Scene, gains, task: Task, spec: EpisodeSpec) -> tuple[dict, float]:
+    """Simulate one episode and return its recorded trace and E_t (m).
 
-    Returns dict of numpy arrays: time_s (K,), qpos (K, 7), qvel (K, 6), act (K, 6), tip (K, 3),
-    surface (K, 3), tracing (K,) bool, in_contact (K,) bool; K <= number of control steps (the
-    replay stops early if the state stops being finite).
+    The trace (numpy, K = recorded steps): time_s (K,), qpos (K, 7), tip (K, 3), surface (K, 3),
+    tracing (K,) bool, in_contact (K,) bool (tip within the contact margin of the wall).
     """
-    from ..sim.gains import to_physical
-
-    p = scene.params
-    model = build_model(p)
-    mu = max(float(np.asarray(task.friction)), MIN_FRICTION)
-    model.pair_friction[:, 0:2] = mu
-    data = mujoco.MjData(model)
-    tool_offset = np.array([p.tool_length_m, 0.0, 0.0])
-
-    @jax.jit
-    def step_inputs(qpos, qvel, t):
-        cmd_pos, cmd_vel, surface, tracing = command(t, task_j, paths, p.wall_x_m, spec.settle_s,
-                                                     spec.ramp_s, spec.hold_s)
-        thrust, _ = control_law(scene, kphys, qpos, qvel, cmd_pos.astype(qpos.dtype),
-                                cmd_vel.astype(qpos.dtype))
-        return thrust, surface, tracing
-
-    # The scene is float32: trace the controller in float32 even when gp_jax has turned x64 on.
-    with jax.enable_x64(False):
-        task_j = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x), jnp.float32), task)
-        task_j = dataclasses.replace(task_j, shape_id=jnp.asarray(np.asarray(task.shape_id), jnp.int32))
-        kphys = to_physical(jnp.asarray(gains, jnp.float32), p.total_mass_kg, p.airframe_inertia_kgm2,
-                            parameterisation)
-        _, _, start, _ = command(jnp.float32(0.0), task_j, paths, p.wall_x_m, spec.settle_s,
-                                 spec.ramp_s, spec.hold_s)
-        body0 = np.asarray(start, np.float64) - [spec.standoff_m, 0.0, 0.0] - tool_offset
-        data.qpos[:] = np.concatenate([body0, [1.0, 0.0, 0.0, 0.0]])
-        data.act[:] = np.asarray(scene.hover_thrust, np.float64)
-        mujoco.mj_forward(model, data)
-        dt_ctrl = p.timestep_s * spec.control_decimation
-        n = spec.num_control_steps(p.timestep_s)
-        rec = {k: [] for k in ("time_s", "qpos", "qvel", "act", "tip", "surface", "tracing")}
-        for k in range(n):
-            t = k * dt_ctrl
-            thrust, surface, tracing = step_inputs(jnp.asarray(data.qpos, jnp.float32),
-                                                   jnp.asarray(data.qvel, jnp.float32), jnp.float32(t))
-            tip = data.qpos[:3] + _quat_rotate(data.qpos[3:7], tool_offset)
-            for name, v in (("time_s", t), ("qpos", data.qpos.copy()), ("qvel", data.qvel.copy()),
-                            ("act", data.act.copy()), ("tip", tip), ("surface", np.asarray(surface)),
-                            ("tracing", bool(tracing))):
-                rec[name].append(v)
-            data.ctrl[:] = np.asarray(thrust, np.float64)
-            for _ in range(spec.control_decimation):
-                mujoco.mj_step(model, data)
-            if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
-                break
-    out = {k: np.asarray(v) for k, v in rec.items()}
-    out["in_contact"] = out["tip"][:, 0] >= p.wall_x_m - spec.contact_margin_m
-    return out
-
-
-def _quat_rotate(q, v):
-    res = np.zeros(3)
-    mujoco.mju_rotVecQuat(res, np.asarray(v, np.float64), np.asarray(q, np.float64))
-    return res
-
-
-def tracking_error_m(episode: dict) -> float:
-    """E_t of a replayed episode: sum over axes of the RMS tip-to-target error while tracing."""
-    tr = episode["tracing"]
-    if not np.any(tr):
-        return float("nan")
-    e = episode["surface"][tr] - episode["tip"][tr]
-    return float(np.sum(np.sqrt(np.mean(e**2, axis=0))))
+    if not spec.record_every:
+        spec = dataclasses.replace(spec, record_every=RECORD_EVERY)
+    m = evaluate(scene, np.asarray(gains)[None], task, spec)
+    tr = jax.tree_util.tree_map(lambda a: np.asarray(a)[0], m.trace)
+    tip = tr["tool_pos"].astype(np.float64)
+    episode = dict(time_s=tr["time_s"].astype(np.float64), qpos=tr["qpos"].astype(np.float64),
+                   tip=tip, surface=tr["surface_pos"].astype(np.float64), tracing=tr["tracing"],
+                   in_contact=tip[:, 0] >= scene.params.wall_x_m - spec.contact_margin_m)
+    return episode, float(np.asarray(m.tracking_error_m)[0])
 
 
 def _add_segment(scn, a, b, width_px, rgba):
@@ -122,14 +65,14 @@ def _polyline(scn, pts, width, rgba, max_segments):
         _add_segment(scn, pts[i], pts[j], width, rgba)
 
 
-def render_frames(scene: Scene, episode: dict, width=480, height=360, fps=20, max_frames=400,
+def render_frames(params: HexaParams, episode: dict, width=480, height=360, fps=20, max_frames=400,
                   azimuth=-30.0, elevation=-12.0, distance=None, on_frame=None):
-    """RGB frames (N, height, width, 3) uint8 of a replayed episode, and their times (N,).
+    """RGB frames (N, height, width, 3) uint8 of a recorded episode, and their times (N,).
 
     Each frame shows the drone at that time, the commanded path (thin, grey) and the trace the tool
     tip has drawn on the wall so far (red: tip within the contact margin of the wall).
     """
-    p = scene.params
+    p = params
     model = build_model(p)
     data = mujoco.MjData(model)
     t = episode["time_s"]
@@ -156,8 +99,6 @@ def render_frames(scene: Scene, episode: dict, width=480, height=360, fps=20, ma
     with mujoco.Renderer(model, height, width, max_geom=4000) as renderer:
         for k in frames_at:
             data.qpos[:] = episode["qpos"][k]
-            data.qvel[:] = episode["qvel"][k]
-            data.act[:] = episode["act"][k]
             mujoco.mj_forward(model, data)
             renderer.update_scene(data, camera=cam, scene_option=opt)
             scn = renderer.scene

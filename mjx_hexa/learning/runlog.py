@@ -1,4 +1,8 @@
-"""The durable evaluation log of a run: one JSON object per line, each line flushed and fsynced.
+"""Durable logs of learning runs: `RunLog`, one JSON object per evaluation (`mjx-hexa learn`), and
+`RoundLog`, one NPZ file per round of a lock-step study. Both are written from the driver's
+on_round hook and read back as its replay.
+
+RunLog: one JSON object per line, each line flushed and fsynced.
 
 Line 1 is a header (format version, resolved config, backend); every later line is one finished
 evaluation. A line that does not parse is never used: a bad *last* line (a write cut short by a
@@ -8,9 +12,14 @@ line anywhere else raises `CorruptLogError`.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import shutil
+
+import numpy as np
+
+from .objective import Observation
 
 FORMAT_VERSION = 1
 
@@ -138,3 +147,80 @@ def repair_truncated_tail(err: TruncatedLogError) -> str:
         f.flush()
         os.fsync(f.fileno())
     return tail_path
+
+
+class RoundLog:
+    """Durable per-round store of a lock-step run (the studies): folder/round_NNNN.npz holds every
+    method's candidates and observations of one round, written atomically (temporary file, fsync,
+    rename) from the driver's on_round hook. `replay()` returns them as the driver's replay entries,
+    so a study killed mid-phase resumes at its last finished round.
+
+    meta: JSON-ready description of the run (config, method names); a folder written for another
+    meta is refused.
+    """
+
+    def __init__(self, folder: str, meta: dict):
+        self.folder = folder
+        os.makedirs(folder, exist_ok=True)
+        path = os.path.join(folder, "meta.json")
+        text = json.dumps(meta, indent=1, sort_keys=True)
+        if os.path.exists(path):
+            with open(path, encoding="utf-8") as f:
+                if f.read() != text:
+                    raise CorruptLogError(f"{folder}: rounds of another configuration; remove the "
+                                          "folder or use --force")
+        else:
+            _atomic_write_bytes(path, text.encode())
+
+    def _path(self, i):
+        return os.path.join(self.folder, f"round_{i:04d}.npz")
+
+    def append(self, rnd) -> None:
+        """Save a driver Round (skips replayed rounds: they are on disk already)."""
+        if rnd.replayed:
+            return
+        arrays = {}
+        for m, (x, obs) in enumerate(zip(rnd.x, rnd.obs)):
+            arrays[f"{m}/x"] = np.asarray(x)
+            arrays[f"{m}/y"] = np.asarray(obs.y)
+            arrays[f"{m}/failed"] = np.asarray(obs.failed)
+            for k, v in obs.aux.items():
+                if isinstance(v, dict):
+                    for t, tv in v.items():
+                        arrays[f"{m}/aux/{k}/{t}"] = np.asarray(tv)
+                else:
+                    arrays[f"{m}/aux/{k}"] = np.asarray(v)
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        _atomic_write_bytes(self._path(rnd.index), buf.getvalue())
+
+    def replay(self) -> list:
+        """[(per method: (x, Observation)), ...] of the rounds on disk, 0, 1, ... without gaps."""
+        out = []
+        while os.path.exists(self._path(len(out))):
+            with np.load(self._path(len(out))) as z:
+                entry, m = [], 0
+                while f"{m}/x" in z.files:
+                    aux: dict = {}
+                    for name in z.files:
+                        parts = name.split("/")
+                        if parts[0] == str(m) and parts[1] == "aux":
+                            if len(parts) == 4:
+                                aux.setdefault(parts[2], {})[parts[3]] = z[name]
+                            else:
+                                aux[parts[2]] = z[name]
+                    entry.append((z[f"{m}/x"], Observation(y=z[f"{m}/y"], failed=z[f"{m}/failed"],
+                                                           aux=aux)))
+                    m += 1
+            out.append(tuple(entry))
+        return out
+
+
+def _atomic_write_bytes(path, data: bytes):
+    tmp = path + ".tmp"
+    with open(tmp, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path)

@@ -22,6 +22,15 @@ from .rewards import FAILURE_REWARD, RewardWeights, episode_reward
 from .rollout import Metrics, RolloutOptions, batch_rollout, rollout
 from .scene import Scene, control_law, make_scene
 from .task import EpisodeSpec, Task, broadcast_task, make_task, stack_tasks, validate_task
-from .trajectories import CIRCLE, DEFAULT_PATHS, SQUARE, Path, circle_path, command, spec_for, square_path
+from .trajectories import (
+    CIRCLE,
+    DEFAULT_PATHS,
+    SQUARE,
+    Path,
+    circle_path,
+    command,
+    spec_for,
+    square_path,
+)
 
 __all__ = [n for n in dir() if not n.startswith("_")]

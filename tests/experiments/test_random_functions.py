@@ -15,10 +15,10 @@ from experiments.random_functions import results as res
 from experiments.random_functions import run as runm
 
 TINY = dict(
-    name="tiny", dims=(2,), num_functions=2, budget=12, acquisitions=("pi",), pi_params=(1e-3, 1e-1),
+    name="tiny", dims=(2,), num_functions=2, acquisitions=("pi",), pi_params=(1e-3, 1e-1),
     optimizers=("global",), sweep_n_init=4, init_designs=("uniform", "lhs"), init_n_inits=(4,),
-    fit_restarts=1, fit_steps=3, num_raw_samples=32, num_restarts=2, num_steps=3,
-    num_samples_per_box=8, num_restarts_per_box=1,
+    bo=dict(budget=12, fit_restarts=1, fit_steps=3, num_raw_samples=32, num_restarts=2, num_steps=3,
+            num_samples_per_box=8, num_restarts_per_box=1),
     family=fns.HillsFamily(num_dense=256, num_refine=4, refine_steps=20),
 )
 CHEAP = fns.HillsFamily(num_dense=256, num_refine=4, refine_steps=20)
@@ -62,7 +62,9 @@ def test_config_validation_names_field(tmp_path):
     with pytest.raises(ValueError, match="'num_functions'"):
         cfgm.StudyConfig(name="x", num_functions=1)
     with pytest.raises(ValueError, match="'box_frac'"):
-        cfgm.StudyConfig(name="x", box_frac=0.0)
+        cfgm.StudyConfig(name="x", bo=dict(box_frac=0.0))
+    with pytest.raises(ValueError, match="'optimizer'"):  # swept by the grid, not a setting
+        cfgm.StudyConfig(name="x", bo=dict(optimizer="local"))
     p = tmp_path / "c.toml"
     p.write_text('name = "x"\nnum_function = 3\n')
     with pytest.raises(ValueError, match="'num_function'"):

@@ -1,0 +1,181 @@
+"""The objective of gain learning: candidates x (runs, k, d) of a search space -> observations
+(y, failed, aux), one simulated episode per candidate on its run's task.
+
+The reward is the simulator's (`sim.rewards.episode_reward`, with the gains term over the learned
+values); this module only lays candidates out as episodes and episodes back as observations. Robust
+scoring over several surfaces is a wrapper (`Robust`), as Brax wraps an environment, and
+`evaluate_jointly` simulates the candidates of several objectives as ONE batch (lock-step methods).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..sim.gains import SearchSpace
+from ..sim.rollout import Metrics, RolloutOptions, batch_rollout
+from ..sim.scene import Scene
+from ..sim.task import EpisodeSpec, Task
+
+F64 = jnp.float64
+# Metrics fields an observation carries beside y and failed, and how Robust folds them over surfaces.
+AUX_FIELDS = ("tracking_error_m", "rotation_error_rad", "failure_reason", "failure_time_s",
+              "peak_contact_force_n", "mean_contact_force_n", "contact_fraction",
+              "saturation_fraction")
+_WORST_OVER_SURFACES = ("failure_reason", "peak_contact_force_n")  # max; the others: mean
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Observation:
+    """What BO is told about candidates: y (runs, k) float64, the reward (the failure reward for a
+    failed episode); failed (runs, k) bool; aux: dict of (runs, k) episode figures (AUX_FIELDS and
+    `terms`, the named reward terms), floats in float64."""
+
+    y: Any
+    failed: Any
+    aux: dict
+
+
+def observation(m: Metrics, shape) -> Observation:
+    """Metrics of one episode per candidate ((prod(shape),) leaves) -> Observation of `shape`."""
+    def f(a):
+        a = jnp.reshape(a, shape)
+        return a.astype(F64) if jnp.issubdtype(a.dtype, jnp.floating) else a
+
+    aux = {name: f(getattr(m, name)) for name in AUX_FIELDS}
+    aux["terms"] = {name: f(v) for name, v in m.terms.items()}
+    return Observation(y=f(m.reward), failed=jnp.reshape(m.failed, shape), aux=aux)
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Episodes:
+    """A batch of E episodes: gains (E, 12), tasks with (E,) leaves; `learned_mask` (12,) (static)
+    selects the gains of the reward's gains term."""
+
+    gains: Any
+    tasks: Task
+    learned_mask: tuple = dataclasses.field(metadata=dict(static=True))
+
+
+@dataclasses.dataclass(frozen=True)
+class GainObjective:
+    """One episode per candidate: x (runs, k, d) learned values of `space` -> gains -> rollout on the
+    run's task -> Observation. Static configuration only (hashable); the scene and tasks are data.
+
+    chunk_size: episodes per vmapped chunk of a batch (None: all at once).
+    """
+
+    space: SearchSpace
+    spec: EpisodeSpec
+    options: RolloutOptions = RolloutOptions()
+    chunk_size: int | None = None
+
+    @property
+    def bounds(self) -> np.ndarray:
+        """(2, d) box of the learned values."""
+        return np.stack(self.space.lower_upper())
+
+    @property
+    def failure_value(self) -> float:
+        """The score of a failed episode: what BO must tell the GP for a failure."""
+        return self.options.weights.failure_reward
+
+    def episodes(self, x, tasks: Task) -> Episodes:
+        """x (R, k, d), tasks with (R,) leaves -> R k episodes, run-major."""
+        r, k, d = x.shape
+        gains = self.space.expand(x.reshape(r * k, d))
+        tasks = jax.tree_util.tree_map(lambda a: jnp.repeat(a, k), tasks)
+        return Episodes(gains, tasks, tuple(float(v) for v in self.space.learned_mask()))
+
+    def observe(self, m: Metrics, shape) -> Observation:
+        return observation(m, shape)
+
+    def __call__(self, scene: Scene, x, tasks: Task) -> Observation:
+        return evaluate_jointly(scene, (self,), (x,), tasks)[0]
+
+
+@dataclasses.dataclass(frozen=True)
+class Robust:
+    """Robust scoring: each candidate is simulated on every friction of `frictions` (the run's task
+    otherwise) and scored by its mean reward; it fails if any episode fails."""
+
+    objective: GainObjective
+    frictions: tuple[float, ...]
+
+    @property
+    def bounds(self):
+        return self.objective.bounds
+
+    @property
+    def failure_value(self):
+        return self.objective.failure_value
+
+    @property
+    def spec(self):
+        return self.objective.spec
+
+    @property
+    def options(self):
+        return self.objective.options
+
+    @property
+    def chunk_size(self):
+        return self.objective.chunk_size
+
+    def episodes(self, x, tasks: Task) -> Episodes:
+        inner = self.objective.episodes(x, tasks)
+        f = len(self.frictions)
+        n = inner.gains.shape[0]
+        rep = jax.tree_util.tree_map(lambda a: jnp.repeat(a, f, axis=0), inner)
+        mu = jnp.tile(jnp.asarray(self.frictions, rep.tasks.friction.dtype), n)
+        return dataclasses.replace(rep, tasks=dataclasses.replace(rep.tasks, friction=mu))
+
+    def observe(self, m: Metrics, shape) -> Observation:
+        f = len(self.frictions)
+        per_surface = self.objective.observe(m, tuple(shape) + (f,))
+
+        def fold(name, a):
+            return jnp.max(a, axis=-1) if name in _WORST_OVER_SURFACES else jnp.mean(a, axis=-1)
+
+        aux = {k: fold(k, v) for k, v in per_surface.aux.items() if k != "terms"}
+        aux["terms"] = {k: jnp.mean(v, axis=-1) for k, v in per_surface.aux["terms"].items()}
+        return Observation(y=jnp.mean(per_surface.y, axis=-1),
+                           failed=jnp.any(per_surface.failed, axis=-1), aux=aux)
+
+    def __call__(self, scene: Scene, x, tasks: Task) -> Observation:
+        return evaluate_jointly(scene, (self,), (x,), tasks)[0]
+
+
+def evaluate_jointly(scene: Scene, objectives, xs, tasks: Task) -> tuple[Observation, ...]:
+    """The candidates of several objectives (one x (R, k_i, d_i) each, same runs and tasks) as ONE
+    batch of episodes: an MJX batch costs about the same for 10 and 10^4 episodes. The objectives
+    must share the episode spec, rollout options and chunk size. Pure; jit from outside."""
+    first = objectives[0]
+    for o in objectives[1:]:
+        if (o.spec, o.options, o.chunk_size) != (first.spec, first.options, first.chunk_size):
+            raise ValueError("objectives: a joint batch needs one episode spec, rollout options and "
+                             "chunk size")
+    parts = [o.episodes(x, tasks) for o, x in zip(objectives, xs)]
+    gains = jnp.concatenate([p.gains for p in parts]).astype(scene.dtype)
+    batch = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *[p.tasks for p in parts])
+    masks = {p.learned_mask for p in parts}
+    if len(masks) == 1:
+        mask = jnp.asarray(masks.pop(), scene.dtype)
+    else:  # several search spaces in one batch: one mask per episode
+        mask = jnp.concatenate([jnp.broadcast_to(jnp.asarray(p.learned_mask, scene.dtype),
+                                                 (p.gains.shape[0], len(p.learned_mask)))
+                                for p in parts])
+    m = batch_rollout(scene, gains, batch, first.spec, first.options, mask, first.chunk_size)
+    out, start = [], 0
+    for o, x, p in zip(objectives, xs, parts):
+        n = p.gains.shape[0]
+        part = jax.tree_util.tree_map(lambda a, s=start, n=n: a[s:s + n], m)
+        out.append(o.observe(part, x.shape[:2]))
+        start += n
+    return tuple(out)
