@@ -7,9 +7,10 @@ static (a BOConfig and an objective each); runs (one task and PRNG key each) are
 simulates the initial designs; rounds 1..num_rounds ask, simulate and tell.
 
 Resume is a replay through the same loop: for a round whose observations are given (from a log),
-the round asks as usual, checks that its candidates equal the logged ones, and tells the logged
-observations instead of simulating. Ask is deterministic, so the replayed state is exactly the
-state of the original run, and the rounds after it continue as an uninterrupted run would.
+the same compiled round asks as usual, skips the simulation (a `lax.cond` on a flag) and tells the
+logged observations; the driver checks that the candidates equal the logged ones. One program
+serves both, so the replayed state is bit for bit the state of the original run, and the rounds
+after it continue as an uninterrupted run would.
 """
 
 from __future__ import annotations
@@ -122,32 +123,30 @@ def _tell(methods, states, xs, obs):
 
 
 def _simulate(methods, data, xs):
+    """Observations of every method's candidates: one joint batch of episodes when the objectives
+    are the simulator's (GainObjective, Robust), else each objective called on its own."""
     scene, tasks = data
-    if len(methods) == 1:  # any objective: (scene, x, tasks) -> Observation
-        return (methods[0].objective(scene, xs[0], tasks),)
-    return evaluate_jointly(scene, tuple(m.objective for m in methods), xs, tasks)
+    objectives = tuple(m.objective for m in methods)
+    if len(objectives) > 1 and all(hasattr(o, "episodes") for o in objectives):
+        return evaluate_jointly(scene, objectives, xs, tasks)
+    return tuple(o(scene, x, tasks) for o, x in zip(objectives, xs))
 
 
-def _initial_round(methods, data, states):
+def _observe(methods, data, xs, logged, use_logged):
+    """The simulated observations, or (replay) the logged ones without simulating."""
+    return jax.lax.cond(use_logged, lambda: logged, lambda: _simulate(methods, data, xs))
+
+
+def _initial_round(methods, data, states, logged, use_logged):
     xs = tuple(s.X[:, : m.config.n_init] for m, s in zip(methods, states))
-    obs = _simulate(methods, data, xs)
+    obs = _observe(methods, data, xs, logged, use_logged)
     return _tell(methods, states, xs, obs), xs, obs
 
 
-def _bo_round(methods, data, states):
+def _bo_round(methods, data, states, logged, use_logged):
     xs, states = _ask(methods, states)
-    obs = _simulate(methods, data, xs)
+    obs = _observe(methods, data, xs, logged, use_logged)
     return _tell(methods, states, xs, obs), xs, obs
-
-
-def _replayed_initial_round(methods, states, obs):
-    xs = tuple(s.X[:, : m.config.n_init] for m, s in zip(methods, states))
-    return _tell(methods, states, xs, obs), xs
-
-
-def _replayed_round(methods, states, obs):
-    xs, states = _ask(methods, states)
-    return _tell(methods, states, xs, obs), xs
 
 
 def init_states(methods: Sequence[Method], keys) -> tuple:
@@ -194,16 +193,16 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
         for i in range(n + 1):
             t1 = time.perf_counter()
             first = tuple(int(np.asarray(s.count)[0]) for s in states)
+            template = compiled["template"][0 if i == 0 else 1]
+            fn = compiled["round0" if i == 0 else "round"]
             if i < len(replay):
-                logged = _replay_entry(methods, states, replay[i], compiled["template"], i)
-                fn = compiled["replay0" if i == 0 else "replay"]
-                states, xs = fn(states, tuple(o for _, o in logged))
-                xs = jax.tree_util.tree_map(np.asarray, xs)
+                logged = _replay_entry(methods, states, replay[i], template, i)
+                states, xs, obs = fn(data, states, tuple(o for _, o in logged), True)
+                xs, obs = jax.tree_util.tree_map(np.asarray, (xs, obs))
                 _check_replayed_x(methods, xs, logged, i)
-                obs = tuple(_to_numpy(o) for _, o in logged)
             else:
-                fn = compiled["round0" if i == 0 else "round"]
-                states, xs, obs = fn(data, states)
+                zeros = jax.tree_util.tree_map(lambda t: jnp.zeros(t.shape, t.dtype), template)
+                states, xs, obs = fn(data, states, zeros, False)
                 xs, obs = jax.tree_util.tree_map(np.asarray, (xs, obs))
             for h, o in zip(history, obs):
                 h.append(o)
@@ -217,28 +216,25 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
 
 
 def _compile(methods, data, states, replay):
-    """Ahead-of-time compiled programs of the round kinds this run needs (each compiled once)."""
-    jit = lambda f: jax.jit(functools.partial(f, methods))  # noqa: E731
-    out = {}
-    out["round0"] = jit(_initial_round).lower(data, states).compile()
-    states1, _, obs0 = jax.eval_shape(functools.partial(_initial_round, methods), data, states)
-    out["round"] = jit(_bo_round).lower(data, states1).compile()
-    _, _, obs1 = jax.eval_shape(functools.partial(_bo_round, methods), data, states1)
-    out["template"] = (obs0, obs1)
-    if replay:
-        out["replay0"] = jit(_replayed_initial_round).lower(states, obs0).compile()
-        if len(replay) > 1:
-            out["replay"] = jit(_replayed_round).lower(states1, obs1).compile()
-    return out
+    """The two round programs (initial designs; later rounds), compiled ahead of time, once each,
+    and the shapes of their observations (the template a replayed round's log is cast to)."""
+    xs0 = tuple(s.X[:, : m.config.n_init] for m, s in zip(methods, states))
+    obs0 = jax.eval_shape(functools.partial(_simulate, methods), data, xs0)
+    flag = jax.ShapeDtypeStruct((), bool)
+    round0 = jax.jit(functools.partial(_initial_round, methods)).lower(data, states, obs0, flag)
+    states1, _, _ = jax.eval_shape(functools.partial(_initial_round, methods), data, states, obs0, flag)
+    xs1, _ = jax.eval_shape(functools.partial(_ask, methods), states1)
+    obs1 = jax.eval_shape(functools.partial(_simulate, methods), data, xs1)
+    round1 = jax.jit(functools.partial(_bo_round, methods)).lower(data, states1, obs1, flag)
+    return dict(round0=round0.compile(), round=round1.compile(), template=(obs0, obs1))
 
 
 def _replay_entry(methods, states, entry, template, i):
     """(logged x or None, Observation in the template's shapes and dtypes) per method."""
     if len(entry) != len(methods):
         raise ValueError(f"replay[{i}]: {len(entry)} entries for {len(methods)} methods")
-    tmpl = template[0 if i == 0 else 1]
     out = []
-    for m, s, e, t in zip(methods, states, entry, tmpl):
+    for m, s, e, t in zip(methods, states, entry, template):
         x, o = e if isinstance(e, tuple) else (None, e)
         k_full = t.y.shape[1]
         y = np.asarray(o.y, np.float64)
@@ -277,10 +273,6 @@ def _check_replayed_x(methods, xs, logged, i):
 
 class ReplayMismatch(ValueError):
     """A replayed round asked for other candidates than the logged ones."""
-
-
-def _to_numpy(obs):
-    return jax.tree_util.tree_map(np.asarray, obs)
 
 
 def _stack_history(m, rounds):
