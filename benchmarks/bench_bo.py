@@ -35,11 +35,12 @@ from pathlib import Path
 import jax
 
 jax.config.update("jax_enable_compilation_cache", False)
+jax.config.update("jax_enable_x64", True)  # a gp_jax-only program: float64 throughout
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-import gp_jax as gj  # noqa: E402  (enables x64)
+import gp_jax as gj  # noqa: E402
 from gp_jax import bo  # noqa: E402
 
 DEFAULT_OUT = Path("results/bench_bo")
@@ -542,8 +543,8 @@ def run_gpu_round(args, out: Path):
     keys = jax.random.split(jax.random.PRNGKey(0), runs)
     states = jax.vmap(lambda k, Xi, yi: bo.tell(cfg, bo.init(cfg, bounds, k), Xi, yi))(keys, X, y)
 
-    def one_round(state, key):
-        x, state = bo.propose(cfg, state, key)
+    def one_round(state, key):  # gp_jax's round (the driver's and run_bo's), from a given key
+        x, state = bo.next_candidates(cfg, dataclasses.replace(state, key=key))
         return bo.tell(cfg, state, x, f(x))
 
     step = jax.jit(jax.vmap(one_round))

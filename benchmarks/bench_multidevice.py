@@ -33,7 +33,7 @@ def main(argv=None):
     spec = mh.EpisodeSpec(trace_s=args.trace_s)
     steps = spec.num_control_steps(scene.params.timestep_s)
     rng = np.random.default_rng(0)
-    gains = np.clip(mh.DEFAULT_GAINS * rng.uniform(0.8, 1.2, (args.batch, 12)), 0.01, 50)
+    gains = np.clip(mh.DEFAULT_GAINS * rng.uniform(0.8, 1.2, (args.batch, mh.NUM_GAINS)), *mh.GAIN_BOUNDS)
     tasks = mh.broadcast_task(task, args.batch)
     rows, reference = [], None
     n = jax.device_count()

@@ -59,7 +59,7 @@ def bench_mjx(scene, batch, trace_s, chunk_size, repeats=2):
     spec = mh.EpisodeSpec(trace_s=trace_s)
     n_steps = spec.num_control_steps(scene.params.timestep_s)
     rng = np.random.default_rng(batch)
-    gains = np.clip(mh.DEFAULT_GAINS * rng.uniform(0.8, 1.2, (batch, 12)), 0.01, 50)
+    gains = np.clip(mh.DEFAULT_GAINS * rng.uniform(0.8, 1.2, (batch, mh.NUM_GAINS)), *mh.GAIN_BOUNDS)
     tasks = mh.broadcast_task(task, batch)
     tasks = jax.tree_util.tree_map(np.asarray, tasks)
     fn, _ = _compiled_evaluate(spec, mh.RolloutOptions(), chunk_size, jax.device_count())
@@ -70,7 +70,7 @@ def bench_mjx(scene, batch, trace_s, chunk_size, repeats=2):
     programs = fn._cache_size()
     runs = []
     for r in range(repeats):
-        g2 = np.clip(gains * (1.0 + 0.01 * (r + 1)), 0.01, 50)
+        g2 = np.clip(gains * (1.0 + 0.01 * (r + 1)), *mh.GAIN_BOUNDS)
         t0 = _now()
         m = mh.evaluate(scene, g2, tasks, spec, chunk_size=chunk_size)
         jax.block_until_ready(m.reward)
@@ -145,7 +145,7 @@ def bench_c_closed_loop(scene, batch, n_steps, nthread):
             for k in range(n_steps):
                 u = np.asarray(controller(jnp.asarray(state[:, qs], jnp.float32),
                                           jnp.asarray(state[:, vs], jnp.float32),
-                                          jnp.float32(k * 0.002), kphys), np.float64)
+                                          jnp.float32(k * scene.params.timestep_s), kphys), np.float64)
                 pool.rollout(models, datas, np.ascontiguousarray(state), np.ascontiguousarray(u[:, None, :]),
                              nstep=1, skip_checks=True, control_spec=mujoco.mjtState.mjSTATE_CTRL.value,
                              state=out, sensordata=sens, chunk_size=chunk)

@@ -6,3 +6,13 @@ import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def scene():
+    """The default float32 scene, made once per session (it is data: every test may share it)."""
+    import mjx_hexa as mh
+
+    return mh.make_scene()

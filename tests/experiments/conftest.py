@@ -5,7 +5,7 @@ import pytest
 import gp_jax
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture(autouse=True, scope="module")
 def _float64():
     with gp_jax.float64():
         yield

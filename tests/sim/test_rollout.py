@@ -100,6 +100,7 @@ def test_steady_pressing_force_is_stiffness_times_depth(scene, kt_x):
     assert force == pytest.approx(expected, rel=0.05), (force, expected)
 
 
+@pytest.mark.slow  # eight 36 s reference episodes (18 000 steps each): minutes on a 2-core CPU
 def test_reference_task_orderings(reference_results):
     """Reference circle/square (r = 1 m, v = 0.2 m/s), default gains: E_t grows with friction on
     both shapes, and the square is harder than the circle on every surface."""

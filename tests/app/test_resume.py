@@ -13,16 +13,25 @@ import pytest
 from mjx_hexa.app import cli, learn
 from mjx_hexa.learning import runlog
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 TINY = os.path.join(ROOT, "mjx_hexa", "configs", "tiny.toml")
 BUDGET = 8  # tiny.toml
+# The CLI with every log line followed by 0.7 s of sleep, so that a test can kill it mid-run.
+SLOW_CLI = ("import sys, time\n"
+            "from mjx_hexa.learning import runlog\n"
+            "append = runlog.RunLog.append\n"
+            "def slow_append(self, record):\n"
+            "    append(self, record)\n"
+            "    time.sleep(0.7)\n"
+            "runlog.RunLog.append = slow_append\n"
+            "from mjx_hexa.app import cli\n"
+            "sys.exit(cli.main(sys.argv[1:]))\n")
 
 
 def _env(**extra):
     env = dict(os.environ, JAX_PLATFORMS="cpu", CI="true",
                JAX_COMPILATION_CACHE_DIR=os.environ.get("JAX_COMPILATION_CACHE_DIR",
                                                         os.path.join(ROOT, ".jax_cache")))
-    env.pop(learn._DELAY_ENV, None)
     env.update(extra)
     return env
 
@@ -51,8 +60,8 @@ def reference_run(tmp_path_factory):
 def test_kill9_then_resume_equals_uninterrupted_run(reference_run, tmp_path):
     out = str(tmp_path / "crash")
     log_path = os.path.join(out, learn.LOG_NAME)
-    proc = subprocess.Popen(_cmd("--out", out), env=_env(**{learn._DELAY_ENV: "0.7"}), cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen([sys.executable, "-c", SLOW_CLI, "learn", "-c", TINY, "-q", "--out", out],
+                            env=_env(), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     t0 = time.time()
     while _lines(log_path) < 1 + 4 and proc.poll() is None and time.time() - t0 < 240:
         time.sleep(0.05)
@@ -144,3 +153,28 @@ def test_same_seed_same_history_in_process(reference_run, tmp_path):
     cfg1 = cfgm.load(TINY, {"run.out": str(tmp_path / "b"), "run.seed": 1})
     b = learn.learn(cfg1, show_progress="never", echo=None)
     assert [r["x"] for r in b.records] != [r["x"] for r in a.records]
+
+
+def test_logged_rewards_are_the_simulators(reference_run):
+    """The log and result.json of a run agree with the simulator: each logged gain set, simulated
+    again with `mh.evaluate`, gets its logged reward, and the best is the best of the log."""
+    import numpy as np
+
+    import mjx_hexa as mh
+    from mjx_hexa.app import config as cfgm
+
+    cfg = cfgm.load(TINY)
+    _, records = runlog.read(os.path.join(reference_run, learn.LOG_NAME))
+    with open(os.path.join(reference_run, "result.json")) as f:
+        result = json.load(f)
+    rewards = np.array([r["reward"] for r in records])
+    assert result["best_index"] == int(np.argmax(rewards)) and result["best_reward"] == rewards.max()
+    assert result["best_gains"] == records[result["best_index"]]["gains"]
+    assert records[0]["x"] == [6.0, 6.0]  # the default gains are the first initial point
+    task = learn.build_task(cfg)
+    space = learn.build_space(cfg)
+    m = mh.evaluate(mh.make_scene(), np.array([r["gains"] for r in records]), task,
+                    learn.build_spec(cfg, task), learned_mask=space.learned_mask())
+    np.testing.assert_allclose(np.asarray(m.reward), rewards, rtol=1e-5)
+    assert [bool(v) for v in np.asarray(m.failed)] == [r["failed"] for r in records]
+

@@ -7,11 +7,6 @@ import mjx_hexa as mh
 
 
 @pytest.fixture(scope="session")
-def scene():
-    return mh.make_scene()
-
-
-@pytest.fixture(scope="session")
 def free_point_path():
     """A user path: a fixed point 0.5 m in front of the wall (free flight, no contact)."""
     import jax.numpy as jnp

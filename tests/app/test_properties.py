@@ -14,7 +14,7 @@ from mjx_hexa.app import cli, learn
 from mjx_hexa.app import config as cfgm
 from mjx_hexa.sim.evaluation import chunk_plan, evaluate_in_chunks
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 TINY = os.path.join(ROOT, "mjx_hexa", "configs", "tiny.toml")
 FEW = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
@@ -208,28 +208,40 @@ def test_batch_over_max_batch_is_refused_before_any_work():
                     min_size=6, max_size=6))
 def test_nonfinite_rewards_never_reach_the_gp(tmp_path_factory, bad):
     """An objective returning NaN/inf is logged as a failure and the GP sees failure_value."""
-    calls = []
+    import jax.numpy as jnp
 
-    def objective(gains):
-        b = len(gains)
-        i = len(calls)
-        calls.append(i)
-        v = bad[i % len(bad)]
-        r = np.full(b, -1.0 - 0.1 * i if v is None else v, np.float32)
-        z = np.zeros(b, np.float32)
-        return mh.Metrics(reward=r, terms=dict(position=r), tracking_error_m=r, rotation_error_rad=z,
-                          failed=np.zeros(b, bool), failure_reason=np.zeros(b, np.int32),
-                          failure_time_s=z, peak_contact_force_n=z, mean_contact_force_n=z,
-                          contact_fraction=z, saturation_fraction=z)
+    from mjx_hexa.learning import Observation
+
+    # The value at x: bad[bucket of x_0 in six equal bins of [0.5, 20]]; None: a finite value.
+    table = np.array([-1.0 - 0.1 * i if v is None else v for i, v in enumerate(bad)])
+
+    def bucket(x0):
+        return np.clip(((np.asarray(x0) - 0.5) / 19.5 * 6).astype(int), 0, 5)
+
+    class Objective:
+        bounds = np.array([[0.5, 0.5], [20.0, 20.0]])
+        failure_value = mh.FAILURE_REWARD
+
+        def __call__(self, scene, x, tasks):
+            i = jnp.clip(((x[..., 0] - 0.5) / 19.5 * 6).astype(jnp.int32), 0, 5)
+            y = jnp.asarray(table)[i]
+            z = jnp.zeros(y.shape)
+            aux = {name: z for name in ("tracking_error_m", "rotation_error_rad", "failure_time_s",
+                                        "peak_contact_force_n", "mean_contact_force_n",
+                                        "contact_fraction", "saturation_fraction")}
+            aux["failure_reason"] = jnp.zeros(y.shape, jnp.int32)
+            aux["terms"] = dict(position=y)
+            return Observation(y=y, failed=jnp.zeros(y.shape, bool), aux=aux)
 
     out = str(tmp_path_factory.mktemp("nan"))
     cfg = cfgm.load(TINY, {"run.out": out, "learn.budget": 6})
-    res = learn.learn(cfg, evaluate_fn=objective, show_progress="never", echo=None)
+    res = learn.learn(cfg, objective=Objective(), show_progress="never", echo=None)
     st_ = res.state
     m = np.asarray(st_.mask)
     assert np.all(np.isfinite(np.asarray(st_.y_model)[m])) and np.all(np.isfinite(np.asarray(st_.y)[m]))
-    n_bad = sum(v is not None for v in bad)
-    assert sum(r["failed"] for r in res.records) == n_bad
+    expected = [bad[b] is not None for b in bucket([r["x"][0] for r in res.records])]
+    assert [r["failed"] for r in res.records] == expected
     assert all(r["failure_reason"] == "nonfinite_reward" and r["reward"] is None
                for r in res.records if r["failed"])
-    assert int(np.sum(np.asarray(st_.failed))) == n_bad
+    np.testing.assert_array_equal(np.asarray(st_.failed)[:6], expected)
+    assert np.all(np.asarray(st_.y)[np.asarray(st_.failed)] == mh.FAILURE_REWARD)

@@ -1,0 +1,76 @@
+"""The hexarotor study: its config takes the BO settings from BOConfig (one validation), its runner
+refuses bad input with exit code 2, and (slow) a phase cut short resumes at its last round."""
+
+import json
+
+import numpy as np
+import pytest
+
+from experiments.hexarotor import config as cfgm
+from experiments.hexarotor import run as runm
+from gp_jax import bo
+
+
+def test_bo_settings_come_from_boconfig(tmp_path):
+    cfg = cfgm.load_config("experiments/hexarotor/small.toml")
+    assert set(cfg.bo) == set(bo.settings(cfgm.BO_SET_BY_STUDY))
+    assert (cfg.bo["fit_restarts"], cfg.bo["num_raw_samples"]) == (2, 512)  # the file
+    assert cfg.bo["mean_kind"] == bo.BOConfig(dims=1).mean_kind  # BOConfig's default
+    c = cfg.bo_config(4, "logistic", q=64, budget=138)
+    assert (c.dims, c.optimizer, c.conditioning, c.q, c.batch_method, c.budget) == \
+        (4, "global", "logistic", 64, "thompson", 138)
+    assert cfg.bo_config(12, "local").batch_method == "kriging_believer"
+    assert cfg.to_dict()["fit_steps"] == 40 and "bo" not in cfg.to_dict()  # flat, as in the file
+    cfgm.load_config("experiments/hexarotor/full.toml")
+    for text, field in (("fit_steps = -1\n", "config.fit_steps: must be >= 0"),
+                        ("budgte = 3\n", "unknown field 'budgte'"),
+                        ("optimizer = 'local'\n", "set per method by the study"),
+                        ("n_init = 60\n", r"config.n_init: must be in \[1, budget=50\]")):
+        p = tmp_path / "c.toml"
+        p.write_text(text)
+        with pytest.raises(ValueError, match=field):
+            cfgm.load_config(str(p))
+
+
+def test_runner_refuses_bad_config_with_exit_code_2(tmp_path, capsys):
+    p = tmp_path / "s.toml"
+    p.write_text("num_raw_samples = 0\n")
+    assert runm.main(["--config", str(p), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "num_raw_samples: must be >= 1" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "o").exists()
+
+
+TINY = ["shapes=['circle']", "surfaces=['glass', 'silver']", "batch_surfaces=['glass']", "seeds=1",
+        "budget=13", "n_init=3", "batch_q=[2]", "batch_rounds=[5]", "fit_restarts=1", "fit_steps=5",
+        "num_raw_samples=64", "num_restarts=2", "num_steps=5", "num_samples_per_box=16"]
+
+
+@pytest.mark.slow
+def test_a_phase_cut_short_resumes_at_its_last_round(tmp_path, monkeypatch):
+    """Kill the batch phase after round 3 (an exception in the round hook), run again: rounds 0..3
+    are replayed from out/rounds/, and the phase's results equal an uninterrupted run's."""
+    args = ["--config", "experiments/hexarotor/small.toml", "--phases", "batch"]
+    for s in TINY:
+        args += ["--set", s]
+    assert runm.main(args + ["--out", str(tmp_path / "full")]) == 0
+    real = runm.runlog.RoundLog.append
+
+    def append_then_die(self, rnd):
+        real(self, rnd)
+        if rnd.index == 3:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(runm.runlog.RoundLog, "append", append_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        runm.main(args + ["--out", str(tmp_path / "cut")])
+    monkeypatch.setattr(runm.runlog.RoundLog, "append", real)
+    assert not (tmp_path / "cut" / "batch.json").exists()
+    assert len(list((tmp_path / "cut" / "rounds" / "batch-q2").glob("round_*.npz"))) == 4
+    assert runm.main(args + ["--out", str(tmp_path / "cut")]) == 0
+    a, b = (np.load(tmp_path / d / "batch.npz") for d in ("full", "cut"))
+    for k in a.files:
+        np.testing.assert_array_equal(a[k], b[k])
+    ja, jb = (json.load(open(tmp_path / d / "batch.json")) for d in ("full", "cut"))
+    assert ja["variants"][0]["best_reward"] == jb["variants"][0]["best_reward"]
+    assert ja["variants"][0]["best_x"] == jb["variants"][0]["best_x"]

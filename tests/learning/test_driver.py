@@ -1,0 +1,127 @@
+"""The BO driver: lock-step rounds of several methods over several runs, the on_round hook, the
+failure score, a partial last round, and resume as a replay (bit-exact, and checked).
+
+The objective here is a closed-form bowl (no simulator), so every fact is about the driver."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from gp_jax import bo
+from mjx_hexa.learning import Method, Observation, ReplayMismatch, driver
+
+SMALL = dict(fit_restarts=1, fit_steps=5, num_raw_samples=32, num_restarts=2, num_steps=3,
+             num_samples_per_box=8, num_restarts_per_box=1)
+
+
+@dataclasses.dataclass(frozen=True)
+class Bowl:
+    """y = -|x - c|^2 on [0, 1]^d, c the run's "task" (tasks: (R, d)); x_0 > 0.9 fails."""
+
+    dims: int = 2
+    failure_value: float = -100.0
+
+    @property
+    def bounds(self):
+        return np.stack([np.zeros(self.dims), np.ones(self.dims)])
+
+    def __call__(self, scene, x, tasks):
+        d2 = jnp.sum((x - tasks[:, None, :]) ** 2, axis=-1)
+        failed = x[..., 0] > 0.9
+        return Observation(y=jnp.where(failed, self.failure_value, -d2), failed=failed,
+                           aux=dict(distance=jnp.sqrt(d2)))
+
+
+def _config(**kw):
+    return bo.BOConfig(dims=2, **{**dict(budget=10, n_init=4, q=2, optimizer="local"), **SMALL, **kw})
+
+
+TASKS = jnp.asarray([[0.3, 0.6], [0.7, 0.2], [0.5, 0.5]])
+KEYS = jax.vmap(jax.random.PRNGKey)(jnp.arange(3))
+
+
+@pytest.fixture(scope="module")
+def lockstep():
+    """A BO method and random search in lock-step over 3 runs, every Round recorded."""
+    methods = [Method("bo", _config(), Bowl(), initial_points=((0.5, 0.5),)),
+               Method("random", _config(), Bowl(), kind="random", initial_points=((0.5, 0.5),))]
+    rounds = []
+    result = driver.run(methods, None, TASKS, KEYS, on_round=rounds.append)
+    return methods, result, rounds
+
+
+def test_rounds_and_hook(lockstep):
+    methods, result, rounds = lockstep
+    assert [r.index for r in rounds] == [0, 1, 2, 3] and rounds[0].num_rounds == 3 == result.rounds
+    assert [r.first_row for r in rounds] == [(0, 0), (4, 4), (6, 6), (8, 8)]
+    assert all(not r.replayed for r in rounds)
+    assert [r.x[0].shape for r in rounds] == [(3, 4, 2), (3, 2, 2), (3, 2, 2), (3, 2, 2)]
+    for m, state, hist in zip(methods, result.states, result.history):
+        assert np.all(state.count == 10) and hist.y.shape == (3, 10)
+        # the history is what was told: y where it did not fail, the failure score where it did
+        np.testing.assert_array_equal(state.y, np.where(hist.failed, -100.0, hist.y))
+        np.testing.assert_array_equal(state.failed, hist.failed)
+        ok = ~hist.failed
+        np.testing.assert_allclose(hist.aux["distance"][ok] ** 2, -hist.y[ok], rtol=1e-12)
+        # every candidate is inside the box, each round's rows in the budget order
+        X = np.concatenate([r.x[methods.index(m)] for r in rounds], axis=1)
+        np.testing.assert_array_equal(state.X, X)
+        assert np.all((X >= 0) & (X <= 1))
+    bo_state, rnd_state = result.states
+    # paired runs: both methods start from the same initial design, the default point first
+    np.testing.assert_array_equal(bo_state.X[:, :4], rnd_state.X[:, :4])
+    np.testing.assert_array_equal(bo_state.X[:, 0], np.full((3, 2), 0.5))
+    # each run is scored on its own task
+    x0 = bo_state.X[:, 1]
+    np.testing.assert_allclose(result.history[0].y[:, 1], -np.sum((x0 - np.asarray(TASKS)) ** 2, -1))
+
+
+def test_bo_beats_random_search_on_the_bowl(lockstep):
+    _, result, _ = lockstep
+    best = [np.max(s.y[:, 4:], axis=1) for s in result.states]  # the points each method chose
+    assert np.mean(best[0]) > np.mean(best[1])
+
+
+def test_resume_is_a_replay_bit_for_bit(lockstep):
+    methods, full, rounds = lockstep
+    replay = [tuple((r.x[i], r.obs[i]) for i in range(2)) for r in rounds[:2]]
+    seen = []
+    resumed = driver.run(methods, None, TASKS, KEYS, on_round=seen.append, replay=replay)
+    assert [r.replayed for r in seen] == [True, True, False, False]
+    for a, b in zip(full.states, resumed.states):
+        for leaf_a, leaf_b in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+            np.testing.assert_array_equal(leaf_a, leaf_b)
+    # a log from another program: its candidates differ from what the round asks for
+    bad = [tuple((r.x[i] + (1e-9 if j == 1 else 0.0), r.obs[i]) for i in range(2))
+           for j, r in enumerate(rounds[:2])]
+    with pytest.raises(ReplayMismatch, match="round 1, bo, run 0"):
+        driver.run(methods, None, TASKS, KEYS, replay=bad)
+
+
+def test_partial_last_round_and_failure_score():
+    # budget 9 = 4 + 2 + 2 + 1: the last round's second candidate is past the budget
+    m = Method("bo", _config(budget=9, failure_value=-7.0), Bowl(failure_value=-50.0))
+    assert m.config.failure_value == -50.0  # the GP is told the objective's failure score
+    rounds = []
+    result = driver.run([m], None, TASKS[:1], KEYS[:1], on_round=rounds.append)
+    assert result.rounds == 3 and int(result.states[0].count[0]) == 9
+    assert result.history[0].y.shape == (1, 9) and rounds[-1].first_row == (8,)
+    s = result.states[0]
+    assert np.all(np.where(s.failed, s.y == -50.0, True))
+    # the log of such a run has one observation in its last round; it replays
+    replay = [((r.x[0][:, :k], jax.tree_util.tree_map(lambda a, k=k: a[:, :k], r.obs[0])),)
+              for r, k in zip(rounds, (4, 2, 2, 1))]
+    again = driver.run([m], None, TASKS[:1], KEYS[:1], replay=replay)
+    np.testing.assert_array_equal(again.states[0].X, s.X)
+
+
+def test_methods_must_share_rounds_and_q():
+    a = Method("a", _config(), Bowl())
+    b = Method("b", _config(q=1), Bowl())
+    with pytest.raises(ValueError, match="one round count and q"):
+        driver.run([a, b], None, TASKS, KEYS)
+    with pytest.raises(ValueError, match="dims"):
+        Method("c", bo.BOConfig(dims=3, **SMALL), Bowl())

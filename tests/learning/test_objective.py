@@ -1,0 +1,86 @@
+"""The objective: candidates of a search space become simulated episodes and the simulator's reward;
+robust scoring is a mean over surfaces; several spaces share one joint batch."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjx_hexa as mh
+from mjx_hexa.learning import GainObjective, Robust, evaluate_jointly
+
+TASK = mh.make_task("circle", "glass", preset="fast", radius_m=0.05, speed_mps=0.5)
+SPEC = mh.spec_for(TASK, phases="fast", settle_s=0.2, ramp_s=0.2, hold_s=0.1)
+S4, S2 = mh.search_space("4d"), mh.search_space("2d")
+# (runs = 2, k = 3, d = 4): the default gains, a stiffer set, and one that loses contact (soft and
+# undamped normal to the wall, heavily damped along it)
+X4 = np.array([[[6.0, 6.0, 8.0, 8.0], [12.0, 20.0, 6.0, 12.0], [0.78, 3.32, 0.01, 42.83]]] * 2)
+X2 = np.array([[[6.0, 6.0], [3.0, 20.0]]] * 2)
+FRICTIONS = (0.4, 1.4)
+
+
+def _tasks(*mus):
+    return jax.tree_util.tree_map(jnp.asarray, mh.stack_tasks(
+        [dataclasses.replace(TASK, friction=np.asarray(mu)) for mu in mus]))
+
+
+@pytest.fixture(scope="module")
+def observed(scene):
+    """One jitted call: the 4-D objective, its robust wrapper, and a joint 2-D + 4-D batch."""
+    o4, o2 = GainObjective(S4, SPEC), GainObjective(S2, SPEC)
+    robust = Robust(o4, FRICTIONS)
+
+    @jax.jit
+    def run(sc, x4, x2, tasks, tasks_lo, tasks_hi):
+        return dict(single=o4(sc, x4, tasks), robust=robust(sc, x4, tasks),
+                    lo=o4(sc, x4, tasks_lo), hi=o4(sc, x4, tasks_hi),
+                    joint=evaluate_jointly(sc, (o2, o4), (x2, x4), tasks), alone2=o2(sc, x2, tasks))
+
+    out = run(scene, X4, X2, _tasks(0.4, 1.4), _tasks(0.4, 0.4), _tasks(1.4, 1.4))
+    return jax.tree_util.tree_map(np.asarray, out)
+
+
+def test_observation_is_the_simulators_reward(scene, observed):
+    obs = observed["single"]
+    assert obs.y.shape == (2, 3) and obs.y.dtype == np.float64
+    gains = np.asarray(S4.expand(X4.reshape(6, 4)))
+    tasks = mh.stack_tasks([dataclasses.replace(TASK, friction=np.asarray(mu)) for mu in (0.4,) * 3 + (1.4,) * 3])
+    m = mh.evaluate(scene, gains, tasks, SPEC, learned_mask=S4.learned_mask())
+    np.testing.assert_allclose(obs.y.ravel(), np.asarray(m.reward), rtol=1e-6)
+    np.testing.assert_array_equal(obs.failed.ravel(), np.asarray(m.failed))
+    np.testing.assert_allclose(obs.aux["tracking_error_m"].ravel(), np.asarray(m.tracking_error_m), rtol=1e-5)
+    # the gains term is over the learned values (SPEC §4), so tied gains count once
+    ok = ~obs.failed
+    np.testing.assert_allclose(obs.aux["terms"]["gains"][ok], -0.15 * X4.mean(-1)[ok], rtol=1e-6)
+    # a failed episode scores the failure reward, which is what the GP is told for it
+    assert obs.failed[0, 2] and obs.y[0, 2] == mh.FAILURE_REWARD == GainObjective(S4, SPEC).failure_value
+    assert not obs.failed[:, :2].any()
+
+
+def test_robust_is_the_mean_over_surfaces(observed):
+    r, lo, hi = observed["robust"], observed["lo"], observed["hi"]
+    np.testing.assert_allclose(r.y, 0.5 * (lo.y + hi.y), rtol=1e-5)
+    np.testing.assert_array_equal(r.failed, lo.failed | hi.failed)
+    # the peak of the hopping contact force is the touchiest figure of a batch: float32 rounding of
+    # another batch composition moves it by ~1e-4
+    np.testing.assert_allclose(r.aux["peak_contact_force_n"],
+                               np.maximum(lo.aux["peak_contact_force_n"], hi.aux["peak_contact_force_n"]),
+                               rtol=1e-3)
+    # the surfaces are really different: friction changes the score of a working gain set
+    assert abs(lo.y[0, 1] - hi.y[0, 1]) > 1e-3
+
+
+def test_joint_batch_equals_each_space_alone(observed):
+    joint2, joint4 = observed["joint"]
+    np.testing.assert_allclose(joint4.y, observed["single"].y, rtol=1e-5)
+    np.testing.assert_allclose(joint2.y, observed["alone2"].y, rtol=1e-5)
+    # each episode's gains term uses its own space: the 2-D one is the mean of (Kt_xx, Kt_yy)
+    np.testing.assert_allclose(joint2.aux["terms"]["gains"], -0.15 * X2.mean(-1), rtol=1e-6)
+
+
+def test_joint_batch_needs_one_episode_spec(scene):
+    other = GainObjective(S2, dataclasses.replace(SPEC, hold_s=0.2))
+    with pytest.raises(ValueError, match="one episode spec"):
+        evaluate_jointly(scene, (GainObjective(S4, SPEC), other), (X4, X2), _tasks(0.4, 1.4))
