@@ -7,8 +7,6 @@ import re
 import subprocess
 import sys
 
-import numpy as np
-
 import mjx_hexa as mh
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
