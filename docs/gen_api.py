@@ -9,18 +9,24 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 MODULES = [
-    ("mjx_hexa", None),  # the package's re-exported names
+    ("mjx_hexa", None),  # the package's re-exported names (the simulator, mjx_hexa.sim)
     ("mjx_hexa.sim.evaluation", ["chunk_plan", "evaluate_in_chunks"]),
+    ("mjx_hexa.sim.rewards", ["episode_reward", "RewardWeights"]),
+    ("mjx_hexa.sim.failure", ["failure_reason"]),
+    ("mjx_hexa.learning.objective", ["GainObjective", "Robust", "Observation", "evaluate_jointly",
+                                     "observation"]),
+    ("mjx_hexa.learning.driver", ["run", "Method", "Round", "Run", "init_states", "ReplayMismatch"]),
+    ("mjx_hexa.learning.runlog", ["create", "read", "repair_truncated_tail", "RunLog", "RoundLog",
+                                  "CorruptLogError", "TruncatedLogError"]),
     ("mjx_hexa.app.learn", ["learn", "LearnResult", "history", "read_history", "build_task", "build_spec",
-                        "build_space", "build_bo_config"]),
+                            "build_space", "build_bo_config", "build_objective"]),
     ("mjx_hexa.app.config", ["load", "validate", "parse_override", "to_toml", "diff", "ConfigError"]),
-    ("mjx_hexa.learning.runlog", ["create", "read", "repair_truncated_tail", "RunLog", "CorruptLogError",
-                         "TruncatedLogError"]),
-    ("mjx_hexa.app.render", ["replay_episode", "render_frames", "write_outputs", "tracking_error_m",
-                         "is_blank"]),
+    ("mjx_hexa.app.render", ["record_episode", "render_frames", "write_outputs", "is_blank"]),
     ("mjx_hexa.app.progress", ["enabled", "bar"]),
-    ("gp_jax", ["BOConfig", "BOState", "init", "ask", "tell", "run_bo", "run_random_search",
-                "best_observation", "best_so_far", "metrics"]),
+    ("gp_jax", ["float64", "BOConfig", "BOState", "init", "ask", "propose", "next_candidates", "tell",
+                "run_bo", "run_random_search", "best_observation", "best_so_far", "metrics",
+                "FieldError"]),
+    ("gp_jax.bo", ["settings", "check_settings"]),
 ]
 
 
@@ -32,6 +38,9 @@ def _sig(obj):
 
 
 def main():
+    from mjx_hexa.app.cli import import_mjx_quietly
+
+    import_mjx_quietly()
     print("# API reference\n")
     print("Generated from the docstrings by `docs/gen_api.py` (`make api-docs`); do not edit by hand.\n")
     for modname, names in MODULES:

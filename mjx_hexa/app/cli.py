@@ -223,7 +223,7 @@ def cmd_render(args) -> int:
         os.environ.setdefault("MUJOCO_GL", "egl")
         if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
             os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
-    _import_mjx_quietly()
+    import_mjx_quietly()
     from . import config as cfgm
     from . import learn as L
     from . import progress
@@ -289,9 +289,9 @@ def cmd_render(args) -> int:
     return 0
 
 
-def _import_mjx_quietly():
-    # MJX prints "Failed to import warp" to stdout when its optional Warp backend is absent; the CLI
-    # uses the JAX backend only, so that line would be noise before every command's output.
+def import_mjx_quietly():
+    """Import MuJoCo MJX with its stdout notice ("Failed to import warp", printed when the optional
+    Warp backend is absent) swallowed: the tool uses the JAX backend only. Call it first thing."""
     if "mujoco.mjx" not in sys.modules:
         with contextlib.redirect_stdout(io.StringIO()):
             import mujoco.mjx  # noqa: F401
@@ -302,7 +302,7 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     handler = dict(evaluate=cmd_evaluate, learn=cmd_learn, render=cmd_render)
     if args.command != "render":  # render picks its GL backend before mujoco is imported
-        _import_mjx_quietly()
+        import_mjx_quietly()
     try:
         return handler[args.command](args)
     except KeyboardInterrupt:

@@ -169,13 +169,14 @@ def _replay(logged: list[dict], config: bo.BOConfig) -> list:
 
 
 def _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo):
-    """(RunLog, logged evaluation records): a new log, or the checked log of a run to resume."""
+    """(RunLog, logged evaluation records, whether the log was written on this backend): a new log,
+    or the checked log of a run to resume."""
     if not resume:
         os.makedirs(out_dir, exist_ok=True)
         if os.path.exists(log_path):
             raise FileExistsError(f"out: {log_path} exists; pass --resume to continue it or choose "
                                   "another run.out")
-        return runlog.create(log_path, header), []
+        return runlog.create(log_path, header), [], True
     try:
         old_header, logged = runlog.read(log_path)
     except runlog.TruncatedLogError as err:
@@ -193,10 +194,11 @@ def _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo):
         changed.append(f"run.seed: {old_header['config']['run']['seed']} != {cfg['run']['seed']}")
     if changed:
         raise cfgm.ConfigError("--resume: the config differs from the log's: " + "; ".join(changed))
-    if old_header["device"]["platform"] != header["device"]["platform"] and echo:
+    same_backend = old_header["device"]["platform"] == header["device"]["platform"]
+    if not same_backend and echo:
         echo(f"warning: log written on {old_header['device']['platform']}, resuming on "
              f"{header['device']['platform']}: later rounds will not match an uninterrupted run")
-    return runlog.RunLog(log_path), logged
+    return runlog.RunLog(log_path), logged, same_backend
 
 
 def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_log: bool = False,
@@ -227,7 +229,7 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
     log_path = os.path.join(out_dir, LOG_NAME)
     header = dict(config=cfg, device=device_info(), space=space.name, dims=space.dim,
                   gain_names_learned=list(space.names))
-    log, logged = _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo)
+    log, logged, same_backend = _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo)
     atomic_write(os.path.join(out_dir, "config.toml"), cfgm.to_toml(cfg))
     atomic_write(os.path.join(out_dir, "config.json"), json.dumps(cfg, indent=1))
 
@@ -285,7 +287,7 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
     t0 = time.perf_counter()
     try:
         result = driver.run([method], scene, tasks, keys, on_round=on_round,
-                            replay=_replay(logged, config))
+                            replay=_replay(logged, config), check_replay=same_backend)
     finally:
         pbar.close()
         log.close()

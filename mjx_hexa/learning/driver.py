@@ -6,11 +6,12 @@ the candidates of every method and run as ONE batch (`objective.evaluate_jointly
 static (a BOConfig and an objective each); runs (one task and PRNG key each) are vmapped. Round 0
 simulates the initial designs; rounds 1..num_rounds ask, simulate and tell.
 
-Resume is a replay through the same loop: for a round whose observations are given (from a log),
-the same compiled round asks as usual, skips the simulation (a `lax.cond` on a flag) and tells the
-logged observations; the driver checks that the candidates equal the logged ones. One program
-serves both, so the replayed state is bit for bit the state of the original run, and the rounds
-after it continue as an uninterrupted run would.
+Resume is a replay through the same loop: for a round whose candidates and observations are given
+(from a log), the same compiled round asks as usual, skips the simulation (a `lax.cond` on a flag)
+and tells the logged candidates and observations; the driver checks that what it asked for equals
+what was logged. One program serves both, so the replayed state is bit for bit the state of the
+original run, and the rounds after it continue as an uninterrupted run would. (A log from another
+backend asks for other last bits; `check_replay=False` then tells the log as it is.)
 """
 
 from __future__ import annotations
@@ -133,20 +134,24 @@ def _simulate(methods, data, xs):
 
 
 def _observe(methods, data, xs, logged, use_logged):
-    """The simulated observations, or (replay) the logged ones without simulating."""
-    return jax.lax.cond(use_logged, lambda: logged, lambda: _simulate(methods, data, xs))
+    """(candidates told, their observations): the asked ones, simulated; or (replay) the logged ones,
+    not simulated. Returns the asked candidates too, for the replay check."""
+    logged_xs, logged_obs = logged
+    obs = jax.lax.cond(use_logged, lambda: logged_obs, lambda: _simulate(methods, data, xs))
+    told = tuple(jnp.where(use_logged, lx, x) for lx, x in zip(logged_xs, xs))
+    return told, obs
 
 
 def _initial_round(methods, data, states, logged, use_logged):
     xs = tuple(s.X[:, : m.config.n_init] for m, s in zip(methods, states))
-    obs = _observe(methods, data, xs, logged, use_logged)
-    return _tell(methods, states, xs, obs), xs, obs
+    told, obs = _observe(methods, data, xs, logged, use_logged)
+    return _tell(methods, states, told, obs), xs, obs
 
 
 def _bo_round(methods, data, states, logged, use_logged):
     xs, states = _ask(methods, states)
-    obs = _observe(methods, data, xs, logged, use_logged)
-    return _tell(methods, states, xs, obs), xs, obs
+    told, obs = _observe(methods, data, xs, logged, use_logged)
+    return _tell(methods, states, told, obs), xs, obs
 
 
 def init_states(methods: Sequence[Method], keys) -> tuple:
@@ -162,7 +167,8 @@ def init_states(methods: Sequence[Method], keys) -> tuple:
 
 # ----------------------------------------------------------------------------- the host loop
 def run(methods: Sequence[Method], scene, tasks, keys, *,
-        on_round: Callable[[Round], None] | None = None, replay: Sequence = ()) -> Run:
+        on_round: Callable[[Round], None] | None = None, replay: Sequence = (),
+        check_replay: bool = True) -> Run:
     """All methods on all runs in lock-step rounds (see the module docstring).
 
     Args:
@@ -170,10 +176,12 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
       scene: the simulation scene (data); tasks: Task with (R,) leaves, one per run; keys: (R, 2).
       on_round: called with a `Round` after every round, replayed ones included (progress, the
         durable log, interrupts: an exception raised there stops the run after that round).
-      replay: observations of the first rounds, in order: per round, one entry per method, each an
-        Observation-like with y, failed (R, k) and optional aux, or a pair (x (R, k, d), obs) whose
-        x is checked against the candidates the round asks for. k may fall short of q in the last
-        round of the budget.
+      replay: the first rounds, from a log, in order: per round, one (x (R, k, d), obs) pair per
+        method, obs an Observation-like with y, failed (R, k) and optional aux. k may fall short of
+        q in the last round of the budget (the rows past the budget are dropped by tell anyway).
+      check_replay: raise ReplayMismatch when a replayed round asks for other candidates than the
+        logged ones (a log of another seed or program); False tells the log regardless (a log of
+        another backend, whose arithmetic differs in the last bits).
     Returns:
       Run.
     """
@@ -197,9 +205,11 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
             fn = compiled["round0" if i == 0 else "round"]
             if i < len(replay):
                 logged = _replay_entry(methods, states, replay[i], template, i)
-                states, xs, obs = fn(data, states, tuple(o for _, o in logged), True)
+                states, xs, obs = fn(data, states, logged, True)
                 xs, obs = jax.tree_util.tree_map(np.asarray, (xs, obs))
-                _check_replayed_x(methods, xs, logged, i)
+                if check_replay:
+                    _check_replayed_x(methods, xs, replay[i], i)
+                xs = jax.tree_util.tree_map(np.asarray, logged[0])
             else:
                 zeros = jax.tree_util.tree_map(lambda t: jnp.zeros(t.shape, t.dtype), template)
                 states, xs, obs = fn(data, states, zeros, False)
@@ -217,25 +227,28 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
 
 def _compile(methods, data, states, replay):
     """The two round programs (initial designs; later rounds), compiled ahead of time, once each,
-    and the shapes of their observations (the template a replayed round's log is cast to)."""
-    xs0 = tuple(s.X[:, : m.config.n_init] for m, s in zip(methods, states))
+    and the shapes of what a round is told (the template a replayed round's log is cast to)."""
+    xs0 = jax.eval_shape(lambda s: tuple(s_.X[:, : m.config.n_init] for m, s_ in zip(methods, s)),
+                         states)
     obs0 = jax.eval_shape(functools.partial(_simulate, methods), data, xs0)
     flag = jax.ShapeDtypeStruct((), bool)
-    round0 = jax.jit(functools.partial(_initial_round, methods)).lower(data, states, obs0, flag)
-    states1, _, _ = jax.eval_shape(functools.partial(_initial_round, methods), data, states, obs0, flag)
+    round0 = jax.jit(functools.partial(_initial_round, methods)).lower(data, states, (xs0, obs0), flag)
+    states1, _, _ = jax.eval_shape(functools.partial(_initial_round, methods), data, states,
+                                   (xs0, obs0), flag)
     xs1, _ = jax.eval_shape(functools.partial(_ask, methods), states1)
     obs1 = jax.eval_shape(functools.partial(_simulate, methods), data, xs1)
-    round1 = jax.jit(functools.partial(_bo_round, methods)).lower(data, states1, obs1, flag)
-    return dict(round0=round0.compile(), round=round1.compile(), template=(obs0, obs1))
+    round1 = jax.jit(functools.partial(_bo_round, methods)).lower(data, states1, (xs1, obs1), flag)
+    return dict(round0=round0.compile(), round=round1.compile(),
+                template=((xs0, obs0), (xs1, obs1)))
 
 
 def _replay_entry(methods, states, entry, template, i):
-    """(logged x or None, Observation in the template's shapes and dtypes) per method."""
+    """(xs, observations) of a logged round in the template's shapes and dtypes (padded past the
+    budget: those rows are dropped by tell)."""
     if len(entry) != len(methods):
         raise ValueError(f"replay[{i}]: {len(entry)} entries for {len(methods)} methods")
-    out = []
-    for m, s, e, t in zip(methods, states, entry, template):
-        x, o = e if isinstance(e, tuple) else (None, e)
+    xs, out = [], []
+    for m, s, (x, o), tx, t in zip(methods, states, entry, *template):
         k_full = t.y.shape[1]
         y = np.asarray(o.y, np.float64)
         k = y.shape[1]
@@ -255,14 +268,18 @@ def _replay_entry(methods, states, entry, template, i):
                                  else 0, leaf.dtype), t.aux) if aux is None else aux
         obs = Observation(y=fit(y, t.y), failed=fit(o.failed, t.failed),
                           aux=jax.tree_util.tree_map(fit, aux_t, t.aux))
-        out.append((None if x is None else np.asarray(x, np.float64), obs))
-    return out
+        x = np.asarray(x, np.float64)
+        if x.shape[1] < k_full:
+            lo = np.broadcast_to(m.objective.bounds[0], (x.shape[0], k_full - x.shape[1], x.shape[2]))
+            x = np.concatenate([x, lo], axis=1)
+        xs.append(jnp.asarray(x, tx.dtype))
+        out.append(obs)
+    return tuple(xs), tuple(out)
 
 
-def _check_replayed_x(methods, xs, logged, i):
-    for m, x, (lx, _) in zip(methods, xs, logged):
-        if lx is None:
-            continue
+def _check_replayed_x(methods, xs, entry, i):
+    for m, x, (lx, _) in zip(methods, xs, entry):
+        lx = np.asarray(lx, np.float64)
         k = lx.shape[1]
         if not np.array_equal(x[:, :k], lx):
             r, j = np.argwhere(np.any(x[:, :k] != lx, axis=-1))[0]

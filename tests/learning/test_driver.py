@@ -99,6 +99,9 @@ def test_resume_is_a_replay_bit_for_bit(lockstep):
            for j, r in enumerate(rounds[:2])]
     with pytest.raises(ReplayMismatch, match="round 1, bo, run 0"):
         driver.run(methods, None, TASKS, KEYS, replay=bad)
+    # (a log of another backend) unchecked, the logged candidates are what the state is told
+    told = driver.run(methods, None, TASKS, KEYS, replay=bad, check_replay=False)
+    np.testing.assert_array_equal(told.states[0].X[:, 4:6], bad[1][0][0])
 
 
 def test_partial_last_round_and_failure_score():
