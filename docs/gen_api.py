@@ -15,7 +15,7 @@ MODULES = [
     ("mjx_hexa.sim.failure", ["failure_reason"]),
     ("mjx_hexa.learning.objective", ["GainObjective", "Robust", "Observation", "evaluate_jointly",
                                      "observation"]),
-    ("mjx_hexa.learning.driver", ["run", "Method", "Round", "Run", "init_states", "ReplayMismatch"]),
+    ("mjx_hexa.learning.driver", ["run", "Method", "Round", "Run", "ReplayMismatch"]),
     ("mjx_hexa.learning.runlog", ["create", "read", "repair_truncated_tail", "RunLog", "RoundLog",
                                   "CorruptLogError", "TruncatedLogError"]),
     ("mjx_hexa.app.learn", ["learn", "LearnResult", "history", "read_history", "build_task", "build_spec",

@@ -85,34 +85,23 @@ class BOConfig:
         types first (ints stay ints, numbers become floats, lists become tuples), then values.
         Raises validation.FieldError naming the field."""
         for f in dataclasses.fields(self):
-            object.__setattr__(self, f.name, _check_type(f.name, getattr(self, f.name)))
-        for name, allowed in (("acquisition", acqm.ACQUISITIONS), ("optimizer", OPTIMIZERS),
-                              ("batch_method", BATCH_METHODS), ("kernel", kern.KERNELS),
-                              ("mean_kind", gpm.MEAN_KINDS), ("design", designm.DESIGNS),
-                              ("conditioning", CONDITIONINGS), ("lengthscale_prior", fitm.PRIORS),
-                              ("fit_optimizer", fitm.OPTIMIZERS)):
+            object.__setattr__(self, f.name, _check_type(f.name, getattr(self, f.name), f.type))
+        for name, allowed in _CHOICES.items():
             validation.check_choice(getattr(self, name), name, allowed)
-        _at_least(self, "dims", 1)
-        _at_least(self, "budget", 1)
+        for name, lo in _AT_LEAST.items():
+            if getattr(self, name) is not None and not getattr(self, name) >= lo:
+                raise validation.FieldError(name, f"must be >= {lo}, got {getattr(self, name)}")
         if not 1 <= self.n_init <= self.budget:
             raise validation.FieldError("n_init", f"must be in [1, budget={self.budget}], got {self.n_init}")
-        for name in ("q", "fit_restarts", "num_raw_samples", "num_restarts", "num_samples_per_box",
-                     "num_restarts_per_box", "thompson_features", "thompson_candidates"):
-            _at_least(self, name, 1)
-        for name in ("fit_steps", "num_steps", "acq_param"):
-            _at_least(self, name, 0)
-        for name in ("logistic_l", "noise_floor", "fit_learning_rate"):
-            if not getattr(self, name) > 0:
-                raise validation.FieldError(name, f"must be > 0, got {getattr(self, name)}")
         if self.num_restarts > self.num_raw_samples:
             raise validation.FieldError("num_restarts", f"must be <= num_raw_samples = "
                                         f"{self.num_raw_samples}, got {self.num_restarts}")
-        if not 0.0 < self.box_frac <= 1.0:
-            raise validation.FieldError("box_frac", f"must be in (0, 1], got {self.box_frac}")
+        for name in ("logistic_l", "noise_floor", "fit_learning_rate", "box_frac"):
+            if not getattr(self, name) > 0 or (name == "box_frac" and self.box_frac > 1):
+                raise validation.FieldError(name, f"must be > 0{' and <= 1' * (name == 'box_frac')}, "
+                                            f"got {getattr(self, name)}")
         if len(self.prior_params) != 2:
             raise validation.FieldError("prior_params", f"must be 2 numbers, got {self.prior_params}")
-        if self.chunk_size is not None:
-            _at_least(self, "chunk_size", 1)
 
     @property
     def num_rounds(self) -> int:
@@ -120,47 +109,38 @@ class BOConfig:
         return math.ceil((self.budget - self.n_init) / self.q)
 
 
-def _at_least(config, name, lo):
-    v = getattr(config, name)
-    if not v >= lo:
-        raise validation.FieldError(name, f"must be >= {lo}, got {v}")
+_CHOICES = dict(acquisition=acqm.ACQUISITIONS, optimizer=OPTIMIZERS, batch_method=BATCH_METHODS,
+                kernel=kern.KERNELS, mean_kind=gpm.MEAN_KINDS, design=designm.DESIGNS,
+                conditioning=CONDITIONINGS, lengthscale_prior=fitm.PRIORS, fit_optimizer=fitm.OPTIMIZERS)
+# Lowest allowed values (dims and budget first: n_init is checked against budget after them).
+_AT_LEAST = {name: lo for lo, names in (
+    (1, ("dims", "budget", "q", "fit_restarts", "num_raw_samples", "num_restarts", "num_samples_per_box",
+         "num_restarts_per_box", "thompson_features", "thompson_candidates", "chunk_size")),
+    (0, ("fit_steps", "num_steps", "acq_param"))) for name in names}
 
 
-def _check_type(name, v):
-    """v as the type of BOConfig field `name` (from its annotation), or FieldError."""
-    kind = _FIELD_TYPES[name]
-    optional = kind.endswith(" | None")
+def _check_type(name, v, kind):
+    """v as the annotated type `kind` of BOConfig field `name` (numbers, str, bool, tuple of
+    numbers, or any of them "| None"), or FieldError."""
+    if v is None and kind.endswith(" | None"):
+        return v
     kind = kind.removesuffix(" | None")
-    if v is None and optional:
-        return v
-    if kind == "bool":
-        if not isinstance(v, (bool, np.bool_)):
-            raise validation.FieldError(name, f"must be true or false, got {v!r}")
-        return bool(v)
-    if kind == "str":
-        if not isinstance(v, str):
-            raise validation.FieldError(name, f"must be a string, got {v!r}")
-        return v
     if kind.startswith("tuple"):
         if not isinstance(v, (tuple, list)):
             raise validation.FieldError(name, f"must be a list, got {v!r}")
-        return tuple(_check_type_number(f"{name}[{i}]", x, "float") for i, x in enumerate(v))
-    return _check_type_number(name, v, kind)
-
-
-def _check_type_number(name, v, kind):
+        return tuple(_check_type(f"{name}[{i}]", x, "float") for i, x in enumerate(v))
+    if kind in ("bool", "str"):
+        if not isinstance(v, (bool, np.bool_) if kind == "bool" else str):
+            raise validation.FieldError(name, f"must be {'true or false' if kind == 'bool' else 'a string'}, "
+                                        f"got {v!r}")
+        return bool(v) if kind == "bool" else v
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
         raise validation.FieldError(name, f"must be a number, got {v!r}")
     if not math.isfinite(v):
         raise validation.FieldError(name, f"must be finite, got {v!r}")
-    if kind == "int":
-        if not float(v).is_integer():
-            raise validation.FieldError(name, f"must be an integer, got {v!r}")
-        return int(v)
-    return float(v)
-
-
-_FIELD_TYPES = {f.name: f.type for f in dataclasses.fields(BOConfig)}
+    if kind == "int" and not float(v).is_integer():
+        raise validation.FieldError(name, f"must be an integer, got {v!r}")
+    return int(v) if kind == "int" else float(v)
 
 
 def settings(exclude=("dims",)) -> dict:

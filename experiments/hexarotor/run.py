@@ -18,7 +18,6 @@ import argparse
 import dataclasses
 import json
 import os
-import platform
 import shutil
 import sys
 import time
@@ -33,6 +32,7 @@ import mjx_hexa as mh
 from experiments.hexarotor.config import StudyConfig, load_config
 from mjx_hexa.learning import driver, runlog
 from mjx_hexa.learning.objective import GainObjective, Robust
+from mjx_hexa.learning.runlog import device_info
 from mjx_hexa.sim.gains import DEFAULT_GAINS, EXPERT_GAINS, GAIN_BOUNDS, search_space
 
 F64 = jnp.float64
@@ -42,12 +42,6 @@ PHASES = ("baselines", "protocol", "batch", "robust", "gradient")
 
 def log(msg):
     print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
-
-
-def device_info():
-    d = jax.devices()[0]
-    return dict(platform=d.platform, device_kind=getattr(d, "device_kind", str(d)),
-                device_count=jax.device_count(), jax=jax.__version__, python=platform.python_version())
 
 
 def task_grid(cfg: StudyConfig, surfaces=None):

@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import platform
 import sys
 import time
 from pathlib import Path
@@ -22,6 +21,7 @@ import numpy as np
 import gp_jax
 from gp_jax import bo
 from gp_jax import design as gdesign
+from mjx_hexa.learning.runlog import device_info
 
 from . import config as cfgm
 from . import functions as fns
@@ -126,18 +126,6 @@ def run_cell(cfg: cfgm.StudyConfig, cell: cfgm.Cell, hills: fns.Hills,
         "seconds_per_run": t_run / R,
     }
     return arrays, timing
-
-
-def device_info() -> dict:
-    devs = jax.devices()
-    return {
-        "backend": jax.default_backend(),
-        "devices": [str(d) for d in devs],
-        "device_kind": devs[0].device_kind if devs else None,
-        "jax_version": jax.__version__,
-        "host": platform.node(),
-        "python": platform.python_version(),
-    }
 
 
 def run_study(cfg: cfgm.StudyConfig, out_dir, only_dims=None, max_minutes=None, log=print) -> dict:

@@ -13,7 +13,6 @@ import dataclasses
 import json
 import math
 import os
-import platform
 import time
 
 import jax
@@ -24,6 +23,7 @@ from gp_jax import bo
 
 from ..learning import driver, runlog
 from ..learning.objective import GainObjective, Observation
+from ..learning.runlog import device_info
 from ..sim.failure import FAILURE_NAMES
 from ..sim.gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
 from ..sim.rollout import RolloutOptions
@@ -119,12 +119,6 @@ def observation_records(obs: Observation, n: int) -> list[dict]:
         out.append(dict(reward=_finite_or_none(reward), failed=failed, failure_reason=reason,
                         metrics=metrics))
     return out
-
-
-def device_info() -> dict:
-    d = jax.devices()[0]
-    return dict(platform=d.platform, device_kind=getattr(d, "device_kind", str(d)),
-                jax=jax.__version__, python=platform.python_version())
 
 
 # --------------------------------------------------------------------------- the run

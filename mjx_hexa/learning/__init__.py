@@ -2,5 +2,5 @@
 host loop over one jitted round, lock-step methods, on_round hook, resume by replay) and the durable
 run log."""
 
-from .driver import Method, ReplayMismatch, Round, Run, init_states, num_rounds, run
+from .driver import Method, ReplayMismatch, Round, Run, run
 from .objective import GainObjective, Observation, Robust, evaluate_jointly, observation

@@ -40,7 +40,8 @@ KINDS = ("bo", "random")
 class Method:
     """One learning method: its BO settings and objective. kind "random": uniform random search
     with the same bookkeeping (and the same initial design). initial_points: learned values placed
-    first in the initial design, e.g. the default gains."""
+    first in the initial design, e.g. the default gains. The GP is told the objective's failure
+    score (config.failure_value is set from it: the reward defines it, once)."""
 
     name: str
     config: bo.BOConfig
@@ -54,21 +55,16 @@ class Method:
         if self.config.dims != self.objective.bounds.shape[1]:
             raise ValueError(f"method {self.name}: config.dims = {self.config.dims} but the objective's "
                              f"search space has {self.objective.bounds.shape[1]} dimensions")
-        # The GP is told the objective's failure score: it is defined once, by the reward.
-        if self.config.failure_value != self.objective.failure_value:
-            object.__setattr__(self, "config", dataclasses.replace(
-                self.config, failure_value=self.objective.failure_value))
+        object.__setattr__(self, "config", dataclasses.replace(
+            self.config, failure_value=self.objective.failure_value))
 
 
 @dataclasses.dataclass(frozen=True)
 class Round:
-    """What `on_round` receives after each round (numpy arrays, one entry per method).
-
-    index: 0 for the initial designs, then 1..num_rounds. x: (R, k, d) candidates; obs: their
-    Observation (R, k); first_row: index into the budget of the round's first candidate (rows at
-    or past config.budget are dropped by tell); states: the BOStates after the round; replayed:
-    True when the observations came from `replay`.
-    """
+    """What `on_round` receives after each round (one entry per method): index 0 for the initial
+    designs, then 1..num_rounds; x (R, k, d) candidates and obs their Observation (R, k), numpy;
+    first_row: the budget row of the round's first candidate (rows past config.budget are dropped);
+    states: the BOStates after the round; replayed: the observations came from `replay`."""
 
     index: int
     num_rounds: int
@@ -82,8 +78,8 @@ class Round:
 
 @dataclasses.dataclass
 class Run:
-    """The outcome: final states, every method's observations over its budget (Observation with
-    (R, budget) leaves; NaN aux where a replay carried none), and timings."""
+    """The outcome: final states (numpy), every method's observations over its budget (Observation
+    with (R, budget) leaves; NaN aux where a replay carried none), the round count and timings."""
 
     states: tuple
     history: tuple
@@ -92,13 +88,8 @@ class Run:
     run_s: float
 
 
-def num_rounds(methods: Sequence[Method]) -> int:
-    rounds = {m.config.num_rounds for m in methods}
-    qs = {m.config.q for m in methods}
-    if len(rounds) != 1 or len(qs) != 1:
-        raise ValueError(f"methods: a lock-step run needs one round count and q, got rounds {rounds}, "
-                         f"q {qs}")
-    return rounds.pop()
+class ReplayMismatch(ValueError):
+    """A replayed round asked for other candidates than the logged ones."""
 
 
 # ----------------------------------------------------------------------------- one round (pure)
@@ -118,11 +109,6 @@ def _ask(methods, states):
     return tuple(xs), tuple(out)
 
 
-def _tell(methods, states, xs, obs):
-    return tuple(jax.vmap(functools.partial(bo.tell, m.config))(s, x, o.y, o.failed)
-                 for m, s, x, o in zip(methods, states, xs, obs))
-
-
 def _simulate(methods, data, xs):
     """Observations of every method's candidates: one joint batch of episodes when the objectives
     are the simulator's (GainObjective, Robust), else each objective called on its own."""
@@ -133,36 +119,24 @@ def _simulate(methods, data, xs):
     return tuple(o(scene, x, tasks) for o, x in zip(objectives, xs))
 
 
-def _observe(methods, data, xs, logged, use_logged):
-    """(candidates told, their observations): the asked ones, simulated; or (replay) the logged ones,
-    not simulated. Returns the asked candidates too, for the replay check."""
+def _tell_round(methods, data, states, xs, logged, use_logged):
+    """Simulate xs and tell them, or (replay) tell the logged candidates and observations."""
     logged_xs, logged_obs = logged
     obs = jax.lax.cond(use_logged, lambda: logged_obs, lambda: _simulate(methods, data, xs))
     told = tuple(jnp.where(use_logged, lx, x) for lx, x in zip(logged_xs, xs))
-    return told, obs
+    states = tuple(jax.vmap(functools.partial(bo.tell, m.config))(s, x, o.y, o.failed)
+                   for m, s, x, o in zip(methods, states, told, obs))
+    return states, xs, obs
 
 
 def _initial_round(methods, data, states, logged, use_logged):
     xs = tuple(s.X[:, : m.config.n_init] for m, s in zip(methods, states))
-    told, obs = _observe(methods, data, xs, logged, use_logged)
-    return _tell(methods, states, told, obs), xs, obs
+    return _tell_round(methods, data, states, xs, logged, use_logged)
 
 
 def _bo_round(methods, data, states, logged, use_logged):
     xs, states = _ask(methods, states)
-    told, obs = _observe(methods, data, xs, logged, use_logged)
-    return _tell(methods, states, told, obs), xs, obs
-
-
-def init_states(methods: Sequence[Method], keys) -> tuple:
-    """BOState per method (leading axis: runs) with its initial design; keys (R, 2) are shared by the
-    methods, so methods with the same space and design start from the same points (paired runs)."""
-    out = []
-    for m in methods:
-        b = jnp.asarray(m.objective.bounds, F64)
-        p = None if m.initial_points is None else jnp.asarray(m.initial_points, F64)
-        out.append(jax.vmap(lambda k, m=m, b=b, p=p: bo.init(m.config, b, k, p))(keys))
-    return tuple(out)
+    return _tell_round(methods, data, states, xs, logged, use_logged)
 
 
 # ----------------------------------------------------------------------------- the host loop
@@ -173,7 +147,8 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
 
     Args:
       methods: the methods; they share q and the round count.
-      scene: the simulation scene (data); tasks: Task with (R,) leaves, one per run; keys: (R, 2).
+      scene: the simulation scene (data); tasks: Task with (R,) leaves, one per run; keys: (R, 2),
+        shared by the methods, so that methods of one space and design start from the same points.
       on_round: called with a `Round` after every round, replayed ones included (progress, the
         durable log, interrupts: an exception raised there stops the run after that round).
       replay: the first rounds, from a log, in order: per round, one (x (R, k, d), obs) pair per
@@ -182,117 +157,92 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
       check_replay: raise ReplayMismatch when a replayed round asks for other candidates than the
         logged ones (a log of another seed or program); False tells the log regardless (a log of
         another backend, whose arithmetic differs in the last bits).
-    Returns:
-      Run.
     """
     methods = tuple(methods)
-    n = num_rounds(methods)
+    if len({(m.config.num_rounds, m.config.q) for m in methods}) != 1:
+        raise ValueError("methods: a lock-step run needs one round count and q, got "
+                         f"{[(m.name, m.config.num_rounds, m.config.q) for m in methods]}")
+    n = methods[0].config.num_rounds
     if len(replay) > n + 1:
         raise ValueError(f"replay: {len(replay)} rounds given, the run has {n + 1}")
     with gp_jax.float64():
-        keys = jnp.asarray(keys)
         data = (scene, tasks)
-        states = init_states(methods, keys)
+        states = tuple(jax.vmap(lambda k, m=m: bo.init(
+            m.config, jnp.asarray(m.objective.bounds, F64), k,
+            None if m.initial_points is None else jnp.asarray(m.initial_points, F64)))(jnp.asarray(keys))
+            for m in methods)
         t0 = time.perf_counter()
-        compiled = _compile(methods, data, states, replay)
-        compile_s = time.perf_counter() - t0
-        history = [[] for _ in methods]
-        t_run = time.perf_counter()
+        programs, templates = _compile(methods, data, states)
+        compile_s, t_run = time.perf_counter() - t0, time.perf_counter()
+        history = []
         for i in range(n + 1):
             t1 = time.perf_counter()
             first = tuple(int(np.asarray(s.count)[0]) for s in states)
-            template = compiled["template"][0 if i == 0 else 1]
-            fn = compiled["round0" if i == 0 else "round"]
-            if i < len(replay):
-                logged = _replay_entry(methods, states, replay[i], template, i)
-                states, xs, obs = fn(data, states, logged, True)
-                xs, obs = jax.tree_util.tree_map(np.asarray, (xs, obs))
+            replayed = i < len(replay)
+            logged = (_logged(methods, replay[i], templates[min(i, 1)], first, i) if replayed else
+                      jax.tree_util.tree_map(lambda t: jnp.zeros(t.shape, t.dtype), templates[min(i, 1)]))
+            states, xs, obs = programs[min(i, 1)](data, states, logged, replayed)
+            xs, obs = jax.tree_util.tree_map(np.asarray, (xs, obs))
+            if replayed:
                 if check_replay:
                     _check_replayed_x(methods, xs, replay[i], i)
                 xs = jax.tree_util.tree_map(np.asarray, logged[0])
-            else:
-                zeros = jax.tree_util.tree_map(lambda t: jnp.zeros(t.shape, t.dtype), template)
-                states, xs, obs = fn(data, states, zeros, False)
-                xs, obs = jax.tree_util.tree_map(np.asarray, (xs, obs))
-            for h, o in zip(history, obs):
-                h.append(o)
+            history.append(obs)
             if on_round is not None:
-                on_round(Round(index=i, num_rounds=n, x=xs, obs=obs, first_row=first, states=states,
-                               seconds=time.perf_counter() - t1, replayed=i < len(replay)))
+                on_round(Round(i, n, xs, obs, first, states, time.perf_counter() - t1, replayed))
         run_s = time.perf_counter() - t_run
-        states = jax.tree_util.tree_map(np.asarray, states)
-    hist = tuple(_stack_history(m, h) for m, h in zip(methods, history))
-    return Run(states=states, history=hist, rounds=n, compile_s=compile_s, run_s=run_s)
+    hist = tuple(jax.tree_util.tree_map(lambda *a, b=m.config.budget: np.concatenate(a, 1)[:, :b],
+                                        *[h[j] for h in history]) for j, m in enumerate(methods))
+    return Run(jax.tree_util.tree_map(np.asarray, states), hist, n, compile_s, run_s)
 
 
-def _compile(methods, data, states, replay):
+def _compile(methods, data, states):
     """The two round programs (initial designs; later rounds), compiled ahead of time, once each,
-    and the shapes of what a round is told (the template a replayed round's log is cast to)."""
-    xs0 = jax.eval_shape(lambda s: tuple(s_.X[:, : m.config.n_init] for m, s_ in zip(methods, s)),
-                         states)
-    obs0 = jax.eval_shape(functools.partial(_simulate, methods), data, xs0)
+    and the shapes of what each is told (a replayed round's log is cast to them)."""
+    shape = lambda f, *a: jax.eval_shape(functools.partial(f, methods), *a)  # noqa: E731
     flag = jax.ShapeDtypeStruct((), bool)
-    round0 = jax.jit(functools.partial(_initial_round, methods)).lower(data, states, (xs0, obs0), flag)
-    states1, _, _ = jax.eval_shape(functools.partial(_initial_round, methods), data, states,
-                                   (xs0, obs0), flag)
-    xs1, _ = jax.eval_shape(functools.partial(_ask, methods), states1)
-    obs1 = jax.eval_shape(functools.partial(_simulate, methods), data, xs1)
-    round1 = jax.jit(functools.partial(_bo_round, methods)).lower(data, states1, (xs1, obs1), flag)
-    return dict(round0=round0.compile(), round=round1.compile(),
-                template=((xs0, obs0), (xs1, obs1)))
+    xs0 = jax.eval_shape(lambda s: tuple(s_.X[:, : m.config.n_init] for m, s_ in zip(methods, s)), states)
+    told0 = (xs0, shape(_simulate, data, xs0))
+    states1, _, _ = shape(_initial_round, data, states, told0, flag)
+    xs1, _ = shape(_ask, states1)
+    told1 = (xs1, shape(_simulate, data, xs1))
+    programs = (jax.jit(functools.partial(_initial_round, methods)).lower(data, states, told0, flag),
+                jax.jit(functools.partial(_bo_round, methods)).lower(data, states1, told1, flag))
+    return tuple(p.compile() for p in programs), (told0, told1)
 
 
-def _replay_entry(methods, states, entry, template, i):
-    """(xs, observations) of a logged round in the template's shapes and dtypes (padded past the
-    budget: those rows are dropped by tell)."""
+def _logged(methods, entry, template, first, i):
+    """A logged round as (xs, observations) of the template's shapes and dtypes: missing aux is NaN,
+    and a last round cut by the budget is padded (tell drops those rows)."""
     if len(entry) != len(methods):
         raise ValueError(f"replay[{i}]: {len(entry)} entries for {len(methods)} methods")
-    xs, out = [], []
-    for m, s, (x, o), tx, t in zip(methods, states, entry, *template):
-        k_full = t.y.shape[1]
-        y = np.asarray(o.y, np.float64)
-        k = y.shape[1]
-        count = int(np.asarray(s.count)[0])
-        if k != k_full and not (k < k_full and count + k >= m.config.budget):
-            raise ValueError(f"replay[{i}] {m.name}: {k} observations per run, the round has {k_full}")
+    for m, (_, o), f in zip(methods, entry, first):
+        k, q = np.shape(o.y)[1], template[0][methods.index(m)].shape[1]
+        if k != q and not (k < q and f + k >= m.config.budget):
+            raise ValueError(f"replay[{i}] {m.name}: {k} observations per run, the round has {q}")
 
-        def fit(a, like):
-            a = np.asarray(a, like.dtype)
-            if a.shape[1] < k_full:  # past the budget: dropped by tell
-                a = np.concatenate([a, np.zeros((a.shape[0], k_full - a.shape[1]), a.dtype)], 1)
-            return jnp.asarray(a)
+    def fit(a, like):
+        a = np.asarray(a, like.dtype)
+        pad = [(0, 0), (0, like.shape[1] - a.shape[1])] + [(0, 0)] * (a.ndim - 2)
+        return jnp.asarray(np.pad(a, pad))
 
-        aux = getattr(o, "aux", None)
-        aux_t = jax.tree_util.tree_map(
-            lambda leaf: np.full((y.shape[0], k), np.nan if jnp.issubdtype(leaf.dtype, jnp.floating)
-                                 else 0, leaf.dtype), t.aux) if aux is None else aux
-        obs = Observation(y=fit(y, t.y), failed=fit(o.failed, t.failed),
-                          aux=jax.tree_util.tree_map(fit, aux_t, t.aux))
-        x = np.asarray(x, np.float64)
-        if x.shape[1] < k_full:
-            lo = np.broadcast_to(m.objective.bounds[0], (x.shape[0], k_full - x.shape[1], x.shape[2]))
-            x = np.concatenate([x, lo], axis=1)
-        xs.append(jnp.asarray(x, tx.dtype))
-        out.append(obs)
-    return tuple(xs), tuple(out)
+    def nan_aux(o, t):
+        if getattr(o, "aux", None) is not None:
+            return o.aux
+        return jax.tree_util.tree_map(lambda leaf: np.full(np.shape(o.y), np.nan if jnp.issubdtype(
+            leaf.dtype, jnp.floating) else 0, leaf.dtype), t.aux)
+
+    told = (tuple(x for x, _ in entry),
+            tuple(Observation(o.y, o.failed, nan_aux(o, t)) for (_, o), t in zip(entry, template[1])))
+    return jax.tree_util.tree_map(fit, told, template)
 
 
 def _check_replayed_x(methods, xs, entry, i):
     for m, x, (lx, _) in zip(methods, xs, entry):
         lx = np.asarray(lx, np.float64)
-        k = lx.shape[1]
-        if not np.array_equal(x[:, :k], lx):
-            r, j = np.argwhere(np.any(x[:, :k] != lx, axis=-1))[0]
+        bad = np.argwhere(np.any(x[:, : lx.shape[1]] != lx, axis=-1))
+        if len(bad):
+            r, j = bad[0]
             raise ReplayMismatch(f"round {i}, {m.name}, run {r}: logged candidate {lx[r, j].tolist()} "
                                  f"!= replayed {x[r, j].tolist()} (the log was written by another "
                                  "backend, seed or program version)")
-
-
-class ReplayMismatch(ValueError):
-    """A replayed round asked for other candidates than the logged ones."""
-
-
-def _stack_history(m, rounds):
-    """Per-round observations (R, k_i) -> (R, budget) (rows past the budget dropped)."""
-    b = m.config.budget
-    return jax.tree_util.tree_map(lambda *a: np.concatenate(a, axis=1)[:, :b], *rounds)

@@ -52,24 +52,11 @@ def observation(m: Metrics, shape) -> Observation:
     return Observation(y=f(m.reward), failed=jnp.reshape(m.failed, shape), aux=aux)
 
 
-@jax.tree_util.register_dataclass
-@dataclasses.dataclass(frozen=True)
-class Episodes:
-    """A batch of E episodes: gains (E, 12), tasks with (E,) leaves; `learned_mask` (12,) (static)
-    selects the gains of the reward's gains term."""
-
-    gains: Any
-    tasks: Task
-    learned_mask: tuple = dataclasses.field(metadata=dict(static=True))
-
-
 @dataclasses.dataclass(frozen=True)
 class GainObjective:
     """One episode per candidate: x (runs, k, d) learned values of `space` -> gains -> rollout on the
     run's task -> Observation. Static configuration only (hashable); the scene and tasks are data.
-
-    chunk_size: episodes per vmapped chunk of a batch (None: all at once).
-    """
+    chunk_size: episodes per vmapped chunk of a batch (None: all at once)."""
 
     space: SearchSpace
     spec: EpisodeSpec
@@ -86,12 +73,12 @@ class GainObjective:
         """The score of a failed episode: what BO must tell the GP for a failure."""
         return self.options.weights.failure_reward
 
-    def episodes(self, x, tasks: Task) -> Episodes:
-        """x (R, k, d), tasks with (R,) leaves -> R k episodes, run-major."""
+    def episodes(self, x, tasks: Task):
+        """x (R, k, d), tasks with (R,) leaves -> (gains (E, 12), tasks (E,), learned mask (12,) as a
+        tuple): E = R k episodes, run-major."""
         r, k, d = x.shape
-        gains = self.space.expand(x.reshape(r * k, d))
         tasks = jax.tree_util.tree_map(lambda a: jnp.repeat(a, k), tasks)
-        return Episodes(gains, tasks, tuple(float(v) for v in self.space.learned_mask()))
+        return self.space.expand(x.reshape(r * k, d)), tasks, tuple(self.space.learned_mask().tolist())
 
     def observe(self, m: Metrics, shape) -> Observation:
         return observation(m, shape)
@@ -103,50 +90,30 @@ class GainObjective:
 @dataclasses.dataclass(frozen=True)
 class Robust:
     """Robust scoring: each candidate is simulated on every friction of `frictions` (the run's task
-    otherwise) and scored by its mean reward; it fails if any episode fails."""
+    otherwise) and scored by its mean reward; it fails if any episode fails. Everything else is the
+    wrapped objective's."""
 
     objective: GainObjective
     frictions: tuple[float, ...]
 
-    @property
-    def bounds(self):
-        return self.objective.bounds
+    def __getattr__(self, name):  # bounds, failure_value, spec, options, chunk_size, space
+        if name.startswith("__") or name == "objective":
+            raise AttributeError(name)
+        return getattr(self.objective, name)
 
-    @property
-    def failure_value(self):
-        return self.objective.failure_value
-
-    @property
-    def spec(self):
-        return self.objective.spec
-
-    @property
-    def options(self):
-        return self.objective.options
-
-    @property
-    def chunk_size(self):
-        return self.objective.chunk_size
-
-    def episodes(self, x, tasks: Task) -> Episodes:
-        inner = self.objective.episodes(x, tasks)
+    def episodes(self, x, tasks: Task):
+        gains, tasks, mask = self.objective.episodes(x, tasks)
         f = len(self.frictions)
-        n = inner.gains.shape[0]
-        rep = jax.tree_util.tree_map(lambda a: jnp.repeat(a, f, axis=0), inner)
-        mu = jnp.tile(jnp.asarray(self.frictions, rep.tasks.friction.dtype), n)
-        return dataclasses.replace(rep, tasks=dataclasses.replace(rep.tasks, friction=mu))
+        tasks = jax.tree_util.tree_map(lambda a: jnp.repeat(a, f), tasks)
+        mu = jnp.tile(jnp.asarray(self.frictions, tasks.friction.dtype), gains.shape[0])
+        return jnp.repeat(gains, f, axis=0), dataclasses.replace(tasks, friction=mu), mask
 
     def observe(self, m: Metrics, shape) -> Observation:
-        f = len(self.frictions)
-        per_surface = self.objective.observe(m, tuple(shape) + (f,))
-
-        def fold(name, a):
-            return jnp.max(a, axis=-1) if name in _WORST_OVER_SURFACES else jnp.mean(a, axis=-1)
-
-        aux = {k: fold(k, v) for k, v in per_surface.aux.items() if k != "terms"}
-        aux["terms"] = {k: jnp.mean(v, axis=-1) for k, v in per_surface.aux["terms"].items()}
-        return Observation(y=jnp.mean(per_surface.y, axis=-1),
-                           failed=jnp.any(per_surface.failed, axis=-1), aux=aux)
+        per_surface = self.objective.observe(m, tuple(shape) + (len(self.frictions),))
+        worst = lambda k, a: jnp.max(a, -1) if k in _WORST_OVER_SURFACES else jnp.mean(a, -1)  # noqa: E731
+        aux = {k: worst(k, v) for k, v in per_surface.aux.items() if k != "terms"}
+        aux["terms"] = {k: jnp.mean(v, -1) for k, v in per_surface.aux["terms"].items()}
+        return Observation(y=jnp.mean(per_surface.y, -1), failed=jnp.any(per_surface.failed, -1), aux=aux)
 
     def __call__(self, scene: Scene, x, tasks: Task) -> Observation:
         return evaluate_jointly(scene, (self,), (x,), tasks)[0]
@@ -157,25 +124,16 @@ def evaluate_jointly(scene: Scene, objectives, xs, tasks: Task) -> tuple[Observa
     batch of episodes: an MJX batch costs about the same for 10 and 10^4 episodes. The objectives
     must share the episode spec, rollout options and chunk size. Pure; jit from outside."""
     first = objectives[0]
-    for o in objectives[1:]:
-        if (o.spec, o.options, o.chunk_size) != (first.spec, first.options, first.chunk_size):
-            raise ValueError("objectives: a joint batch needs one episode spec, rollout options and "
-                             "chunk size")
+    if len({(o.spec, o.options, o.chunk_size) for o in objectives}) > 1:
+        raise ValueError("objectives: a joint batch needs one episode spec, rollout options and chunk size")
     parts = [o.episodes(x, tasks) for o, x in zip(objectives, xs)]
-    gains = jnp.concatenate([p.gains for p in parts]).astype(scene.dtype)
-    batch = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *[p.tasks for p in parts])
-    masks = {p.learned_mask for p in parts}
-    if len(masks) == 1:
-        mask = jnp.asarray(masks.pop(), scene.dtype)
-    else:  # several search spaces in one batch: one mask per episode
-        mask = jnp.concatenate([jnp.broadcast_to(jnp.asarray(p.learned_mask, scene.dtype),
-                                                 (p.gains.shape[0], len(p.learned_mask)))
-                                for p in parts])
-    m = batch_rollout(scene, gains, batch, first.spec, first.options, mask, first.chunk_size)
-    out, start = [], 0
-    for o, x, p in zip(objectives, xs, parts):
-        n = p.gains.shape[0]
-        part = jax.tree_util.tree_map(lambda a, s=start, n=n: a[s:s + n], m)
-        out.append(o.observe(part, x.shape[:2]))
-        start += n
-    return tuple(out)
+    sizes = [g.shape[0] for g, _, _ in parts]
+    gains = jnp.concatenate([g for g, _, _ in parts]).astype(scene.dtype)
+    batch = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), *[t for _, t, _ in parts])
+    masks = [jnp.asarray(m, scene.dtype) for _, _, m in parts]
+    if len({m for _, _, m in parts}) > 1:  # several search spaces in one batch: one mask per episode
+        masks = [jnp.concatenate([jnp.broadcast_to(m, (n, m.shape[0])) for m, n in zip(masks, sizes)])]
+    m = batch_rollout(scene, gains, batch, first.spec, first.options, masks[0], first.chunk_size)
+    ends = np.cumsum([0] + sizes)
+    return tuple(o.observe(jax.tree_util.tree_map(lambda a, i=i: a[ends[i]:ends[i + 1]], m), x.shape[:2])
+                 for i, (o, x) in enumerate(zip(objectives, xs)))

@@ -24,6 +24,19 @@ from .objective import Observation
 FORMAT_VERSION = 1
 
 
+def device_info() -> dict:
+    """The backend a log or result was written on (a resume on another one cannot be bit-exact)."""
+    import platform
+
+    import jax
+
+    d = jax.devices()[0]
+    return dict(platform=d.platform, backend=jax.default_backend(),
+                device_kind=getattr(d, "device_kind", str(d)), device_count=jax.device_count(),
+                devices=[str(x) for x in jax.devices()], jax=jax.__version__,
+                python=platform.python_version(), host=platform.node())
+
+
 class CorruptLogError(ValueError):
     """The log cannot be trusted (a bad line before the end, a wrong header, a gap in indices)."""
 
@@ -151,69 +164,61 @@ def repair_truncated_tail(err: TruncatedLogError) -> str:
 
 class RoundLog:
     """Durable per-round store of a lock-step run (the studies): folder/round_NNNN.npz holds every
-    method's candidates and observations of one round, written atomically (temporary file, fsync,
-    rename) from the driver's on_round hook. `replay()` returns them as the driver's replay entries,
-    so a study killed mid-phase resumes at its last finished round.
-
-    meta: JSON-ready description of the run (config, method names); a folder written for another
-    meta is refused.
-    """
+    method's candidates and observations of one round, written atomically from the driver's
+    on_round hook; `replay()` returns them as the driver's replay entries, so a study killed
+    mid-phase resumes at its last finished round. `meta` (JSON-ready: config, method names) must
+    match the folder's."""
 
     def __init__(self, folder: str, meta: dict):
         self.folder = folder
         os.makedirs(folder, exist_ok=True)
-        path = os.path.join(folder, "meta.json")
-        text = json.dumps(meta, indent=1, sort_keys=True)
-        if os.path.exists(path):
-            with open(path, encoding="utf-8") as f:
-                if f.read() != text:
-                    raise CorruptLogError(f"{folder}: rounds of another configuration; remove the "
-                                          "folder or use --force")
-        else:
+        path, text = os.path.join(folder, "meta.json"), json.dumps(meta, indent=1, sort_keys=True)
+        if not os.path.exists(path):
             _atomic_write_bytes(path, text.encode())
+            return
+        with open(path, encoding="utf-8") as f:
+            if f.read() != text:
+                raise CorruptLogError(f"{folder}: rounds of another configuration; remove it or use --force")
 
     def _path(self, i):
         return os.path.join(self.folder, f"round_{i:04d}.npz")
 
     def append(self, rnd) -> None:
-        """Save a driver Round (skips replayed rounds: they are on disk already)."""
-        if rnd.replayed:
-            return
-        arrays = {}
-        for m, (x, obs) in enumerate(zip(rnd.x, rnd.obs)):
-            arrays[f"{m}/x"] = np.asarray(x)
-            arrays[f"{m}/y"] = np.asarray(obs.y)
-            arrays[f"{m}/failed"] = np.asarray(obs.failed)
-            for k, v in obs.aux.items():
-                if isinstance(v, dict):
-                    for t, tv in v.items():
-                        arrays[f"{m}/aux/{k}/{t}"] = np.asarray(tv)
-                else:
-                    arrays[f"{m}/aux/{k}"] = np.asarray(v)
-        buf = io.BytesIO()
-        np.savez(buf, **arrays)
-        _atomic_write_bytes(self._path(rnd.index), buf.getvalue())
+        """Save a driver Round (a replayed one is on disk already)."""
+        if not rnd.replayed:
+            arrays = {f"{m}/{k}": v for m, (x, o) in enumerate(zip(rnd.x, rnd.obs))
+                      for k, v in _flat(dict(x=x, y=o.y, failed=o.failed, aux=o.aux)).items()}
+            buf = io.BytesIO()
+            np.savez(buf, **arrays)
+            _atomic_write_bytes(self._path(rnd.index), buf.getvalue())
 
     def replay(self) -> list:
         """[(per method: (x, Observation)), ...] of the rounds on disk, 0, 1, ... without gaps."""
         out = []
         while os.path.exists(self._path(len(out))):
             with np.load(self._path(len(out))) as z:
-                entry, m = [], 0
-                while f"{m}/x" in z.files:
-                    aux: dict = {}
-                    for name in z.files:
-                        parts = name.split("/")
-                        if parts[0] == str(m) and parts[1] == "aux":
-                            if len(parts) == 4:
-                                aux.setdefault(parts[2], {})[parts[3]] = z[name]
-                            else:
-                                aux[parts[2]] = z[name]
-                    entry.append((z[f"{m}/x"], Observation(y=z[f"{m}/y"], failed=z[f"{m}/failed"],
-                                                           aux=aux)))
-                    m += 1
-            out.append(tuple(entry))
+                tree = _unflat({k: z[k] for k in z.files})
+            out.append(tuple((d["x"], Observation(d["y"], d["failed"], d["aux"]))
+                             for _, d in sorted(tree.items(), key=lambda kv: int(kv[0]))))
         return out
+
+
+def _flat(tree, prefix=""):
+    out = {}
+    for k, v in tree.items():
+        out.update(_flat(v, f"{prefix}{k}/") if isinstance(v, dict) else {f"{prefix}{k}": v})
+    return out
+
+
+def _unflat(flat):
+    out: dict = {}
+    for key, v in flat.items():
+        *path, leaf = key.split("/")
+        node = out
+        for p in path:
+            node = node.setdefault(p, {})
+        node[leaf] = v
+    return out
 
 
 def _atomic_write_bytes(path, data: bytes):
