@@ -4,9 +4,17 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
+import pytest
 
 import mjx_hexa as mh
 from mjx_hexa.sim.controller import co_stiffness, skew, spring_energy, spring_wrench, vee
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _float64():
+    """The identities are checked in float64 (the controller is dtype-generic; episodes use float32)."""
+    with jax.enable_x64(True):
+        yield
 
 
 def _rot(axis_angle):

@@ -8,6 +8,13 @@ import pytest
 import mjx_hexa as mh
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _float64():
+    """Float64 scenes need JAX's 64-bit mode where they are made and used."""
+    with jax.enable_x64(True):
+        yield
+
+
 @pytest.fixture(scope="module")
 def scene64():
     """Float64 scene without the tip/wall pair: free flight with no constraint rows at all."""
