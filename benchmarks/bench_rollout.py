@@ -205,10 +205,16 @@ def main(argv=None):
     ap.add_argument("--c-batch", type=int, default=1024 if on_gpu else 64)
     ap.add_argument("--c-steps", type=int, default=500)
     ap.add_argument("--nthread", type=int, default=os.cpu_count())
+    ap.add_argument("--solver-iterations", type=int, default=mh.HexaParams().solver_iterations,
+                    help="Newton iterations (default: the studies' converged setting; 1 = the old one)")
+    ap.add_argument("--motor-dyntype", default=mh.HexaParams().motor_dyntype,
+                    choices=("filterexact", "filter"))
+    ap.add_argument("--skip-c", action="store_true", help="skip the C MuJoCo baselines")
     ap.add_argument("--out", default="results/bench")
     args = ap.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
-    scene = mh.make_scene()
+    scene = mh.make_scene(mh.HexaParams(solver_iterations=args.solver_iterations,
+                                        motor_dyntype=args.motor_dyntype))
     results = dict(device=device_info(), solver=dict(iterations=scene.params.solver_iterations,
                                                      ls_iterations=scene.params.solver_ls_iterations),
                    task="reference circle r=1 m v=0.2 m/s glass, 500 Hz", mjx_sweep=[])
@@ -220,16 +226,18 @@ def main(argv=None):
         full = bench_mjx(scene, args.full_batch, 2 * np.pi * 1.0 / 0.2, args.chunk_size, repeats=1)
         results["mjx_full_reference"] = full
         print("full", json.dumps(full), flush=True)
-    results["c_closed_loop"] = bench_c_closed_loop(scene, args.c_batch, args.c_steps, args.nthread)
-    print("c closed", json.dumps(results["c_closed_loop"]), flush=True)
-    results["c_open_loop"] = bench_c_open_loop(scene, args.c_batch, 4 * args.c_steps, args.nthread)
-    print("c open", json.dumps(results["c_open_loop"]), flush=True)
     best = max(r["steps_per_s"] for r in results["mjx_sweep"])
-    results["ratios"] = dict(best_mjx_steps_per_s=best,
-                             vs_c_closed_loop=best / results["c_closed_loop"]["steps_per_s"],
-                             vs_c_open_loop=best / results["c_open_loop"]["steps_per_s"])
+    results["ratios"] = dict(best_mjx_steps_per_s=best)
+    if not args.skip_c:
+        results["c_closed_loop"] = bench_c_closed_loop(scene, args.c_batch, args.c_steps, args.nthread)
+        print("c closed", json.dumps(results["c_closed_loop"]), flush=True)
+        results["c_open_loop"] = bench_c_open_loop(scene, args.c_batch, 4 * args.c_steps, args.nthread)
+        print("c open", json.dumps(results["c_open_loop"]), flush=True)
+        results["ratios"].update(vs_c_closed_loop=best / results["c_closed_loop"]["steps_per_s"],
+                                 vs_c_open_loop=best / results["c_open_loop"]["steps_per_s"])
     print("ratios", json.dumps(results["ratios"]), flush=True)
-    tag = results["device"]["platform"]
+    results["solver"]["motor_dyntype"] = args.motor_dyntype
+    tag = f"{results['device']['platform']}_it{args.solver_iterations}"
     with open(os.path.join(args.out, f"bench_rollout_{tag}.json"), "w") as f:
         json.dump(results, f, indent=1)
     plot(results, os.path.join(args.out, f"bench_rollout_{tag}.png"))

@@ -1,6 +1,7 @@
-"""How far can the simulator's gradient be trusted? Exact reverse-mode gradient of the reward against
-central finite differences at several step sizes and against the smoothed antithetic estimate, in free
-flight and in sliding contact. Writes JSON (and prints a table).
+"""How far can the simulator's gradient be trusted? Exact gradients of the reward (forward mode through
+the converged solver, reverse mode through the 1-iteration solver that reverse mode needs) against
+central finite differences OF THE CONVERGED MODEL at several step sizes, and the smoothed antithetic
+estimate, in free flight and in sliding contact. Writes JSON (and prints a table).
 
   python benchmarks/gradient_reliability.py --out results/gradients
 """
@@ -40,20 +41,31 @@ def free_path():
     return mh.Path("free_line", pos_vel, lambda task: 0.5 + 0.0 * task.radius_m)
 
 
-def study(name, scene, task, spec, options, gains, steps, sigmas, pairs, objective):
+def study(name, scene, task, spec, options, gains, steps, sigmas, pairs, objective, reverse_scene=None):
+    """FD and smoothed estimates on `scene` (the converged model); exact gradients in forward mode on
+    it and, if given, in reverse mode on `reverse_scene` (the same model at one solver iteration)."""
     t0 = time.perf_counter()
-    value, grad = jax.jit(lambda g: mh.reward_and_grad(scene, g, task, spec, options, objective=objective))(gains)
-    grad = np.asarray(grad)
-    out = dict(case=name, objective=objective, value=float(value), exact_grad=grad.tolist(),
-               exact_finite=bool(np.all(np.isfinite(grad))), fd=[], smoothed=[])
+    exact = {}
+    value, exact["forward"] = jax.jit(lambda g: mh.reward_and_grad(
+        scene, g, task, spec, options, objective=objective, mode="forward"))(gains)
+    if reverse_scene is not None:
+        value_rev, exact["reverse"] = jax.jit(lambda g: mh.reward_and_grad(
+            reverse_scene, g, task, spec, options, objective=objective, mode="reverse"))(gains)
+    exact = {k: np.asarray(v) for k, v in exact.items()}
+    out = dict(case=name, objective=objective, value=float(value),
+               exact={k: dict(grad=v.tolist(), finite=bool(np.all(np.isfinite(v)))) for k, v in exact.items()},
+               fd=[], smoothed=[])
+    if reverse_scene is not None:
+        out["value_reverse_scene"] = float(value_rev)
     fd = jax.jit(lambda g, h: mh.finite_difference_gradient(scene, g, task, spec, h, options,
                                                             objective=objective))
     fds = {}
     for h in steps:
         d = np.asarray(fd(gains, h))
         fds[h] = d
-        out["fd"].append(dict(step=h, grad=d.tolist(), rel_err_exact_vs_fd=rel_err(grad, d),
-                              cosine_exact_fd=cosine(grad, d)))
+        out["fd"].append(dict(step=h, grad=d.tolist(),
+                              **{f"rel_err_{k}_vs_fd": rel_err(v, d) for k, v in exact.items()},
+                              **{f"cosine_{k}_fd": cosine(v, d) for k, v in exact.items()}))
     # How much the finite differences themselves move between step sizes.
     out["fd_change_between_steps"] = [dict(h1=a, h2=b, rel_change=rel_err(fds[b], fds[a]))
                                       for a, b in zip(steps[:-1], steps[1:])]
@@ -64,7 +76,8 @@ def study(name, scene, task, spec, options, gains, steps, sigmas, pairs, objecti
         g_s2, _ = sm(jax.random.PRNGKey(1), gains, s)
         out["smoothed"].append(dict(sigma=s, pairs=pairs, grad=np.asarray(g_s).tolist(),
                                     stderr=np.asarray(se).tolist(),
-                                    rel_err_vs_exact=rel_err(g_s, grad), cosine_vs_exact=cosine(g_s, grad),
+                                    rel_err_vs_forward=rel_err(g_s, exact["forward"]),
+                                    cosine_vs_forward=cosine(g_s, exact["forward"]),
                                     rel_err_between_two_seeds=rel_err(g_s2, g_s),
                                     cosine_vs_fd_largest_step=cosine(g_s, fds[steps[0]])))
     out["wall_s"] = time.perf_counter() - t0
@@ -96,17 +109,21 @@ def main(argv=None):
     task = jax.tree_util.tree_map(jnp.asarray, mh.make_task("circle", "silver", preset="fast"))
     spec = mh.EpisodeSpec(trace_s=1.0, settle_s=0.3, ramp_s=0.3, hold_s=0.2)
     results["cases"].append(study("sliding contact (fast circle, silver)", scene, task, spec,
-                                  mh.RolloutOptions(), gains, steps, sigmas, args.pairs, "reward"))
+                                  mh.RolloutOptions(), gains, steps, sigmas, args.pairs, "reward",
+                                  reverse_scene=mh.reverse_mode_scene()))
+    results["solver_iterations"] = scene.params.solver_iterations
 
     for c in results["cases"]:
-        print(f"\n== {c['case']}: reward {c['value']:.4f}, exact gradient finite: {c['exact_finite']}")
+        print(f"\n== {c['case']}: reward {c['value']:.4f}; exact gradients finite: "
+              + ", ".join(f"{k} {v['finite']}" for k, v in c["exact"].items()))
         for f in c["fd"]:
-            print(f"  FD step {f['step']:.0e}: rel. error exact vs FD {f['rel_err_exact_vs_fd']:.3g}, "
-                  f"cosine {f['cosine_exact_fd']:.3f}")
+            print(f"  FD step {f['step']:.0e}: " + "; ".join(
+                f"{k}: rel. error {f[f'rel_err_{k}_vs_fd']:.3g}, cosine {f[f'cosine_{k}_fd']:.3f}"
+                for k in c["exact"]))
         for f in c["fd_change_between_steps"]:
             print(f"  FD change {f['h1']:.0e} -> {f['h2']:.0e}: {f['rel_change']:.3g}")
         for s in c["smoothed"]:
-            print(f"  smoothed sigma {s['sigma']}: cosine vs exact {s['cosine_vs_exact']:.3f}, "
+            print(f"  smoothed sigma {s['sigma']}: cosine vs forward {s['cosine_vs_forward']:.3f}, "
                   f"seed-to-seed rel. change {s['rel_err_between_two_seeds']:.3g}, "
                   f"cosine vs FD(1e-1) {s['cosine_vs_fd_largest_step']:.3f}")
     with open(os.path.join(args.out, "gradient_reliability.json"), "w") as f:

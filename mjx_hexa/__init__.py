@@ -13,7 +13,7 @@ from .gains import (
                     search_space,
                     to_physical,
 )
-from .model import FRICTION_PRESETS, HexaParams, build_mjcf, build_model, friction_of, put_model
+from .model import DIFFERENTIABLE_ITERATIONS, FRICTION_PRESETS, HexaParams, build_mjcf, build_model, friction_of, put_model
 from .rewards import FAILURE_NAMES, RewardWeights, logistic_conditioning
 from .rollout import (
                     Metrics,
@@ -30,6 +30,11 @@ from .trajectories import CIRCLE, DEFAULT_PATHS, SQUARE, Path, circle_path, comm
 
 __all__ = [n for n in dir() if not n.startswith("_")]
 
-from .gradients import finite_difference_gradient, reward_and_grad, smoothed_gradient  # noqa: E402
+from .gradients import (  # noqa: E402
+    finite_difference_gradient,
+    reverse_mode_scene,
+    reward_and_grad,
+    smoothed_gradient,
+)
 
 __all__ = [n for n in dir() if not n.startswith("_")]

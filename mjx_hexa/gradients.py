@@ -1,11 +1,15 @@
-"""Gradients of the episode reward with respect to the gains: exact (reverse mode through MJX),
-central finite differences and a smoothed antithetic estimate, each as one batched computation.
+"""Gradients of the episode reward with respect to the gains: exact (forward or reverse mode through
+MJX), central finite differences and a smoothed antithetic estimate, each as one batched computation.
 
-Differentiable mode: the scene's constraint solver runs `solver_iterations=1` (MJX then skips its
-while loop) and the line search is MJX's scan-based loop, so `jax.grad` flows through every step.
-These are the default settings of HexaParams, i.e. the same physics the studies use. In free flight
-the exact gradient matches finite differences to float64 precision; through the sliding contact it
-does not (docs/simulation.md gives the measurements), so prefer `smoothed_gradient` there.
+Two exact modes (docs/simulation.md, "Differentiable mode", gives their measured agreement with finite
+differences of the converged model):
+- "forward" (jax.jacfwd, 12 tangents in one vmapped pass): works through the converged solver
+  (`HexaParams.solver_iterations` > 1 runs MJX's while loop, which forward mode differentiates), so
+  it is the derivative of the same physics the studies score. The default for such scenes.
+- "reverse" (jax.grad): MJX's solver is reverse-differentiable only at one Newton iteration (no while
+  loop), i.e. on `reverse_mode_scene()`, whose sliding contact bounces: a different model. Cheaper
+  per gradient for many parameters; the default for scenes with solver_iterations == 1.
+Use float64 scenes for exact gradients through contact (float32 gave NaN at contact onset).
 """
 
 from __future__ import annotations
@@ -13,23 +17,48 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .rollout import RolloutOptions, Scene, batch_rollout, rollout
+import dataclasses
+
+from .model import DIFFERENTIABLE_ITERATIONS, HexaParams
+from .rollout import RolloutOptions, Scene, batch_rollout, make_scene, rollout
 from .task import EpisodeSpec, Task
+
+MODES = ("auto", "forward", "reverse")
+
+
+def reverse_mode_scene(params: HexaParams = HexaParams(), dtype=jnp.float64) -> Scene:
+    """`params` with the one-iteration solver that reverse mode needs (its contact bounces)."""
+    return make_scene(dataclasses.replace(params, solver_iterations=DIFFERENTIABLE_ITERATIONS), dtype)
 
 
 def reward_and_grad(scene: Scene, gains, task: Task, spec: EpisodeSpec,
                     options: RolloutOptions = RolloutOptions(), learned_mask=None,
-                    objective: str = "reward"):
-    """(value, d value / d gains (12,)) of one episode by reverse-mode autodiff through MJX.
+                    objective: str = "reward", mode: str = "auto"):
+    """(value, d value / d gains (12,)) of one episode, exact, through MJX.
 
-    objective: "reward" (the total reward) or "tracking_error_m" (E_t). Pure; jit from outside.
+    objective: "reward" (the total reward) or "tracking_error_m" (E_t).
+    mode: "forward" (any scene), "reverse" (only scenes with solver_iterations == 1, see
+      `reverse_mode_scene`), or "auto" (reverse there, forward otherwise). Pure; jit from outside.
     """
+    if mode not in MODES:
+        raise ValueError(f"mode: allowed {list(MODES)}, got {mode!r}")
+    iterations = scene.params.solver_iterations
+    if mode == "auto":
+        mode = "reverse" if iterations == DIFFERENTIABLE_ITERATIONS else "forward"
+    if mode == "reverse" and iterations != DIFFERENTIABLE_ITERATIONS:
+        raise ValueError(f"mode: 'reverse' needs a scene with solver_iterations = "
+                         f"{DIFFERENTIABLE_ITERATIONS} (mh.reverse_mode_scene()); this scene has "
+                         f"{iterations}: use mode='forward' to differentiate the converged solver")
 
     def f(g):
         m = rollout(scene, g, task, spec, options, learned_mask)
         return getattr(m, objective)
 
-    return jax.value_and_grad(f)(jnp.asarray(gains, scene.dtype))
+    g = jnp.asarray(gains, scene.dtype)
+    if mode == "reverse":
+        return jax.value_and_grad(f)(g)
+    grad, value = jax.jacfwd(lambda x: (f(x), f(x)), has_aux=True)(g)
+    return value, grad
 
 
 def finite_difference_gradient(scene: Scene, gains, task: Task, spec: EpisodeSpec, step,

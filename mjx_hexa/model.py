@@ -28,6 +28,11 @@ FRICTION_PRESETS: dict[str, float] = {
 # Friction below this is simulated at this value (see with_friction).
 MIN_FRICTION = 0.01
 
+MOTOR_DYNTYPES = ("filterexact", "filter")
+# The solver iteration count of the reverse-mode differentiable scene: MJX runs a single Newton
+# iteration without its while loop only at 1 (see gradients.py for the modes and their cost).
+DIFFERENTIABLE_ITERATIONS = 1
+
 # Arm azimuth (deg, from body +x towards +y), and spin sign of rotors 1..6 (SPEC §1 table).
 _ROTOR_AZIMUTH_DEG = (270.0, 90.0, 30.0, 210.0, 330.0, 150.0)
 _ROTOR_SPIN = (+1.0, -1.0, +1.0, -1.0, -1.0, +1.0)
@@ -48,6 +53,9 @@ class HexaParams:
     moment_constant_m: float = 0.0135
     thrust_max_n: float = 17.19
     motor_time_constant_s: float = 0.0182
+    # "filterexact" integrates the first-order motor lag exactly (time constant 0.0182 s at any dt);
+    # "filter" is MuJoCo's Euler step of it (effective constant 0.0172 s at dt = 2 ms).
+    motor_dyntype: str = "filterexact"
     tool_length_m: float = 0.7
     # Choice: the tool rod carries the 0.11 kg that separates the airframe (1.73 kg) from the
     # controller's 1.84 kg, so the simulated total equals what the controller compensates.
@@ -56,15 +64,23 @@ class HexaParams:
     wall_x_m: float = 1.0
     timestep_s: float = 0.002
     gravity_mps2: float = 9.81
-    # Constraint-solver settings used by every study, the benchmarks and the tests (see
-    # docs/simulation.md): one Newton iteration keeps the step differentiable in reverse mode and is
-    # exact for this single-contact scene to the tolerance the tests check.
-    solver_iterations: int = 1
+    # Constraint-solver settings used by every study, the benchmarks and the tests: 4 Newton
+    # iterations is the smallest count at which E_t and the sliding force agree with 10 iterations to
+    # 1 % on the 8 reference tasks (benchmarks/contact_convergence.py, docs/simulation.md). One
+    # iteration (reverse-mode differentiable) makes the sliding tip bounce; see DIFFERENTIABLE_ITERATIONS.
+    solver_iterations: int = 4
     solver_ls_iterations: int = 4
     default_friction: float = FRICTION_PRESETS["glass"]
     wall_contact: bool = True  # False drops the tip/wall pair: a scene of pure free flight
     contact_cone: str = "pyramidal"
     contact_solref: tuple[float, float] = (0.02, 1.0)  # MuJoCo default: time constant (s), damping ratio
+
+    def __post_init__(self):
+        if int(self.solver_iterations) < 1:
+            raise ValueError(f"HexaParams.solver_iterations: must be >= 1, got {self.solver_iterations}")
+        if self.motor_dyntype not in MOTOR_DYNTYPES:
+            raise ValueError(f"HexaParams.motor_dyntype: allowed {list(MOTOR_DYNTYPES)}, "
+                             f"got {self.motor_dyntype!r}")
 
     @property
     def total_mass_kg(self) -> float:
@@ -120,7 +136,7 @@ def build_mjcf(params: HexaParams = HexaParams()) -> str:
     )
     actuators = "\n".join(
         f'    <general name="thrust{i + 1}" site="rotor{i + 1}" '
-        f'gear="0 0 1 0 0 {spin[i] * params.moment_constant_m:.9g}" dyntype="filter" '
+        f'gear="0 0 1 0 0 {spin[i] * params.moment_constant_m:.9g}" dyntype="{params.motor_dyntype}" '
         f'dynprm="{params.motor_time_constant_s:.9g}" gaintype="fixed" gainprm="1" biastype="none" '
         f'ctrllimited="true" ctrlrange="0 {params.thrust_max_n:.9g}" '
         f'actlimited="true" actrange="0 {params.thrust_max_n:.9g}"/>'

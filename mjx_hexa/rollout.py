@@ -60,13 +60,18 @@ def make_scene(params: HexaParams = HexaParams(), dtype=jnp.float32) -> Scene:
 class Metrics:
     """Per-episode results; each leaf has the batch shape in front.
 
-    reward: total reward (fixed failure reward if failed); terms: the named reward terms;
-    tracking_error_m: E_t, sum over axes of the RMS position error during the trace;
-    rotation_error_rad: sum over axes of the RMS rotation error; failed / failure_reason /
-    failure_time_s: the earliest failure (reason codes in `rewards.FAILURE_NAMES`);
-    peak_contact_force_n, mean_contact_force_n: normal force on the wall while tracing;
+    reward: total reward (fixed failure reward if failed); terms: the named reward terms (of a
+    failed episode: over the steps before its failure, not scored);
+    tracking_error_m: E_t, sum over axes of the RMS position error during the trace; NaN (not
+    defined) for a failed episode, whose trace is incomplete;
+    rotation_error_rad: sum over axes of the RMS rotation error (NaN if failed); failed /
+    failure_reason / failure_time_s: the earliest failure (reason codes in `rewards.FAILURE_NAMES`);
+    peak_contact_force_n, mean_contact_force_n: the solver's normal force on the wall while tracing
+    (unfiltered, unless `EpisodeSpec.force_filter_s` > 0);
     contact_fraction, saturation_fraction: share of trace (resp. all) control steps in contact
-    (resp. with a clipped rotor); trace: None, or a dict of downsampled time series.
+    (resp. with a clipped rotor); max_gap_m: the largest distance of the tip from the wall while
+    tracing (0 when it never left; shows bouncing that the contact margin would hide);
+    trace: None, or a dict of downsampled time series.
     """
 
     reward: Any
@@ -80,6 +85,7 @@ class Metrics:
     mean_contact_force_n: Any
     contact_fraction: Any
     saturation_fraction: Any
+    max_gap_m: Any = None
     trace: Any = None
 
 
@@ -111,6 +117,44 @@ def control_law(scene: Scene, physical_gains, qpos, qvel, cmd_pos, cmd_vel):
                                      jnp.array([p.tool_length_m, 0.0, 0.0], dtype), p.total_mass_kg,
                                      p.gravity_mps2)
     return allocate(scene.alloc_inv.astype(dtype), jnp.concatenate([force, torque]), p.thrust_max_n)
+
+
+def start_qpos(scene: Scene, cmd, spec: EpisodeSpec):
+    """Initial free-joint pose (7,): the tool tip `standoff_m` in front of the path's start point on
+    the wall, level. `cmd` is the episode's command, t -> (cmd_pos, cmd_vel, surface_pos, tracing)."""
+    dtype = scene.dtype
+    _, _, start, _ = cmd(jnp.asarray(0.0, dtype))
+    body0 = start - jnp.array([spec.standoff_m + scene.params.tool_length_m, 0.0, 0.0], dtype)
+    return jnp.concatenate([body0, jnp.array([1.0, 0.0, 0.0, 0.0], dtype)])
+
+
+def failure_now(params: HexaParams, spec: EpisodeSpec, qpos, qvel, cmd_pos, tracing, in_contact,
+                saturated, runs):
+    """The failure rule of one control step, on the state after it (qpos (7,), qvel (6,)).
+
+    runs: (steps without contact while tracing, steps with a clipped rotor) so far, int32 scalars.
+    Returns (reason code of `rewards`, OK = 0 when none, updated runs). The earliest reason wins in
+    the order nonfinite, diverged, crash_or_flip, lost_contact, saturation.
+    """
+    dt_ctrl = params.timestep_s * spec.control_decimation
+    n_no_contact = max(1, int(round(spec.max_no_contact_s / dt_ctrl)))
+    n_saturation = max(1, int(round(spec.max_saturation_s / dt_ctrl)))
+    rot = quat_to_mat(qpos[3:7])
+    tip = qpos[:3] + rot @ jnp.array([params.tool_length_m, 0.0, 0.0], qpos.dtype)
+    nonfinite = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel)))
+    diverged = ((jnp.linalg.norm(tip - cmd_pos) > spec.max_position_error_m)
+                | (jnp.linalg.norm(qvel[:3]) > spec.max_speed_mps)
+                | (jnp.linalg.norm(qvel[3:]) > spec.max_angular_speed_radps))
+    crash = ((rot[2, 2] < math.cos(spec.max_tilt_rad))
+             | (tip[0] - params.wall_x_m > spec.max_penetration_m)
+             | (qpos[0] > params.wall_x_m - params.arm_length_m))
+    no_contact_run = jnp.where(tracing & ~in_contact, runs[0] + 1, 0).astype(jnp.int32)
+    sat_run = jnp.where(saturated, runs[1] + 1, 0).astype(jnp.int32)
+    reason = jnp.select([nonfinite, diverged, crash, no_contact_run >= n_no_contact,
+                         sat_run >= n_saturation],
+                        [rewards.NONFINITE, rewards.DIVERGED, rewards.CRASH_OR_FLIP,
+                         rewards.LOST_CONTACT, rewards.SATURATION], rewards.OK).astype(jnp.int32)
+    return reason, (no_contact_run, sat_run)
 
 
 def rollout(scene: Scene, gains, task: Task, spec: EpisodeSpec,
@@ -149,23 +193,16 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
     cmd = functools.partial(command, task=task, paths=options.paths, wall_x_m=p.wall_x_m,
                             settle_s=spec.settle_s, ramp_s=spec.ramp_s, hold_s=spec.hold_s)
 
-    # Start: tool tip `standoff_m` in front of the path's start point, level, rotors at hover thrust.
-    _, _, start, _ = cmd(jnp.asarray(0.0, dtype))
-    body0 = start - jnp.array([spec.standoff_m, 0.0, 0.0], dtype) - tool_offset
-    d0 = scene.data0.replace(
-        qpos=jnp.concatenate([body0, jnp.array([1.0, 0.0, 0.0, 0.0], dtype)]),
-        qvel=jnp.zeros(6, dtype), act=scene.hover_thrust, ctrl=scene.hover_thrust)
-
-    n_no_contact = max(1, int(round(spec.max_no_contact_s / dt_ctrl)))
-    n_saturation = max(1, int(round(spec.max_saturation_s / dt_ctrl)))
-    cos_tilt = math.cos(spec.max_tilt_rad)
-    force_alpha = 1.0 - math.exp(-dt_ctrl / max(spec.force_filter_s, 1e-9))
+    d0 = scene.data0.replace(qpos=start_qpos(scene, cmd, spec), qvel=jnp.zeros(6, dtype),
+                             act=scene.hover_thrust, ctrl=scene.hover_thrust)
+    force_alpha = 1.0 if spec.force_filter_s <= 0 else 1.0 - math.exp(-dt_ctrl / spec.force_filter_s)
     i32 = jnp.int32
 
     acc0 = dict(
         sq_pos=jnp.zeros(3, dtype), sq_rot=jnp.zeros(3, dtype), n_trace=jnp.zeros((), dtype),
         peak_force=jnp.zeros((), dtype), sum_force=jnp.zeros((), dtype),
         n_contact=jnp.zeros((), dtype), n_sat=jnp.zeros((), dtype), n_steps=jnp.zeros((), dtype),
+        max_gap=jnp.zeros((), dtype),
         sat_run=jnp.zeros((), i32), no_contact_run=jnp.zeros((), i32), force_lp=jnp.zeros((), dtype),
         failed=jnp.zeros((), bool), reason=jnp.zeros((), i32), fail_time=jnp.full((), -1.0, dtype),
     )
@@ -187,31 +224,18 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         tip = body_pos + body_rot @ tool_offset
         e_pos = surface - tip
         e_rot = vee(0.5 * (body_rot - body_rot.T))  # R_C = I
-        # Sliding contact in MuJoCo's convex model hops on the micrometre scale (single-step impulses
-        # with free flight in between; see docs/simulation.md), so the raw normal force is low-passed
-        # (time constant spec.force_filter_s) and contact means the tip within contact_margin_m.
+        # The solver's normal force, optionally low-passed (spec.force_filter_s; 0 = raw). At the
+        # converged solver setting the sliding contact is closed and the raw force is steady; at one
+        # Newton iteration the tip bounces (docs/simulation.md), which the raw metrics show.
         f_raw = _contact_normal_force(d_new)
         f_n = acc["force_lp"] + force_alpha * (f_raw - acc["force_lp"])
 
         # Failure checks on the new state.
-        q, v = d_new.qpos, d_new.qvel
-        rot_new = quat_to_mat(q[3:7])
-        tip_new = q[:3] + rot_new @ tool_offset
+        tip_new = d_new.qpos[:3] + quat_to_mat(d_new.qpos[3:7]) @ tool_offset
         in_contact = (tip_new[0] >= p.wall_x_m - spec.contact_margin_m) | (f_raw > 0.0)
-        nonfinite = ~(jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(v)))
-        diverged = ((jnp.linalg.norm(tip_new - cmd_pos) > spec.max_position_error_m)
-                    | (jnp.linalg.norm(v[:3]) > spec.max_speed_mps)
-                    | (jnp.linalg.norm(v[3:]) > spec.max_angular_speed_radps))
-        crash = ((rot_new[2, 2] < cos_tilt)
-                 | (tip_new[0] - p.wall_x_m > spec.max_penetration_m)
-                 | (q[0] > p.wall_x_m - p.arm_length_m))
-        no_contact_run = jnp.where(tracing & ~in_contact, acc["no_contact_run"] + 1, 0)
-        sat_run = jnp.where(saturated, acc["sat_run"] + 1, 0)
-        lost = no_contact_run >= n_no_contact
-        sat_long = sat_run >= n_saturation
-        reason_now = jnp.select([nonfinite, diverged, crash, lost, sat_long],
-                                [rewards.NONFINITE, rewards.DIVERGED, rewards.CRASH_OR_FLIP,
-                                 rewards.LOST_CONTACT, rewards.SATURATION], rewards.OK).astype(i32)
+        reason_now, (no_contact_run, sat_run) = failure_now(
+            p, spec, d_new.qpos, d_new.qvel, cmd_pos, tracing, in_contact, saturated,
+            (acc["no_contact_run"], acc["sat_run"]))
         fail_now = (reason_now != rewards.OK) & ~acc["failed"]
         alive = ~acc["failed"]
         score = (tracing & alive).astype(dtype)
@@ -222,6 +246,7 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
             peak_force=jnp.maximum(acc["peak_force"], score * f_n),
             sum_force=acc["sum_force"] + score * f_n,
             n_contact=acc["n_contact"] + score * in_contact,
+            max_gap=jnp.maximum(acc["max_gap"], score * jnp.maximum(p.wall_x_m - tip_new[0], 0.0)),
             n_sat=acc["n_sat"] + alive * saturated,
             n_steps=acc["n_steps"] + alive,
             sat_run=sat_run, no_contact_run=no_contact_run, force_lp=f_n,
@@ -258,11 +283,12 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
     terms = dict(position=rewards.position_term(rms_pos, w), rotation=rewards.rotation_term(rms_rot, w),
                  gains=rewards.gains_term(gains, learned_mask, w))
     terms = jax.tree_util.tree_map(lambda x: jnp.nan_to_num(x, nan=w.failure_reward), terms)
+    undefined = jnp.asarray(jnp.nan, dtype)  # a failed episode has no complete trace to score
     return Metrics(
         reward=rewards.total_reward(terms, failed, w),
         terms=terms,
-        tracking_error_m=jnp.sum(rms_pos),
-        rotation_error_rad=jnp.sum(rms_rot),
+        tracking_error_m=jnp.where(failed, undefined, jnp.sum(rms_pos)),
+        rotation_error_rad=jnp.where(failed, undefined, jnp.sum(rms_rot)),
         failed=failed,
         failure_reason=reason.astype(jnp.int32),
         failure_time_s=acc["fail_time"],
@@ -270,6 +296,7 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         mean_contact_force_n=acc["sum_force"] / n,
         contact_fraction=acc["n_contact"] / n,
         saturation_fraction=acc["n_sat"] / jnp.maximum(acc["n_steps"], 1.0),
+        max_gap_m=acc["max_gap"],
         trace=trace,
     )
 

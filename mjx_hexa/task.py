@@ -127,8 +127,12 @@ class EpisodeSpec:
     max_penetration_m: float = 0.03
     max_speed_mps: float = 10.0
     max_angular_speed_radps: float = 30.0
-    contact_margin_m: float = 0.002  # tip this close to the wall counts as in contact
-    force_filter_s: float = 0.02  # low-pass time constant of the reported contact force
+    # In contact: the solver reports a normal force or the tip is within this distance of the wall:
+    # MuJoCo's soft-contact width (solimp 1 mm). At the converged solver setting the friction
+    # constraint still lifts the sliding tip by 0.2-0.6 mm for tens of ms (docs/simulation.md;
+    # Metrics.max_gap_m reports it); at one Newton iteration it bounced 2-3 mm off the wall.
+    contact_margin_m: float = 0.001
+    force_filter_s: float = 0.0  # low-pass time constant of the reported contact force (0: raw)
 
     def __post_init__(self):
         for name in ("trace_s", "settle_s", "ramp_s", "hold_s", "max_no_contact_s",

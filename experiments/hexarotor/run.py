@@ -299,7 +299,8 @@ def _bo_starts(cfg, cells, protocol_summary, out):
 
 def phase_gradient(cfg, scene, out, protocol_summary):
     """Gradient ascent on the 4-D learned values in log space with optax Adam, at equal episode budgets:
-    smoothed (antithetic, 2 * pairs + 1 episodes a step) and exact reverse mode (float64, 1 a step).
+    smoothed (antithetic, 2 * pairs + 1 episodes a step) and exact forward mode through the converged
+    solver (float64, 1 episode and 4 tangents a step).
     Hybrid: BO's best point (protocol, 4d:local+logistic) polished by smoothed steps."""
     cells, tasks = task_grid(cfg, cfg.batch_surfaces)
     spec = episode_spec(cfg)
@@ -326,8 +327,10 @@ def phase_gradient(cfg, scene, out, protocol_summary):
         return (optax.apply_updates(z, upd), st), vals[-1]
 
     def exact_step(carry, _, task):
+        # Forward mode: the converged solver's while loop is not reverse-differentiable, and the
+        # 4 learned values need only 4 tangents (mjx_hexa/gradients.py).
         z, st = carry
-        val, grad = jax.value_and_grad(lambda zi: reward_fn(scene64, zi, task))(z)
+        grad, val = jax.jacfwd(lambda zi: (reward_fn(scene64, zi, task),) * 2, has_aux=True)(z)
         grad = jnp.where(jnp.isfinite(grad), grad, 0.0)
         upd, st = opt.update(-grad, st, z)
         return (optax.apply_updates(z, upd), st), val

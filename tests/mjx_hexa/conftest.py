@@ -1,5 +1,7 @@
 """Shared, compiled-once fixtures for the simulation tests (each MJX jit costs seconds on CPU)."""
 
+import os
+
 import numpy as np
 import pytest
 
@@ -8,6 +10,11 @@ import mjx_hexa as mh
 
 @pytest.fixture(scope="session")
 def scene():
+    """The default scene. MJX_HEXA_SOLVER_ITERATIONS=N runs the simulation tests at another solver
+    setting (e.g. 1, the old one, to see which physics facts it breaks)."""
+    iterations = os.environ.get("MJX_HEXA_SOLVER_ITERATIONS")
+    if iterations:
+        return mh.make_scene(mh.HexaParams(solver_iterations=int(iterations), motor_dyntype="filter"))
     return mh.make_scene()
 
 
