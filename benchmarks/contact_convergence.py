@@ -6,7 +6,8 @@
 For each Newton iteration count (HexaParams.solver_iterations) it simulates the default gains on
 circle and square over the four surfaces and reports E_t, the solver's mean and peak normal force while
 tracing (unfiltered), the share of traced steps in contact, and the failure flags; beside them the
-press force the spring commands (Kt_xx / m * Delta) and a first-principles E_t of the circle.
+press force the spring commands (Kt_xx / m * Delta) and a first-principles E_t of the circle
+(`mjx_hexa.reference.circle_tracking_error_estimate_m`).
 The chosen setting is the smallest iteration count whose E_t and mean force agree with the largest
 count's to `--tol` (relative) on every task. Writes JSON (with device and versions) to --out.
 """
@@ -15,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import platform
 import time
@@ -25,28 +25,12 @@ import mujoco
 import numpy as np
 
 import mjx_hexa as mh
+from mjx_hexa.reference import circle_tracking_error_estimate_m
 
 
 def press_force_n(gains, params: mh.HexaParams, depth_m: float) -> float:
     """Normal force of the translational spring at the command depth: Kt_xx / m * Delta (N)."""
     return float(gains[0]) / params.total_mass_kg * depth_m
-
-
-def circle_error_estimate_m(gains, params: mh.HexaParams, task, friction_factor=0.8) -> float:
-    """First-principles E_t of a circle traced at constant speed (steady state, small errors).
-
-    The in-plane spring k = Kt_yy / m must supply the sliding friction (about `friction_factor`
-    mu F_n: MuJoCo's pyramidal cone gives 0.71..1.0 mu F_n depending on the sliding direction, 0.79
-    averaged over a circle) and the centripetal force m v^2 / r, at right angles to each other. The
-    error vector then has a constant length e and turns with the path, so each in-plane axis has an
-    RMS of e / sqrt(2) and E_t = sqrt(2) e.
-    """
-    m = params.total_mass_kg
-    k = float(gains[1]) / m
-    mu, v, r = float(task.friction), float(task.speed_mps), float(task.radius_m)
-    f_n = press_force_n(gains, params, float(task.depth_m))
-    e = math.hypot(friction_factor * mu * f_n, m * v * v / r) / k
-    return math.sqrt(2.0) * e
 
 
 def run(iterations, preset, record_every=50):
@@ -68,10 +52,11 @@ def run(iterations, preset, record_every=50):
                 tracking_error_m=float(m.tracking_error_m[i]),
                 mean_normal_force_n=float(m.mean_contact_force_n[i]),
                 peak_normal_force_n=float(m.peak_contact_force_n[i]),
-                contact_fraction=float(m.contact_fraction[i]), failed=bool(m.failed[i]),
+                contact_fraction=float(m.contact_fraction[i]), max_gap_m=float(m.max_gap_m[i]),
+                failed=bool(m.failed[i]),
                 failure_reason=mh.FAILURE_NAMES[int(m.failure_reason[i])],
                 press_force_n=press_force_n(gains[i], params, float(tasks[i].depth_m)),
-                estimate_tracking_error_m=(circle_error_estimate_m(gains[i], params, tasks[i])
+                estimate_tracking_error_m=(circle_tracking_error_estimate_m(gains[i], tasks[i], params)
                                            if sh == "circle" else None)))
         print(f"iterations {it:3d}: {len(cells)} episodes in {wall:.1f} s (compile included)",
               flush=True)
@@ -97,12 +82,12 @@ def choose(rows, iterations, tol):
 
 def table(rows) -> str:
     lines = ["| iterations | task | E_t (m) | estimate (m) | mean F_n (N) | press force (N) | peak F_n (N) "
-             "| contact fraction | failed |", "|---|---|---|---|---|---|---|---|---|"]
+             "| contact fraction | max gap (mm) | failed |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         est = f"{r['estimate_tracking_error_m']:.4f}" if r["estimate_tracking_error_m"] else ""
         lines.append(f"| {r['iterations']} | {r['shape']} {r['surface']} | {r['tracking_error_m']:.4f} | "
                      f"{est} | {r['mean_normal_force_n']:.3f} | {r['press_force_n']:.3f} | "
-                     f"{r['peak_normal_force_n']:.2f} | {r['contact_fraction']:.3f} | "
+                     f"{r['peak_normal_force_n']:.2f} | {r['contact_fraction']:.3f} | {1e3 * r['max_gap_m']:.2f} | "
                      f"{r['failure_reason'] if r['failed'] else 'no'} |")
     return "\n".join(lines)
 

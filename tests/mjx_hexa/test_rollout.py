@@ -28,15 +28,20 @@ def fast_batch(scene):
 def test_metrics_are_complete_and_finite(fast_batch):
     _, gains, spec, m = fast_batch
     b = gains.shape[0]
+    failed = np.asarray(m.failed)
+    undefined_when_failed = {id(m.tracking_error_m), id(m.rotation_error_rad)}
     for leaf in jax.tree_util.tree_leaves(m):
         assert leaf.shape[0] == b
-        assert np.all(np.isfinite(np.asarray(leaf, float)))
+        ok_rows = ~failed if id(leaf) in undefined_when_failed else np.ones(b, bool)
+        assert np.all(np.isfinite(np.asarray(leaf, float)[ok_rows]))
+    # A failed episode's E_t is not defined (its trace stopped at the failure).
+    assert failed.any() and np.all(np.isnan(np.asarray(m.tracking_error_m)[failed]))
     assert set(m.terms) == {"position", "rotation", "gains"}
     ok = ~np.asarray(m.failed)
     total = sum(np.asarray(v) for v in m.terms.values())
     np.testing.assert_allclose(np.asarray(m.reward)[ok], total[ok], rtol=1e-5)
-    np.testing.assert_allclose(np.asarray(m.terms["position"]), -100 * np.asarray(m.tracking_error_m),
-                               rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(m.terms["position"])[ok],
+                               -100 * np.asarray(m.tracking_error_m)[ok], rtol=1e-5)
     np.testing.assert_allclose(np.asarray(m.terms["gains"]), -0.15 * gains.mean(axis=1), rtol=1e-5)
     assert m.reward.dtype == jnp.float32  # MJX side stays float32 under x64
     k = spec.num_control_steps(0.002) // spec.record_every
