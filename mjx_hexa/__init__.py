@@ -16,6 +16,7 @@ from .gains import (
 from .model import FRICTION_PRESETS, HexaParams, build_mjcf, build_model, friction_of, put_model
 from .rewards import FAILURE_NAMES, RewardWeights, logistic_conditioning
 from .rollout import (
+                    ControllerModel,
                     Metrics,
                     RolloutOptions,
                     Scene,

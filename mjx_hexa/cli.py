@@ -1,4 +1,5 @@
-"""`mjx-hexa`: evaluate gains, learn gains with BO, run a study, render an episode.
+"""`mjx-hexa`: evaluate gains, learn gains with BO, run a study, render an episode, write a run's
+report, export its gains, run the demo.
 
 Every subcommand reads a TOML config (--config; defaults otherwise), applies flag overrides
 (--set SECTION.KEY=VALUE and the shortcut flags), prints the resolved config and saves it beside
@@ -19,6 +20,9 @@ EPILOG = """examples:
   mjx-hexa learn --out results/learn/run1 --resume      # after a crash or kill
   mjx-hexa render --from-run results/learn/run1
   mjx-hexa study hexarotor --config experiments/hexarotor/small.toml
+  mjx-hexa report results/learn/run1            # report.html (learn and study write it live)
+  mjx-hexa export results/learn/run1 --format ros2
+  mjx-hexa demo --preset fast
 
 config sections: [run] [task] [episode] [gains] [learn] [evaluate] [render];
 see docs/cli.md for every key, and mjx_hexa/configs/*.toml for examples."""
@@ -68,6 +72,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="continue the run in --out from its log (the config must be unchanged)")
     le.add_argument("--repair-log", action="store_true",
                     help="with --resume: move a truncated last log line aside instead of refusing")
+    le.add_argument("--no-report", action="store_true",
+                    help="do not write out/report.html while running nor record the best episode")
+    le.add_argument("--report-every-s", type=float, default=3.0, metavar="S",
+                    help="refresh out/report.html at most every S seconds (default 3)")
 
     st = sub.add_parser("study", help="a named study from its config (experiments/)",
                         description="Run a study: `hexarotor` (experiments/hexarotor/run.py) or "
@@ -89,6 +97,38 @@ def build_parser() -> argparse.ArgumentParser:
     re_.add_argument("--height", type=int, help="render.height (px)")
     re_.add_argument("--fps", type=int, help="render.fps")
     re_.add_argument("--no-frames", action="store_true", help="write only final.png and the GIF")
+
+    rp = sub.add_parser("report", help="report.html of a learn run or a study (self-contained)",
+                        description="Write RUN_DIR/report.html: one self-contained page (inline "
+                        "SVG, no scripts, no network) with the learning curve, the drawn shape and "
+                        "contact force of the best gains, the gains tried, the best gains in "
+                        "physical units, the resolved config and the machine. While the run is "
+                        "live (no result yet) the page reloads itself. `learn` and `study "
+                        "hexarotor` keep it up to date on their own.")
+    rp.add_argument("run_dir", metavar="RUN_DIR", help="a learn run's out folder or a study's folder")
+    rp.add_argument("--out", help="write here instead of RUN_DIR/report.html")
+    rp.add_argument("--refresh-s", type=int, default=5, metavar="S",
+                    help="reload interval of a live page (default 5)")
+
+    ex = sub.add_parser("export", help="best gains of a learn run as YAML, JSON or ROS 2 parameters",
+                        description="Write the best gains of a learn run with their names, in the "
+                        "learned parameterisation and in physical units (N/m, N s/m, N m/rad, "
+                        "N m s/rad), with the mass and inertia they were scaled by, the task and "
+                        "the surface. --format ros2 writes a ROS 2 parameter file "
+                        "(node: ros__parameters: ...).")
+    ex.add_argument("run_dir", metavar="RUN_DIR", help="a learn run's out folder")
+    ex.add_argument("--format", choices=("yaml", "json", "ros2"), default="yaml")
+    ex.add_argument("--out", help="output file, '-' for stdout (default RUN_DIR/gains.yaml, "
+                    "gains.json or gains_ros2.yaml)")
+    ex.add_argument("--node-name", default="hexa_impedance_controller",
+                    help="ROS 2 node name of --format ros2")
+
+    de = sub.add_parser("demo", help="default vs expert gains on 8 tasks in one MJX batch (make demo)",
+                        description="Default against expert gains on circle and square over the "
+                        "four surfaces in one MJX batch; prints reward and E_t and writes "
+                        "OUT/drawn_shapes.png.")
+    de.add_argument("--preset", choices=("reference", "fast"), default="reference")
+    de.add_argument("--out", default="results/demo")
     return ap
 
 
@@ -166,15 +206,63 @@ def cmd_learn(args) -> int:
 
     cfg = resolve(args)
     _print_config(cfg, args, ("run", "task", "episode", "gains", "learn"))
+    warn = lambda m: print(m, file=sys.stderr)  # noqa: E731
+    on_progress, scene = None, None
+    if not args.no_report:
+        if not args.report_every_s >= 0:
+            raise UsageError(f"--report-every-s: must be >= 0, got {args.report_every_s}")
+        from .app.best_trace import record_best_trace
+        from .app.report import LiveReport
+        from .rollout import make_scene
+
+        scene = make_scene()
+        live = LiveReport(min_interval_s=args.report_every_s, echo=warn)
+
+        def on_progress(out, finished):
+            if finished:  # the episode of the best gains, for the final report
+                try:
+                    record_best_trace(out, scene)
+                except Exception as e:  # the report is a view; the run itself has finished
+                    warn(f"warning: could not record the best episode: {type(e).__name__}: {e}")
+            live(out, finished)
+
     res = learn.learn(cfg, resume=args.resume, repair_log=args.repair_log,
-                      show_progress=args.progress, echo=lambda m: print(m, file=sys.stderr))
+                      show_progress=args.progress, echo=warn, scene=scene, on_progress=on_progress)
     s = res.summary
     names = ", ".join(f"{n} = {v:.3f}" for n, v in zip(s["learned"], s["best_x"]))
     print(f"best reward {s['best_reward']:.4f} at evaluation {s['best_index']} ({names}); "
           f"E_t = {100 * (s['best_tracking_error_m'] or float('nan')):.2f} cm; "
           f"{s['failures']} failures in {s['evaluations']} evaluations"
           + (f" ({s['resumed_from']} from the log)" if s["resumed_from"] else ""))
-    print(f"wrote {os.path.join(cfg['run']['out'], 'result.json')}, log {learn.LOG_NAME}, config.toml")
+    print(f"wrote {os.path.join(cfg['run']['out'], 'result.json')}, log {learn.LOG_NAME}, config.toml"
+          + ("" if args.no_report else ", report.html, best_trace.npz"))
+    return 0
+
+
+def cmd_report(args) -> int:
+    from .app.report import write_report
+
+    if args.refresh_s < 1:
+        raise UsageError(f"--refresh-s: must be >= 1, got {args.refresh_s}")
+    print(f"wrote {write_report(args.run_dir, args.out, args.refresh_s)}")
+    return 0
+
+
+def cmd_export(args) -> int:
+    from .app.export import export_gains
+
+    path = export_gains(args.run_dir, args.format, args.out, args.node_name)
+    if args.out == "-":
+        print(path, end="")
+    else:
+        print(f"wrote {path}")
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from . import demo
+
+    demo.main(["--preset", args.preset, "--out", args.out])
     return 0
 
 
@@ -307,7 +395,8 @@ def cmd_study(args) -> int:
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    handler = dict(evaluate=cmd_evaluate, learn=cmd_learn, study=cmd_study, render=cmd_render)
+    handler = dict(evaluate=cmd_evaluate, learn=cmd_learn, study=cmd_study, render=cmd_render,
+                   report=cmd_report, export=cmd_export, demo=cmd_demo)
     try:
         return handler[args.command](args)
     except KeyboardInterrupt:

@@ -28,6 +28,7 @@ from . import config as cfgm
 from . import progress, runlog
 from .evaluation import evaluate_in_chunks
 from .gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
+from .model import HexaParams
 from .rewards import FAILURE_NAMES
 from .rollout import RolloutOptions, make_scene
 from .task import SHAPES, EpisodeSpec, Task, make_task, spec_for
@@ -171,8 +172,20 @@ def _jitted(config: bo.BOConfig):
             jax.jit(functools.partial(bo.tell, config)))
 
 
+def airframe_record(scene=None, options: RolloutOptions = RolloutOptions()) -> dict:
+    """JSON-ready physical description of a run's robot: the simulated airframe (`HexaParams`) and
+    what the controller assumed (mass, inertia, gain parameterisation); the gains export reads it."""
+    params = HexaParams() if scene is None else scene.params
+    mass = params.total_mass_kg if scene is None else scene.controller_mass_kg
+    inertia = params.airframe_inertia_kgm2 if scene is None else scene.controller_inertia_kgm2
+    return dict(airframe=dict(dataclasses.asdict(params), total_mass_kg=params.total_mass_kg),
+                controller=dict(mass_kg=float(mass), inertia_kgm2=[float(v) for v in inertia],
+                                parameterisation=options.parameterisation))
+
+
 def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_log: bool = False,
-          show_progress: str = "auto", evaluate_fn=None, scene=None, echo=print) -> LearnResult:
+          show_progress: str = "auto", evaluate_fn=None, scene=None, echo=print,
+          on_progress=None) -> LearnResult:
     """Run (or resume) one learning run described by a resolved config (see `config.load`).
 
     Args:
@@ -184,6 +197,9 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
       evaluate_fn: optional stand-in for the simulator, (gains (k, 12)) -> Metrics-like with (k,)
         leaves; used by tests.
       echo: where warnings go (None: nowhere).
+      on_progress: optional callback `on_progress(out_dir, finished)`, called after every logged
+        batch of evaluations (finished=False) and once result.json is written (finished=True); the
+        CLI refreshes report.html with it.
     Returns:
       LearnResult.
     Raises:
@@ -201,8 +217,11 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
     eval_batch = lc["eval_batch"]
     log_path = os.path.join(out_dir, LOG_NAME)
 
+    if evaluate_fn is None:
+        scene = make_scene() if scene is None else scene
+    robot = airframe_record(scene)
     header = dict(config=cfg, device=device_info(), space=space.name, dims=space.dim,
-                  gain_names_learned=list(space.names))
+                  gain_names_learned=list(space.names), **robot)
     logged: list[dict] = []
     if resume:
         try:
@@ -234,9 +253,10 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
         log = runlog.create(log_path, header)
     _atomic_write(os.path.join(out_dir, "config.toml"), cfgm.to_toml(cfg))
     _atomic_write(os.path.join(out_dir, "config.json"), json.dumps(cfg, indent=1))
+    if on_progress is not None:  # the report exists from the start (0 evaluations, compiling)
+        on_progress(out_dir, False)
 
     if evaluate_fn is None:
-        scene = make_scene() if scene is None else scene
         options = RolloutOptions()
 
         def evaluate_fn(gains):
@@ -303,6 +323,8 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
                     pbar.update(1)
                     if delay:
                         time.sleep(delay)
+                if on_progress is not None:
+                    on_progress(out_dir, False)
             y = np.array([config.failure_value if (r["failed"] or r["reward"] is None) else r["reward"]
                           for r in results] + [0.0] * (len(X) - k), np.float64)
             failed = np.array([bool(r["failed"]) for r in results] + [False] * (len(X) - k))
@@ -332,8 +354,10 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
         best_so_far=[float(v) for v in np.asarray(bo.best_so_far(state))],
         y=[float(v) for v in np.asarray(state.y)], resumed_from=len(logged),
         best_tracking_error_m=records[ib]["metrics"]["tracking_error_m"],
-        wall_s=time.perf_counter() - t0, device=device_info())
+        wall_s=time.perf_counter() - t0, device=device_info(), **robot)
     _atomic_write(os.path.join(out_dir, "result.json"), json.dumps(summary, indent=1))
+    if on_progress is not None:
+        on_progress(out_dir, True)
     return LearnResult(state=state, records=records, summary=summary)
 
 

@@ -65,14 +65,124 @@ class HexaParams:
     wall_contact: bool = True  # False drops the tip/wall pair: a scene of pure free flight
     contact_cone: str = "pyramidal"
     contact_solref: tuple[float, float] = (0.02, 1.0)  # MuJoCo default: time constant (s), damping ratio
+    # Your own rotor layout (docs/own_airframe.md): six body-frame rotor positions (m), thrust axes
+    # (normalised here) and spin signs (+1 / -1: sign of the reaction torque about the axis). None
+    # keeps the SPEC §1 layout built from arm_length_m, rotor_height_m and rotor_tilt_rad.
+    rotor_positions_m: tuple[tuple[float, float, float], ...] | None = None
+    rotor_axes: tuple[tuple[float, float, float], ...] | None = None
+    rotor_spins: tuple[float, ...] | None = None
+
+    def __post_init__(self):
+        # Tuples, so that the params stay hashable (they are a static field of the Scene).
+        for name in ("airframe_inertia_kgm2", "rotor_positions_m", "rotor_axes", "rotor_spins"):
+            v = getattr(self, name)
+            if isinstance(v, (list, tuple, np.ndarray)):
+                v = tuple(tuple(float(x) for x in r) if np.ndim(r) else float(r) for r in v)
+                object.__setattr__(self, name, v)
+        validate_params(self)
 
     @property
     def total_mass_kg(self) -> float:
         return self.airframe_mass_kg + self.tool_mass_kg
 
 
+NUM_ROTORS = 6
+# An allocation matrix with a larger condition number cannot be inverted reliably in float32.
+MAX_ALLOCATION_CONDITION = 1e4
+
+
+def _bad(field, allowed, value):
+    raise ValueError(f"HexaParams.{field}: allowed {allowed}, got {value!r}")
+
+
+def validate_params(params: HexaParams) -> None:
+    """Check a HexaParams; raises ValueError naming the field and its allowed range.
+
+    Besides each value's range: a rotor layout whose allocation is rank-deficient (it cannot make
+    every body wrench) and an airframe that its rotors cannot hover are refused."""
+    def positive(name):
+        v = getattr(params, name)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+            _bad(name, "a finite number > 0", v)
+
+    for name in ("airframe_mass_kg", "arm_length_m", "thrust_max_n", "motor_time_constant_s",
+                 "tool_length_m", "tool_tip_radius_m", "timestep_s", "moment_constant_m"):
+        positive(name)
+    for name in ("tool_mass_kg", "gravity_mps2"):
+        v = getattr(params, name)
+        if not (math.isfinite(v) and v >= 0):
+            _bad(name, "a finite number >= 0", v)
+    if not (math.isfinite(params.rotor_tilt_rad) and 0 <= params.rotor_tilt_rad < math.pi / 2):
+        _bad("rotor_tilt_rad", "[0, pi/2)", params.rotor_tilt_rad)
+    if params.tool_length_m <= 2 * params.tool_tip_radius_m:
+        _bad("tool_length_m", f"> 2 * tool_tip_radius_m = {2 * params.tool_tip_radius_m}",
+             params.tool_length_m)
+    j = np.asarray(params.airframe_inertia_kgm2, dtype=np.float64)
+    if j.shape != (3,) or not np.all(np.isfinite(j)) or np.any(j <= 0):
+        _bad("airframe_inertia_kgm2", "3 finite principal moments > 0 (kg m^2)",
+             params.airframe_inertia_kgm2)
+    if np.any(j.sum() - 2 * j < -1e-12 * j.sum()):  # each moment <= the sum of the other two
+        _bad("airframe_inertia_kgm2", "principal moments with Ixx + Iyy >= Izz (and permutations), "
+             "as for any rigid body", params.airframe_inertia_kgm2)
+    for name, width in (("rotor_positions_m", 3), ("rotor_axes", 3), ("rotor_spins", None)):
+        v = getattr(params, name)
+        if v is None:
+            continue
+        a = np.asarray(v, dtype=np.float64)
+        shape = (NUM_ROTORS, width) if width else (NUM_ROTORS,)
+        if a.shape != shape or not np.all(np.isfinite(a)):
+            _bad(name, f"None or {NUM_ROTORS} finite {'(x, y, z) triples' if width else 'numbers'}", v)
+        if name == "rotor_axes" and np.any(np.linalg.norm(a, axis=1) < 1e-9):
+            _bad(name, "non-zero thrust directions", v)
+        if name == "rotor_spins" and np.any(np.abs(a) != 1.0):
+            _bad(name, "+1 or -1 for each rotor", v)
+    a = geometric_allocation(params)
+    rank = int(np.linalg.matrix_rank(a, tol=1e-9 * np.abs(a).max()))
+    cond = float(np.linalg.cond(a)) if rank == NUM_ROTORS else math.inf
+    if cond > MAX_ALLOCATION_CONDITION:
+        fields = [n for n in ("rotor_positions_m", "rotor_axes", "rotor_spins")
+                  if getattr(params, n) is not None] or ["rotor_tilt_rad", "arm_length_m"]
+        raise ValueError(
+            f"HexaParams.{' / '.join(fields)}: the rotor layout's allocation "
+            f"matrix (6 x 6, thrusts -> body wrench) has rank {rank} and condition number "
+            f"{cond:.3g}; allowed: rank 6 with condition number <= {MAX_ALLOCATION_CONDITION:g}, so "
+            "that every force and torque can be produced (tilt or turn some rotors)")
+    hover = np.linalg.solve(a, [0, 0, params.total_mass_kg * params.gravity_mps2, 0, 0, 0])
+    if np.any(hover < -1e-9) or np.any(hover > params.thrust_max_n):
+        raise ValueError(
+            f"HexaParams.thrust_max_n: hovering {params.total_mass_kg:.4g} kg needs rotor thrusts "
+            f"{np.array2string(hover, precision=3)} N; allowed: each in [0, thrust_max_n = "
+            f"{params.thrust_max_n:g}] (raise thrust_max_n or lower the mass)")
+
+
+def geometric_allocation(params: HexaParams) -> np.ndarray:
+    """Allocation (6, 6) from the rotor geometry alone: column i = [a_i; p_i x a_i + s_i k a_i].
+
+    Equals `allocation.allocation_matrix` of the compiled model (tested); used to check a layout
+    before any MJCF is built."""
+    pos, axes, spin = rotor_geometry(params)
+    return np.stack([np.concatenate([axes[i], np.cross(pos[i], axes[i])
+                                     + spin[i] * params.moment_constant_m * axes[i]])
+                     for i in range(NUM_ROTORS)], axis=1)
+
+
 def rotor_geometry(params: HexaParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Ideal rotor positions (6, 3), thrust axes (6, 3) and spin signs (6,) in the body frame."""
+    """Rotor positions (6, 3), unit thrust axes (6, 3) and spin signs (6,) in the body frame.
+
+    The SPEC §1 layout, with any of `rotor_positions_m`, `rotor_axes`, `rotor_spins` that are set
+    taking its place."""
+    pos, axes, spin = _spec_rotor_geometry(params)
+    if params.rotor_positions_m is not None:
+        pos = np.asarray(params.rotor_positions_m, dtype=np.float64)
+    if params.rotor_axes is not None:
+        axes = np.asarray(params.rotor_axes, dtype=np.float64)
+        axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
+    if params.rotor_spins is not None:
+        spin = np.asarray(params.rotor_spins, dtype=np.float64)
+    return pos, axes, spin
+
+
+def _spec_rotor_geometry(params: HexaParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     a = params.rotor_tilt_rad
     c30 = math.cos(math.radians(30.0))
     axes = np.array(

@@ -58,8 +58,8 @@ def replay_episode(scene: Scene, gains, task: Task, spec: EpisodeSpec, paths=DEF
     with jax.enable_x64(False):
         task_j = jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x), jnp.float32), task)
         task_j = dataclasses.replace(task_j, shape_id=jnp.asarray(np.asarray(task.shape_id), jnp.int32))
-        kphys = to_physical(jnp.asarray(gains, jnp.float32), p.total_mass_kg, p.airframe_inertia_kgm2,
-                            parameterisation)
+        kphys = to_physical(jnp.asarray(gains, jnp.float32), scene.controller_mass_kg,
+                            scene.controller_inertia_kgm2, parameterisation)
         _, _, start, _ = command(jnp.float32(0.0), task_j, paths, p.wall_x_m, spec.settle_s,
                                  spec.ramp_s, spec.hold_s)
         body0 = np.asarray(start, np.float64) - [spec.standoff_m, 0.0, 0.0] - tool_offset

@@ -161,9 +161,15 @@ def protocol_methods(cfg):
     return tuple(methods)
 
 
+# The running main()'s live report (mjx_hexa.app.report.StudyProgress): refreshed every round.
+_LIVE: list = []
+
+
 def _round_progress(i, n, seconds):
     if i == 1 or i == n or i % 5 == 0:
         log(f"  round {i}/{n} ({seconds:.1f} s)")
+    for live in _LIVE:
+        live.round(i, n, seconds)
 
 
 def _run_phase(cfg, scene, spec, methods, run_tasks, keys, robust_frictions):
@@ -396,13 +402,18 @@ def main(argv=None):
             print(f"error: --phases: unknown phase {p!r}; allowed: {list(PHASES)}", file=sys.stderr)
             return 2
     scene = mh.make_scene()
-    log(f"study {cfg.name!r} on {device_info()['device_kind']}, results in {out}")
+    log(f"study {cfg.name!r} on {device_info()['device_kind']}, results in {out} "
+        "(live view: report.html)")
+    from mjx_hexa.app.report import StudyProgress
+
+    _LIVE[:] = [StudyProgress(out, phases, echo=log)]
     t_all = time.perf_counter()
     for p in phases:
         path = os.path.join(out, f"{p}.json")
         if os.path.exists(path) and not args.force:
             log(f"{p}: done already ({path}); skipping")
             continue
+        _LIVE[0].phase(p)
         t0 = time.perf_counter()
         if p == "gradient":
             prot = os.path.join(out, "protocol.json")
@@ -418,6 +429,7 @@ def main(argv=None):
             os.fsync(f.fileno())
         os.replace(tmp, path)
         log(f"{p}: {res['phase_wall_s']:.1f} s")
+    _LIVE.pop().finish()
     log(f"all phases: {time.perf_counter() - t_all:.1f} s")
     return 0
 
