@@ -9,7 +9,7 @@ export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 1
 export MPLBACKEND ?= Agg
 
 .PHONY: help venv demo test test-slow bench bench-bo lint study-random study-random-small \
-        study-hexa study-hexa-small render gl-deps api-docs clean
+        study-hexa study-hexa-small render gl-deps browser-deps report-screenshots lock api-docs clean
 
 help:
 	@echo "make demo                short episode batch: default vs expert gains, writes results/demo/*.png"
@@ -21,13 +21,17 @@ help:
 	@echo "make study-hexa(-small)   hexarotor gain-learning study (thesis ch. 4)"
 	@echo "make render              frames + GIF of an episode -> results/render/ (MUJOCO_GL=egl|osmesa)"
 	@echo "make gl-deps             headless OpenGL libraries for rendering (apt-get, only if missing)"
+	@echo "make browser-deps        headless Chromium for the report tests (apt-get, only if missing)"
+	@echo "make report-screenshots  docs/figures/report_*.png from the browser test"
+	@echo "make lock                refresh constraints.txt (fresh venv, unpinned install, freeze)"
 	@echo "make api-docs            regenerate docs/api.md from the docstrings"
 	@echo "make lint                ruff"
 
-$(STAMP): pyproject.toml
+# constraints.txt pins the exact versions CI ran (`make lock` refreshes it).
+$(STAMP): pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test,progress]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[test,progress]'
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -35,7 +39,7 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m mjx_hexa.demo
 
-test: $(STAMP) gl-deps
+test: $(STAMP) gl-deps browser-deps
 	$(PY) -m pytest -q
 
 test-slow: $(STAMP)
@@ -45,7 +49,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_rollout.py
 
 $(VENV)/.bench-bo: $(STAMP)
-	$(PY) -m pip install -q -e '.[bench-bo]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[bench-bo]'
 	touch $@
 
 bench-bo: $(VENV)/.bench-bo
@@ -86,6 +90,31 @@ gl-deps:
 	    || echo "gl-deps: could not install $(GL_PKGS); rendering tests will skip"; \
 	  else echo "gl-deps: $(GL_PKGS) missing and apt-get unavailable (not root?); rendering tests will skip"; fi; \
 	fi
+
+# Headless Chromium (Debian's `chromium`) for the report's browser tests, installed only when
+# missing and only where apt-get may run; otherwise those tests skip and say why.
+browser-deps:
+	@if ! command -v chromium >/dev/null 2>&1 && ! command -v chromium-browser >/dev/null 2>&1; then \
+	  if command -v apt-get >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
+	    export DEBIAN_FRONTEND=noninteractive; \
+	    (apt-get install -y -qq chromium >/dev/null 2>&1 || \
+	     (apt-get update -qq >/dev/null 2>&1 && apt-get install -y -qq chromium >/dev/null 2>&1)) \
+	    || echo "browser-deps: could not install chromium; the browser tests will skip"; \
+	  else echo "browser-deps: chromium missing and apt-get unavailable (not root?); the browser tests will skip"; fi; \
+	fi
+
+report-screenshots: $(STAMP) browser-deps
+	MJX_HEXA_DOCS_SCREENSHOTS=docs/figures $(PY) -m pytest -q tests/app/test_browser.py -k renders
+
+# A fresh venv with the package installed unpinned, then its exact versions -> constraints.txt.
+LOCK_VENV := .lock-venv
+lock:
+	rm -rf $(LOCK_VENV)
+	$(PYTHON) -m venv $(LOCK_VENV)
+	$(LOCK_VENV)/bin/python -m pip install -q --upgrade pip
+	$(LOCK_VENV)/bin/python -m pip install -q '.[test,progress]'
+	$(LOCK_VENV)/bin/python tools/lock_constraints.py --extras test,progress --out constraints.txt
+	rm -rf $(LOCK_VENV)
 
 render: $(STAMP) gl-deps
 	MUJOCO_GL=$${MUJOCO_GL:-egl} $(VENV)/bin/mjx-hexa render --config mjx_hexa/configs/render_fast.toml

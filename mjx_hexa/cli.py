@@ -34,7 +34,9 @@ class UsageError(ValueError):
 
 def _common(p: argparse.ArgumentParser):
     g = p.add_argument_group("config")
-    g.add_argument("-c", "--config", metavar="FILE", help="TOML config (default: built-in defaults)")
+    g.add_argument("-c", "--config", metavar="FILE",
+                   help="TOML config, or the name of a shipped one (tiny, learn_fast, render_fast); "
+                   "default: built-in defaults")
     g.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one config key (TOML value syntax), e.g. --set learn.budget=20")
     g.add_argument("--out", help="results folder (run.out)")
@@ -142,11 +144,23 @@ def _gains_value(text: str):
                          f"got {text!r}") from None
 
 
+def shipped_config(name: str) -> str:
+    """`name` if it is a file; else the config of that name shipped in the package
+    (`-c tiny` or `-c tiny.toml` outside the repository), else `name` (the loader reports it)."""
+    if os.path.exists(name) or os.sep in name:
+        return name
+    from importlib import resources
+
+    path = resources.files("mjx_hexa.configs") / (name if name.endswith(".toml") else name + ".toml")
+    return str(path) if path.is_file() else name
+
+
 def resolve(args) -> dict:
     from . import config as cfgm
 
     data = {}
     if args.config:
+        args.config = shipped_config(args.config)
         data = cfgm.load(args.config)  # validated alone first, so errors name the file's fields
     over = dict(cfgm.parse_override(s) for s in args.set)
     for flag, key in (("out", "run.out"), ("seed", "run.seed"), ("shape", "task.shape"),
