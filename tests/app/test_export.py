@@ -9,8 +9,7 @@ import pytest
 
 import mjx_hexa as mh
 from mjx_hexa import cli, learn
-from mjx_hexa.app import export_gains, gains_document, load_gains, physical_gains
-from mjx_hexa.app import yaml_lite
+from mjx_hexa.app import export_gains, gains_document, load_gains, physical_gains, yaml_lite
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 J = mh.HexaParams().airframe_inertia_kgm2

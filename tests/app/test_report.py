@@ -70,7 +70,7 @@ def test_a_line_being_written_is_left_out(fake_run, copy_of):
     run = copy_of(fake_run)
     n = len(_records(run))
     with open(os.path.join(run, "log.jsonl"), "a") as f:
-        f.write('{"type":"eval","index":%d,"rou' % n)  # a write in flight, no newline yet
+        f.write('{"type":"eval","index":' + str(n) + ',"rou')  # a write in flight, no newline yet
     header, recs = read_log_lenient(os.path.join(run, "log.jsonl"))
     assert header["type"] == "header" and len(recs) == n
     assert f'<span id="n-evals">{n}</span>' in render_report(run)
