@@ -77,3 +77,13 @@ def test_demo_command_runs_the_demo(monkeypatch, capsys):
     monkeypatch.setattr(demo, "main", lambda argv: seen.append(argv))
     assert cli.main(["demo", "--preset", "fast", "--out", "x"]) == 0
     assert seen == [["--preset", "fast", "--out", "x"]]
+
+
+def test_shipped_configs_are_found_by_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # outside the repository: no mjx_hexa/configs/ here
+    for name in ("tiny", "tiny.toml"):
+        args = cli.build_parser().parse_args(["learn", "-c", name])
+        assert cli.resolve(args)["learn"]["budget"] == 8  # tiny.toml's
+    (tmp_path / "tiny").write_text("[learn]\nbudget = 5\nn_init = 2\n")  # a file of that name wins
+    assert cli.resolve(cli.build_parser().parse_args(["learn", "-c", "tiny"]))["learn"]["budget"] == 5
+    assert cli.main(["learn", "-c", "no_such_config"]) == 2
