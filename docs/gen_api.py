@@ -19,6 +19,8 @@ MODULES = [
     ("mjx_hexa.render", ["replay_episode", "render_frames", "write_outputs", "tracking_error_m",
                          "is_blank"]),
     ("mjx_hexa.progress", ["enabled", "bar"]),
+    ("mjx_hexa.app", None),  # run reports and the gains export
+    ("mjx_hexa.app.best_trace", ["record_best_trace"]),
     ("gp_jax", ["BOConfig", "BOState", "init", "ask", "tell", "run_bo", "run_random_search",
                 "best_observation", "best_so_far", "metrics"]),
 ]
