@@ -90,13 +90,6 @@ class HexaParams:
                 object.__setattr__(self, name, v)
         validate_params(self)
 
-    def __post_init__(self):
-        if int(self.solver_iterations) < 1:
-            raise ValueError(f"HexaParams.solver_iterations: must be >= 1, got {self.solver_iterations}")
-        if self.motor_dyntype not in MOTOR_DYNTYPES:
-            raise ValueError(f"HexaParams.motor_dyntype: allowed {list(MOTOR_DYNTYPES)}, "
-                             f"got {self.motor_dyntype!r}")
-
     @property
     def total_mass_kg(self) -> float:
         return self.airframe_mass_kg + self.tool_mass_kg
@@ -124,6 +117,10 @@ def validate_params(params: HexaParams) -> None:
     for name in ("airframe_mass_kg", "arm_length_m", "thrust_max_n", "motor_time_constant_s",
                  "tool_length_m", "tool_tip_radius_m", "timestep_s", "moment_constant_m"):
         positive(name)
+    if isinstance(params.solver_iterations, bool) or int(params.solver_iterations) < 1:
+        _bad("solver_iterations", "an integer >= 1", params.solver_iterations)
+    if params.motor_dyntype not in MOTOR_DYNTYPES:
+        _bad("motor_dyntype", list(MOTOR_DYNTYPES), params.motor_dyntype)
     for name in ("tool_mass_kg", "gravity_mps2"):
         v = getattr(params, name)
         if not (math.isfinite(v) and v >= 0):

@@ -43,8 +43,8 @@ def c_mujoco_episode(scene: Scene, gains, task: Task, spec: EpisodeSpec,
         task_j = dataclasses.replace(
             jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x), dtype), task),
             shape_id=jnp.asarray(np.asarray(task.shape_id), jnp.int32))
-        kphys = to_physical(jnp.asarray(gains, dtype), p.total_mass_kg, p.airframe_inertia_kgm2,
-                            options.parameterisation)
+        kphys = to_physical(jnp.asarray(gains, dtype), scene.controller_mass_kg,
+                            scene.controller_inertia_kgm2, options.parameterisation)
         cmd = functools.partial(command, task=task_j, paths=options.paths, wall_x_m=p.wall_x_m,
                                 settle_s=spec.settle_s, ramp_s=spec.ramp_s, hold_s=spec.hold_s)
         tool = jnp.array([p.tool_length_m, 0.0, 0.0], dtype)
