@@ -17,7 +17,6 @@ params = mh.HexaParams(airframe_mass_kg=3.2, airframe_inertia_kgm2=(0.09, 0.09, 
                        rotor_axes=[(math.sin(t) * math.sin(a), -math.sin(t) * math.cos(a), math.cos(t))
                                    for a, t in zip(az, tilt)], rotor_spins=(1, -1, 1, -1, 1, -1))
 scene = mh.make_scene(params, controller=mh.ControllerModel(mass_kg=params.total_mass_kg - 0.1))  # 100 g unknown
-
 def eight(t, task, wall_x_m):  # figure-eight of half width r at about speed v: (position, velocity)
     w, r, v = task.speed_mps / task.radius_m, task.radius_m, task.speed_mps
     return (jnp.stack([jnp.full_like(t, wall_x_m), task.center_y_m + r * jnp.sin(w * t),
@@ -27,9 +26,10 @@ path = mh.Path("figure8", eight, lambda task: 2 * jnp.pi * task.radius_m / task.
 task = mh.make_task("figure8", "graphite", preset="fast", radius_m=0.08, speed_mps=0.4, shapes=("figure8",))
 spec = mh.spec_for(task, paths=(path,), phases="fast", settle_s=0.3, ramp_s=0.3, hold_s=0.2)
 opts, space = mh.RolloutOptions(paths=(path,)), mh.search_space("4d")
-def objective(x):  # (k, 4) learned values -> reward (k,), failed (k,), E_t (k,)
+def objective(x):  # (k, 4) learned values -> reward (k,), failed (k,), E_t (k,; NaN if failed), reason (k,)
     m = mh.evaluate(scene, np.asarray(space.expand(x)), task, spec, opts, space.learned_mask())
-    return np.asarray(m.reward, np.float64), np.asarray(m.failed), np.asarray(m.tracking_error_m)
+    return (np.asarray(m.reward, np.float64), np.asarray(m.failed), np.asarray(m.tracking_error_m),
+            [mh.FAILURE_NAMES[int(r)] for r in m.failure_reason])
 
 config = gj.BOConfig(dims=4, budget=args.budget, n_init=args.n_init, fit_restarts=2, fit_steps=30,
                      num_samples_per_box=64, num_restarts_per_box=1, num_steps=10)
@@ -44,6 +44,7 @@ while int(state.count) < config.budget:
     x = np.asarray(ask(state, sub))
     state = tell(state, x, *objective(x)[:2])
 xb, yb = gj.best_observation(state)
-e0, eb = (objective(np.asarray(v)[None])[2][0] for v in (state.X[0], xb))
-print(f"E_t default {100 * e0:.2f} cm, learned {100 * eb:.2f} cm (reward {float(state.y[0]):.3f} -> "
+(_, _, e0, r0), (_, _, eb, rb) = (objective(np.asarray(v)[None]) for v in (state.X[0], xb))
+say = lambda e, r: f"{100 * e[0]:.2f} cm" if r[0] == "ok" else f"failed ({r[0]})"  # noqa: E731
+print(f"E_t default {say(e0, r0)}, learned {say(eb, rb)} (reward {float(state.y[0]):.3f} -> "
       f"{float(yb):.3f}) at " + ", ".join(f"{n} = {v:.2f}" for n, v in zip(space.names, np.asarray(xb))))

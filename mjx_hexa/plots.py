@@ -69,7 +69,7 @@ def plot_contact_forces(series, path, title="Normal contact force while tracing"
         tr = np.asarray(tr, bool)
         ax.plot(np.asarray(t)[tr], np.asarray(f)[tr], color=_COLORS[k % len(_COLORS)], lw=1, label=label)
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("normal force, 20 ms low-pass (N)")
+    ax.set_ylabel("normal force (N)")
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)

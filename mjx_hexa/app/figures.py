@@ -119,7 +119,7 @@ def contact_force(series, title="Normal contact force on the wall", tag="contact
         if k == 0 and tr.any():
             ax.axvspan(t[tr][0], t[tr][-1], color="0.9", zorder=0, label="tracing")
     ax.set_xlabel("time (s)")
-    ax.set_ylabel("normal force (N, low-passed)")
+    ax.set_ylabel("normal force (N)")
     ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)

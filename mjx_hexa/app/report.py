@@ -158,7 +158,7 @@ def _learn_body(run: LearnRun) -> str:
                              "against the commanded path (dashed)."))
         parts.append(_figure(figures.contact_force(
             [("best gains", bt["time_s"], bt["contact_force_n"], bt["tracing"])]),
-            "fig-contact-force", "Normal force of the tip on the wall (20 ms low-pass); grey: "
+            "fig-contact-force", "Normal force of the solver on the tip (unfiltered); grey: "
             "the scored trace window."))
     else:
         parts.append('<p class="note">The episode of the best gains is recorded when the run '

@@ -6,6 +6,8 @@ import re
 import subprocess
 import sys
 
+import mjx_hexa as mh
+
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 EXAMPLE = os.path.join(ROOT, "examples", "own_airframe.py")
 
@@ -21,9 +23,13 @@ def test_own_airframe_example_runs():
     p = subprocess.run([sys.executable, EXAMPLE, "--budget", "3", "--n-init", "2"], env=env,
                        capture_output=True, text=True, timeout=900, cwd=ROOT)
     assert p.returncode == 0, p.stderr[-3000:]
-    m = re.search(r"E_t default ([\d.]+) cm, learned ([\d.]+) cm \(reward (-?[\d.]+) -> (-?[\d.]+)\) "
-                  r"at Kt_xx = [\d.]+, Kt_yy = [\d.]+, Kv_x = [\d.]+, Kv_y = [\d.]+", p.stdout)
+    m = re.search(r"E_t default (failed \((\w+)\)|[\d.]+ cm), learned (failed \(\w+\)|([\d.]+) cm) "
+                  r"\(reward (-?[\d.]+) -> (-?[\d.]+)\) at Kt_xx = [\d.]+, Kt_yy = [\d.]+, "
+                  r"Kv_x = [\d.]+, Kv_y = [\d.]+", p.stdout)
     assert m, p.stdout
-    e_default, e_learned, r_default, r_best = map(float, m.groups())
-    assert 0 < e_default < 200 and 0 < e_learned < 200
-    assert r_best >= r_default  # the default gains are the first point: the best can only be better
+    # The default gains are too soft for this airframe: Kt_zz = 6 / 3.21 kg = 1.9 N/m cannot hold
+    # the 0.98 N of weight the controller was not told about, so the first episode fails (and is
+    # scored as the fixed failure reward, not fed to the GP as NaN).
+    assert m.group(2) in mh.FAILURE_NAMES.values() and m.group(2) != "ok", m.group(0)
+    assert float(m.group(5)) == -100.0
+    assert float(m.group(6)) >= -100.0
