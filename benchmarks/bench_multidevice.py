@@ -30,7 +30,7 @@ def main(argv=None):
     os.makedirs(args.out, exist_ok=True)
     scene = mh.make_scene()
     task = mh.make_task("circle", "glass")
-    spec = mh.EpisodeSpec(trace_s=args.trace_s)
+    spec = mh.EpisodeSpec(trace_s=args.trace_s, partial_trace=True)  # a fixed window: throughput
     steps = spec.num_control_steps(scene.params.timestep_s)
     rng = np.random.default_rng(0)
     gains = np.clip(mh.DEFAULT_GAINS * rng.uniform(0.8, 1.2, (args.batch, 12)), 0.01, 50)

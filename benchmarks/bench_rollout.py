@@ -55,7 +55,7 @@ def peak_memory_bytes():
 def bench_mjx(scene, batch, trace_s, chunk_size, repeats=2):
     """Compile time and run time of `batch` reference-circle episodes with a trace of trace_s."""
     task = mh.make_task("circle", "glass")
-    spec = mh.EpisodeSpec(trace_s=trace_s)
+    spec = mh.EpisodeSpec(trace_s=trace_s, partial_trace=True)  # a fixed window: throughput
     n_steps = spec.num_control_steps(scene.params.timestep_s)
     rng = np.random.default_rng(batch)
     gains = np.clip(mh.DEFAULT_GAINS * rng.uniform(0.8, 1.2, (batch, 12)), 0.01, 50)

@@ -2,8 +2,8 @@
 
 Every subcommand reads a TOML config (--config; defaults otherwise), applies flag overrides
 (--set SECTION.KEY=VALUE and the shortcut flags), prints the resolved config and saves it beside
-the results. Exit codes: 0 ok, 2 bad usage or bad input (one line on stderr naming the field),
-1 an unexpected error.
+the results (default folder: results/mjx-hexa/<command>). Exit codes: 0 ok, 2 bad usage or bad
+input (one line on stderr naming the field), 1 an unexpected error, 130 interrupted (Ctrl-C).
 """
 
 from __future__ import annotations
@@ -11,14 +11,18 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 
+from . import interrupts, runlock
+
 EPILOG = """examples:
-  mjx-hexa evaluate --gains expert --shape square --surface silver
+  mjx-hexa evaluate --gains expert --shape square --surface silver --preset reference
   mjx-hexa learn --config mjx_hexa/configs/learn_fast.toml --out results/learn/run1
-  mjx-hexa learn --out results/learn/run1 --resume      # after a crash or kill
+  mjx-hexa learn --out results/learn/run1 --resume      # after a crash, kill or Ctrl-C
   mjx-hexa render --from-run results/learn/run1
-  mjx-hexa study hexarotor --config experiments/hexarotor/small.toml
+  mjx-hexa study hexarotor --config experiments/hexarotor/small.toml \\
+      --phases baselines,batch,robust,gradient
 
 config sections: [run] [task] [episode] [gains] [learn] [evaluate] [render];
 see docs/cli.md for every key, and mjx_hexa/configs/*.toml for examples."""
@@ -28,12 +32,17 @@ class UsageError(ValueError):
     pass
 
 
+def default_out(command: str) -> str:
+    """run.out when neither the config nor a flag sets it: one folder per subcommand."""
+    return f"results/mjx-hexa/{command}"
+
+
 def _common(p: argparse.ArgumentParser):
     g = p.add_argument_group("config")
     g.add_argument("-c", "--config", metavar="FILE", help="TOML config (default: built-in defaults)")
     g.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one config key (TOML value syntax), e.g. --set learn.budget=20")
-    g.add_argument("--out", help="results folder (run.out)")
+    g.add_argument("--out", help="results folder (run.out; default results/mjx-hexa/COMMAND)")
     g.add_argument("--seed", type=int, help="PRNG seed (run.seed)")
     g.add_argument("--shape", help="task.shape: circle | square")
     g.add_argument("--surface", help="task.surface: glass | graphite | aluminum | silver | a number mu")
@@ -67,7 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     le.add_argument("--resume", action="store_true",
                     help="continue the run in --out from its log (the config must be unchanged)")
     le.add_argument("--repair-log", action="store_true",
-                    help="with --resume: move a truncated last log line aside instead of refusing")
+                    help="with --resume: move a truncated last log line aside, and keep only the "
+                    "first copy of evaluations logged twice, instead of refusing")
 
     st = sub.add_parser("study", help="a named study from its config (experiments/)",
                         description="Run a study: `hexarotor` (experiments/hexarotor/run.py) or "
@@ -132,12 +142,9 @@ def resolve(args) -> dict:
         # Resume with only --out: take the config from the log.
         from . import learn, runlog
 
-        out = over.get("run.out", cfgm.DEFAULTS["run"]["out"])
+        out = over.get("run.out", default_out(args.command))
         try:
-            header, _ = runlog.read(os.path.join(out, learn.LOG_NAME))
-        except runlog.TruncatedLogError:
-            with open(os.path.join(out, learn.LOG_NAME), encoding="utf-8", errors="replace") as f:
-                header = json.loads(f.readline())
+            header = runlog.read_header(os.path.join(out, learn.LOG_NAME))  # the rest: learn checks it
         except FileNotFoundError:
             raise cfgm.ConfigError(f"--resume: no log at {os.path.join(out, learn.LOG_NAME)}") from None
         cfg = header["config"]
@@ -148,6 +155,8 @@ def resolve(args) -> dict:
         merged.setdefault(sec, {})[name] = v
         if v is None:
             merged[sec].pop(name)
+    if merged.get("run", {}).get("out") is None:
+        merged.setdefault("run", {})["out"] = default_out(args.command)
     return cfgm.validate(merged)
 
 
@@ -165,6 +174,7 @@ def cmd_learn(args) -> int:
     from . import learn
 
     cfg = resolve(args)
+    args.resolved_out = cfg["run"]["out"]
     _print_config(cfg, args, ("run", "task", "episode", "gains", "learn"))
     res = learn.learn(cfg, resume=args.resume, repair_log=args.repair_log,
                       show_progress=args.progress, echo=lambda m: print(m, file=sys.stderr))
@@ -179,6 +189,22 @@ def cmd_learn(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
+    from . import learn as L
+    from . import outdir, runlock
+
+    cfg = resolve(args)
+    args.resolved_out = out = cfg["run"]["out"]
+    _print_config(cfg, args, ("run", "task", "episode", "gains", "evaluate"))
+    gains = L.base_gains(cfg)
+    task = L.build_task(cfg)
+    figure = cfg["evaluate"]["figure"]
+    spec = L.build_spec(cfg, task, record_every=10 if figure else 0)
+    outdir.prepare(out)  # before the simulation, which can take hours for a large batch
+    with runlock.hold(out):
+        return _evaluate(cfg, args, gains, task, spec, figure, out)
+
+
+def _evaluate(cfg, args, gains, task, spec, figure, out) -> int:
     import jax
     import numpy as np
 
@@ -188,17 +214,9 @@ def cmd_evaluate(args) -> int:
     from .plots import plot_drawn_shapes, surface_label
     from .rollout import make_scene
 
-    cfg = resolve(args)
-    _print_config(cfg, args, ("run", "task", "episode", "gains", "evaluate"))
-    gains = L.base_gains(cfg)
-    task = L.build_task(cfg)
-    figure = cfg["evaluate"]["figure"]
-    spec = L.build_spec(cfg, task, record_every=10 if figure else 0)
     m = evaluate_in_chunks(make_scene(), gains[None], task, spec, chunk_size=cfg["evaluate"]["chunk_size"],
                            max_batch=cfg["evaluate"]["max_batch"])
     rec = L.metrics_records(m, 1)[0]
-    out = cfg["run"]["out"]
-    os.makedirs(out, exist_ok=True)
     L._atomic_write(os.path.join(out, "config.toml"), cfgm.to_toml(cfg))
     result = dict(gains=gains.tolist(), task=L.task_record(cfg, task), **rec, device=L.device_info())
     L._atomic_write(os.path.join(out, "metrics.json"), json.dumps(result, indent=1))
@@ -222,13 +240,8 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_render(args) -> int:
-    if "mujoco" not in sys.modules:
-        os.environ.setdefault("MUJOCO_GL", "egl")
-        if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
-            os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
-    from . import config as cfgm
     from . import learn as L
-    from . import progress
+    from . import outdir, runlock
 
     if args.from_run:
         path = os.path.join(args.from_run, "result.json")
@@ -244,18 +257,23 @@ def cmd_render(args) -> int:
             + args.set
         args.gains = ",".join(repr(v) for v in res["best_gains"])
     cfg = resolve(args)
+    args.resolved_out = out = cfg["run"]["out"]
     _print_config(cfg, args, ("run", "task", "episode", "gains", "render"))
-    try:
-        from . import render
-    except Exception as e:  # the GL backend is loaded when mujoco is imported
-        raise UsageError(f"render: cannot load the OpenGL backend MUJOCO_GL="
-                         f"{os.environ.get('MUJOCO_GL')!r}: {e}") from None
-    from .rollout import make_scene
-
-    rc = cfg["render"]
     gains = L.base_gains(cfg)
     task = L.build_task(cfg)
     spec = L.build_spec(cfg, task)
+    outdir.prepare(out)
+    with runlock.hold(out):
+        return _render(cfg, args, gains, task, spec, out)
+
+
+def _render(cfg, args, gains, task, spec, out) -> int:
+    from . import config as cfgm
+    from . import learn as L
+    from . import progress, render
+    from .rollout import make_scene
+
+    rc = cfg["render"]
     scene = make_scene()
     episode = render.replay_episode(scene, gains, task, spec)
     et = render.tracking_error_m(episode)
@@ -281,7 +299,6 @@ def cmd_render(args) -> int:
             b.close()
     if render.is_blank(frames[-1]):
         raise RuntimeError("render: the rendered image is blank (broken GL backend?)")
-    out = cfg["run"]["out"]
     paths = render.write_outputs(frames, times, out, label=f"E_t = {100 * et:.1f} cm",
                                  gif=rc["gif"], png=rc["frames"], fps=rc["fps"])
     L._atomic_write(os.path.join(out, "config.toml"), cfgm.to_toml(cfg))
@@ -304,18 +321,77 @@ def cmd_study(args) -> int:
     return 0 if rc is None else int(rc)
 
 
+# What the first Ctrl-C says, and whether the command stops at a safe point (else it quits at once).
+_ON_INTERRUPT = {
+    "learn": ("interrupt: stopping once the evaluation in flight is logged", True),
+    "hexarotor": ("interrupt: stopping after the round in flight (finished phases are kept)", True),
+    "random-functions": ("interrupt: quitting (finished cells are kept)", False),
+    "evaluate": ("interrupt: quitting", False),
+    "render": ("interrupt: quitting", False),
+}
+
+
+def _resume_hint(args) -> str:
+    if args.command == "learn":
+        out = getattr(args, "resolved_out", None)
+        if out is None:
+            return "nothing was started"
+        return ("every finished evaluation is in the log; continue with: "
+                + shlex.join(["mjx-hexa", "learn", "--out", out, "--resume"]))
+    if args.command == "study":
+        again = shlex.join(["mjx-hexa", "study", args.study, *args.args])
+        what = "phases" if args.study == "hexarotor" else "cells"
+        return f"finished {what} are kept; run the same command again to resume: {again}"
+    return ""
+
+
+def _load_mujoco(args) -> None:
+    """Import mujoco, which reads MUJOCO_GL and loads its OpenGL backend at import: a bad value or a
+    missing library is a one-line usage error here, not a traceback in the middle of a command."""
+    if args.command == "study" and args.study != "hexarotor":
+        return
+    if args.command == "render" and "mujoco" not in sys.modules:
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
+            os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
+    gl = os.environ.get("MUJOCO_GL")
+    try:
+        import mujoco  # noqa: F401
+    except Exception as e:
+        if gl is None:
+            raise
+        why = " ".join(str(e).split()) or type(e).__name__
+        raise UsageError(f"MUJOCO_GL={gl!r}: mujoco cannot load this OpenGL backend ({why}); use "
+                         "MUJOCO_GL=egl or osmesa (install them with make gl-deps), glfw on a "
+                         "desktop, or leave MUJOCO_GL unset (only render needs OpenGL)") from None
+
+
+def _os_error(e: OSError, args) -> str:
+    from .outdir import describe
+
+    out = getattr(args, "resolved_out", None)
+    inside = out is not None and e.filename is not None and os.path.abspath(str(e.filename)).startswith(
+        os.path.abspath(out))
+    return ("run.out: " if inside else "") + describe(e)
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     handler = dict(evaluate=cmd_evaluate, learn=cmd_learn, study=cmd_study, render=cmd_render)
+    prog = f"mjx-hexa {args.command}" + (f" {args.study}" if args.command == "study" else "")
+    message, safe_points = _ON_INTERRUPT[args.study if args.command == "study" else args.command]
     try:
-        return handler[args.command](args)
-    except KeyboardInterrupt:
-        print("mjx-hexa: interrupted; a learn run continues with --resume", file=sys.stderr)
-        return 130
-    except (ValueError, FileExistsError, FileNotFoundError) as e:
+        _load_mujoco(args)
+        # Interrupted: the hint is printed and the process ends with os._exit(130) (see interrupts).
+        return interrupts.run(lambda: handler[args.command](args), hint=lambda: _resume_hint(args),
+                              message=f"{prog}: {message}", safe_points=safe_points, prog=prog)
+    except (ValueError, FileExistsError, FileNotFoundError, runlock.RunLockedError) as e:
         msg = " ".join(str(e).split())
         print(f"mjx-hexa {args.command}: error: {msg}", file=sys.stderr)
+        return 2
+    except OSError as e:  # writing results: a full disk, a folder made read-only mid-run
+        print(f"mjx-hexa {args.command}: error: {_os_error(e, args)}", file=sys.stderr)
         return 2
 
 

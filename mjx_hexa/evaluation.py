@@ -6,7 +6,7 @@ import jax
 import numpy as np
 
 from .rollout import Metrics, RolloutOptions, Scene, evaluate, validate_gains
-from .task import EpisodeSpec, Task, broadcast_task, validate_task
+from .task import EpisodeSpec, Task, broadcast_task, check_trace_window, validate_task
 
 MAX_BATCH = 1_000_000
 
@@ -28,7 +28,7 @@ def evaluate_in_chunks(scene: Scene, gains, tasks: Task, spec: EpisodeSpec,
     Every chunk is padded to `chunk_size` (one compiled program) when B > chunk_size, so device
     memory is bounded by one chunk whatever B is; only the (B,) results grow with B.
     Inputs are checked up front, before any simulation: gains finite and in range, the batch no
-    larger than `max_batch`, task values in range.
+    larger than `max_batch`, task values in range, the trace window covering every task's path.
 
     Returns:
       Metrics with numpy leaves of shape (B, ...).
@@ -41,6 +41,7 @@ def evaluate_in_chunks(scene: Scene, gains, tasks: Task, spec: EpisodeSpec,
     batch = g.shape[0]
     tasks = broadcast_task(tasks, batch)
     validate_task(tasks, num_paths=len(options.paths))
+    check_trace_window(tasks, spec, options.paths)
     plan = chunk_plan(batch, chunk_size)
     outs = []
     for start, stop in plan:

@@ -25,12 +25,12 @@ import numpy as np
 import gp_jax.bo as bo
 
 from . import config as cfgm
-from . import progress, runlog
+from . import interrupts, outdir, progress, runlock, runlog
 from .evaluation import evaluate_in_chunks
 from .gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
 from .rewards import FAILURE_NAMES
 from .rollout import RolloutOptions, make_scene
-from .task import SHAPES, EpisodeSpec, Task, make_task, spec_for
+from .task import SHAPES, TRACE_TOLERANCE, EpisodeSpec, Task, make_task, spec_for
 
 LOG_NAME = "log.jsonl"
 # Test hook: seconds to sleep after each logged evaluation (lets a test kill a run mid-way).
@@ -54,10 +54,16 @@ def build_spec(cfg: dict, task: Task, record_every: int = 0) -> EpisodeSpec:
     over = {k: v for k, v in e.items() if k not in ("phases", "trace_s") and v is not None}
     try:
         spec = spec_for(task, phases=e["phases"], record_every=record_every, **over)
-        if e["trace_s"] is not None:
-            spec = dataclasses.replace(spec, trace_s=float(e["trace_s"]))
     except ValueError as err:
         raise cfgm.ConfigError(f"episode: {err}") from None
+    if e["trace_s"] is not None:
+        need = spec.trace_s  # spec_for's window: the task's path
+        if float(e["trace_s"]) < need * (1 - TRACE_TOLERANCE):
+            raise cfgm.ConfigError(
+                f"episode.trace_s: {e['trace_s']} s is shorter than the task's path ({need:.6g} s); "
+                f"the trace window must cover the whole path: leave it unset (default: the path's "
+                f"length) or set it >= {need:.6g}")
+        spec = dataclasses.replace(spec, trace_s=float(e["trace_s"]))
     return spec
 
 
@@ -184,16 +190,59 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
       evaluate_fn: optional stand-in for the simulator, (gains (k, 12)) -> Metrics-like with (k,)
         leaves; used by tests.
       echo: where warnings go (None: nowhere).
+    The run folder is created and checked writable first, then locked for the whole run
+    (`runlock`): a second process on the same folder, resuming or not, is refused. Inside
+    `interrupts.stop_at_safe_points` a Ctrl-C stops the run after the evaluation in flight is logged
+    (raising `interrupts.Interrupted`); `resume=True` continues it.
+
     Returns:
       LearnResult.
     Raises:
-      ConfigError, runlog.CorruptLogError, FileExistsError (a log exists and resume is False).
+      ConfigError, outdir.OutDirError, runlock.RunLockedError, runlog.CorruptLogError,
+      FileExistsError (a log exists and resume is False), interrupts.Interrupted.
     """
     out_dir = cfg["run"]["out"] if out_dir is None else out_dir
     task = build_task(cfg)
     spec = build_spec(cfg, task)
     space = build_space(cfg)
     config = build_bo_config(cfg, space.dim)
+    log_path = os.path.join(out_dir, LOG_NAME)
+    if resume and not os.path.exists(log_path):
+        raise cfgm.ConfigError(f"--resume: no log at {log_path}")
+    outdir.prepare(out_dir)
+    with runlock.hold(out_dir):
+        return _run(cfg, out_dir, task, spec, space, config, resume, repair_log, show_progress,
+                    evaluate_fn, scene, echo)
+
+
+def _read_for_resume(log_path, repair_log, echo):
+    """(header, records) of a log to resume. With repair_log a truncated last line is moved aside and
+    evaluations logged twice are cut to their first copy (each repair announced on echo)."""
+    for _ in range(2):
+        try:
+            return runlog.read(log_path)
+        except runlog.TruncatedLogError as err:
+            if not repair_log:
+                raise
+            tail = runlog.repair_truncated_tail(err)
+            if echo:
+                echo(f"warning: {err.path} line {err.line_no} was truncated; moved it to {tail} "
+                     f"(original kept as {err.path}.bak)")
+        except runlog.DuplicateEvaluationsError as err:
+            if not repair_log:
+                raise
+            dup_path, differing = runlog.repair_duplicates(err)
+            if echo:
+                echo(f"warning: {err.path}: {len(err.duplicates)} evaluations were logged twice; kept "
+                     f"the first copy of each, moved the later copies to {dup_path} ({differing} of "
+                     f"them differ from the kept copy beyond timing; original kept as "
+                     f"{err.path}{runlog.DEDUP_BACKUP})")
+    return runlog.read(log_path)
+
+
+def _run(cfg, out_dir, task, spec, space, config, resume, repair_log, show_progress, evaluate_fn,
+         scene, echo) -> LearnResult:
+    """`learn` once its inputs are checked and the run folder is locked."""
     lc = cfg["learn"]
     lo, hi = space.lower_upper()
     bounds = np.stack([lo, hi])
@@ -205,18 +254,7 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
                   gain_names_learned=list(space.names))
     logged: list[dict] = []
     if resume:
-        try:
-            old_header, logged = runlog.read(log_path)
-        except runlog.TruncatedLogError as err:
-            if not repair_log:
-                raise
-            tail = runlog.repair_truncated_tail(err)
-            if echo:
-                echo(f"warning: {err.path} line {err.line_no} was truncated; moved it to {tail} "
-                     f"(original kept as {err.path}.bak)")
-            old_header, logged = runlog.read(log_path)
-        except FileNotFoundError:
-            raise cfgm.ConfigError(f"--resume: no log at {log_path}") from None
+        old_header, logged = _read_for_resume(log_path, repair_log, echo)
         changed = cfgm.diff(old_header["config"], cfg, sections=("task", "episode", "gains", "learn"))
         if old_header["config"]["run"]["seed"] != cfg["run"]["seed"]:
             changed.append(f"run.seed: {old_header['config']['run']['seed']} != {cfg['run']['seed']}")
@@ -227,11 +265,11 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
                  f"{header['device']['platform']}: later rounds will not match an uninterrupted run")
         log = runlog.RunLog(log_path)
     else:
-        os.makedirs(out_dir, exist_ok=True)
-        if os.path.exists(log_path):
-            raise FileExistsError(f"out: {log_path} exists; pass --resume to continue it or choose "
-                                  "another run.out")
-        log = runlog.create(log_path, header)
+        try:
+            log = runlog.create(log_path, header)
+        except FileExistsError:
+            raise FileExistsError(f"run.out: {log_path} exists; pass --resume to continue it or "
+                                  "choose another run.out") from None
     _atomic_write(os.path.join(out_dir, "config.toml"), cfgm.to_toml(cfg))
     _atomic_write(os.path.join(out_dir, "config.json"), json.dumps(cfg, indent=1))
 
@@ -260,6 +298,7 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
     rnd = 0
     try:
         while int(state.count) < config.budget:
+            interrupts.check()  # a safe point: every finished evaluation is in the log
             if rnd == 0:
                 X = np.asarray(state.X[: config.n_init])
             else:
@@ -303,6 +342,7 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
                     pbar.update(1)
                     if delay:
                         time.sleep(delay)
+                interrupts.check()  # after the evaluations in flight are logged
             y = np.array([config.failure_value if (r["failed"] or r["reward"] is None) else r["reward"]
                           for r in results] + [0.0] * (len(X) - k), np.float64)
             failed = np.array([bool(r["failed"]) for r in results] + [False] * (len(X) - k))

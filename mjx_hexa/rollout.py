@@ -22,7 +22,7 @@ from .allocation import allocate, allocation_matrix
 from .controller import impedance_wrench, vee
 from .gains import GAIN_BOUNDS, NUM_GAINS, to_physical
 from .model import HexaParams, build_model, put_model, to_dtype, with_friction
-from .task import EpisodeSpec, Task, broadcast_task, validate_task
+from .task import EpisodeSpec, Task, broadcast_task, check_trace_window, validate_task
 from .trajectories import DEFAULT_PATHS, Path, command
 
 
@@ -335,7 +335,8 @@ def evaluate(scene: Scene, gains, tasks: Task, spec: EpisodeSpec,
     Args:
       gains: (B, 12) (or (12,)), checked against `gain_bounds`.
       tasks: a Task with () or (B,) leaves (broadcast), checked against its ranges.
-      spec: static episode spec; its trace window must cover the longest path (see `task.spec_for`).
+      spec: static episode spec; its trace window must cover the longest path (see `task.spec_for`;
+        a shorter one raises ValueError unless spec.partial_trace).
       chunk_size: episodes per vmapped chunk on each device (memory bound); None: all at once.
       num_devices: shard the batch over this many devices (default: all visible ones).
     Returns:
@@ -352,6 +353,7 @@ def evaluate(scene: Scene, gains, tasks: Task, spec: EpisodeSpec,
     ndev = jax.device_count() if num_devices is None else int(num_devices)
     if not 1 <= ndev <= jax.device_count():
         raise ValueError(f"num_devices: allowed range [1, {jax.device_count()}], got {num_devices}")
+    check_trace_window(tasks, spec, options.paths)
     pad = (-batch) % ndev
     if pad:
         g = np.concatenate([g, np.repeat(g[-1:], pad, axis=0)])

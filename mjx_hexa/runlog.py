@@ -3,7 +3,9 @@
 Line 1 is a header (format version, resolved config, backend); every later line is one finished
 evaluation. A line that does not parse is never used: a bad *last* line (a write cut short by a
 kill) raises `TruncatedLogError`, which the caller may repair explicitly by moving it aside; a bad
-line anywhere else raises `CorruptLogError`.
+line anywhere else raises `CorruptLogError`. Evaluations logged twice (two processes that wrote one
+log before the run folder was locked) raise `DuplicateEvaluationsError`, repaired by keeping the
+first copy of each (`repair_duplicates`).
 """
 
 from __future__ import annotations
@@ -13,10 +15,19 @@ import os
 import shutil
 
 FORMAT_VERSION = 1
+DEDUP_BACKUP = ".dup.bak"  # suffix of the copy `repair_duplicates` keeps of the log it rewrites
 
 
 class CorruptLogError(ValueError):
     """The log cannot be trusted (a bad line before the end, a wrong header, a gap in indices)."""
+
+
+class DuplicateEvaluationsError(CorruptLogError):
+    """Some evaluations appear more than once, and keeping the first copy of each leaves 0..n-1."""
+
+    def __init__(self, msg, path, duplicates):
+        super().__init__(msg)
+        self.path, self.duplicates = path, duplicates
 
 
 class TruncatedLogError(CorruptLogError):
@@ -43,9 +54,10 @@ def _fsync_dir(path):
 class RunLog:
     """Append-only JSONL writer. `append` returns only once the line is on disk."""
 
-    def __init__(self, path: str):
+    def __init__(self, path: str, exclusive: bool = False):
         self.path = path
-        self._f = open(path, "a", encoding="utf-8")
+        flags = os.O_WRONLY | os.O_APPEND | os.O_CREAT | (os.O_EXCL if exclusive else 0)
+        self._f = os.fdopen(os.open(path, flags, 0o644), "a", encoding="utf-8")
 
     def append(self, record: dict) -> None:
         line = json.dumps(record, allow_nan=False, separators=(",", ":"))
@@ -64,10 +76,9 @@ class RunLog:
 
 
 def create(path: str, header: dict) -> RunLog:
-    """Start a new log with its header line (refuses to overwrite an existing one)."""
-    if os.path.exists(path):
-        raise FileExistsError(path)
-    log = RunLog(path)
+    """Start a new log with its header line. The file is created exclusively (O_EXCL): an existing
+    log, or one another process creates at the same moment, raises FileExistsError."""
+    log = RunLog(path, exclusive=True)
     log.append(dict(type="header", version=FORMAT_VERSION, **header))
     _fsync_dir(path)
     return log
@@ -117,9 +128,82 @@ def read(path: str) -> tuple[dict, list[dict]]:
     evals = records[1:]
     for j, rec in enumerate(evals):
         if rec.get("type") != "eval" or rec.get("index") != j:
+            first, dups = _first_copies(evals)
+            if dups and [r.get("index") for r in first] == list(range(len(first))):
+                raise DuplicateEvaluationsError(
+                    f"{path}: line {j + 2}: expected evaluation {j}, got #{rec.get('index')!r}: "
+                    f"{len(dups)} evaluations are logged twice (two processes wrote this log). "
+                    "Re-run with --repair-log to keep the first copy of each; the resume then "
+                    "checks every kept point and PRNG key against the replay.", path, dups)
             raise CorruptLogError(f"{path}: line {j + 2}: expected evaluation {j}, got "
                                   f"{rec.get('type')!r} #{rec.get('index')!r}")
     return header, evals
+
+
+def _first_copies(evals):
+    """(first record of each index, in log order; the later copies) of eval records."""
+    seen, first, dups = set(), [], []
+    for rec in evals:
+        i = rec.get("index") if rec.get("type") == "eval" else None
+        if i is not None and i in seen:
+            dups.append(rec)
+        else:
+            seen.add(i)
+            first.append(rec)
+    return first, dups
+
+
+def read_header(path: str) -> dict:
+    """The header of a log, even when later lines are damaged (raises CorruptLogError if line 1 is)."""
+    with open(path, "rb") as f:
+        line = f.readline()
+    try:
+        header = json.loads(line.decode("utf-8"))
+    except (ValueError, UnicodeDecodeError):
+        header = None
+    if not isinstance(header, dict) or header.get("type") != "header" or "config" not in header:
+        raise CorruptLogError(f"{path}: line 1 is not a log header")
+    return header
+
+
+def _history_key(rec):
+    return {k: v for k, v in rec.items() if k != "elapsed_s"}
+
+
+def repair_duplicates(err: DuplicateEvaluationsError) -> tuple[str, int]:
+    """Keep the first copy of each evaluation of a log; later copies go to `<log>.duplicates`.
+
+    The original is first copied to `<log>.dup.bak`. Returns (path of the saved copies, how many of them
+    differ from the kept copy in more than timing). Nothing here trusts the kept lines: resuming
+    replays them and checks every point and PRNG key."""
+    shutil.copyfile(err.path, err.path + DEDUP_BACKUP)
+    with open(err.path, "rb") as f:
+        raw = f.read().split(b"\n")
+    kept, dropped, seen, by_index = [], [], set(), {}
+    for line in raw:
+        if not line:
+            continue
+        rec = json.loads(line.decode("utf-8"))
+        i = rec.get("index") if rec.get("type") == "eval" else None
+        if i is not None and i in seen:
+            dropped.append((line, rec))
+            continue
+        if i is not None:
+            seen.add(i)
+            by_index[i] = rec
+        kept.append(line)
+    differing = sum(_history_key(rec) != _history_key(by_index[rec["index"]]) for _, rec in dropped)
+    dup_path = err.path + ".duplicates"
+    with open(dup_path, "wb") as f:
+        f.write(b"".join(line + b"\n" for line, _ in dropped))
+    tmp = err.path + ".tmp"
+    with open(tmp, "wb") as f:
+        f.write(b"".join(line + b"\n" for line in kept))
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, err.path)
+    _fsync_dir(err.path)
+    return dup_path, differing
 
 
 def repair_truncated_tail(err: TruncatedLogError) -> str:

@@ -110,6 +110,9 @@ class EpisodeSpec:
     Only what changes array shapes or the traced program lives here; task values are data (Task).
     Durations: settle at the start point (tool 1 cm off the wall), ramp the command into the wall,
     hold, then trace for `trace_s` (the longest path in the batch; shorter paths hold at their end).
+    `evaluate` refuses a `trace_s` shorter than the longest path of its tasks (the reward would score
+    only the start of the path) unless `partial_trace` is True, which benchmarks and short tests set
+    on purpose.
     """
 
     trace_s: float
@@ -129,6 +132,7 @@ class EpisodeSpec:
     max_angular_speed_radps: float = 30.0
     contact_margin_m: float = 0.002  # tip this close to the wall counts as in contact
     force_filter_s: float = 0.02  # low-pass time constant of the reported contact force
+    partial_trace: bool = False  # True: a trace window shorter than the path is allowed (see above)
 
     def __post_init__(self):
         for name in ("trace_s", "settle_s", "ramp_s", "hold_s", "max_no_contact_s",
@@ -165,13 +169,8 @@ PHASES = {
 }
 
 
-def spec_for(tasks: Task, paths=None, phases: str = "reference", **overrides) -> EpisodeSpec:
-    """An EpisodeSpec whose trace window covers the longest path of `tasks` (host-side).
-
-    `phases` picks the settle/ramp/hold durations of PHASES; keyword overrides win."""
-    if phases not in PHASES:
-        raise ValueError(f"phases: must be one of {sorted(PHASES)}, got {phases!r}")
-    overrides = {**PHASES[phases], **overrides}
+def longest_path_s(tasks: Task, paths=None) -> float:
+    """Duration (s) of the longest path among `tasks` (host-side; paths default to DEFAULT_PATHS)."""
     from .trajectories import DEFAULT_PATHS
 
     paths = DEFAULT_PATHS if paths is None else paths
@@ -179,5 +178,31 @@ def spec_for(tasks: Task, paths=None, phases: str = "reference", **overrides) ->
     sid = flat.shape_id.astype(np.int64)
     durations = np.stack([np.broadcast_to(np.asarray(p.duration(flat), np.float64), sid.shape)
                           for p in paths])  # (num_paths, B)
-    longest = float(np.max(np.take_along_axis(durations, sid[None], axis=0)))
-    return EpisodeSpec(trace_s=longest, **overrides)
+    return float(np.max(np.take_along_axis(durations, sid[None], axis=0)))
+
+
+# Relative slack of the trace-window check: task values stored in float32 round the path's length.
+TRACE_TOLERANCE = 1e-6
+
+
+def check_trace_window(tasks: Task, spec: EpisodeSpec, paths=None) -> None:
+    """Raise ValueError naming EpisodeSpec.trace_s if its window is shorter than the longest path of
+    `tasks` (the reward would then score only the start of the path), unless spec.partial_trace."""
+    if spec.partial_trace:
+        return
+    need = longest_path_s(tasks, paths)
+    if spec.trace_s < need * (1 - TRACE_TOLERANCE):
+        raise ValueError(
+            f"EpisodeSpec.trace_s: the trace window ({spec.trace_s:.6g} s) is shorter than the "
+            f"longest path of the tasks ({need:.6g} s); it must be >= {need:.6g} s to score the "
+            "whole path (spec_for computes it; set partial_trace=True to score only its start)")
+
+
+def spec_for(tasks: Task, paths=None, phases: str = "reference", **overrides) -> EpisodeSpec:
+    """An EpisodeSpec whose trace window covers the longest path of `tasks` (host-side).
+
+    `phases` picks the settle/ramp/hold durations of PHASES; keyword overrides win."""
+    if phases not in PHASES:
+        raise ValueError(f"phases: must be one of {sorted(PHASES)}, got {phases!r}")
+    overrides = {**PHASES[phases], **overrides}
+    return EpisodeSpec(trace_s=longest_path_s(tasks, paths), **overrides)

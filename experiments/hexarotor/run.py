@@ -30,6 +30,7 @@ import gp_jax.bo as bo
 import mjx_hexa as mh
 from experiments.hexarotor.config import ABLATIONS, StudyConfig, load_config
 from experiments.hexarotor.engine import F64, Method, run_lockstep
+from mjx_hexa import interrupts, outdir
 from mjx_hexa.gains import DEFAULT_GAINS, EXPERT_GAINS, search_space
 
 PHASES = ("baselines", "protocol", "batch", "robust", "gradient")
@@ -164,6 +165,7 @@ def protocol_methods(cfg):
 def _round_progress(i, n, seconds):
     if i == 1 or i == n or i % 5 == 0:
         log(f"  round {i}/{n} ({seconds:.1f} s)")
+    interrupts.check()  # a safe point after each round: Ctrl-C stops here (the phase is re-run)
 
 
 def _run_phase(cfg, scene, spec, methods, run_tasks, keys, robust_frictions):
@@ -378,31 +380,37 @@ def main(argv=None):
     import tomllib
 
     overrides = {}
-    for item in args.set:
-        k, _, v = item.partition("=")
-        overrides[k.strip()] = tomllib.loads(f"v = {v}")["v"]
     try:
+        for item in args.set:
+            k, sep, v = item.partition("=")
+            if not sep or not k.strip():
+                raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
+            try:
+                overrides[k.strip()] = tomllib.loads(f"v = {v}")["v"]
+            except tomllib.TOMLDecodeError as e:
+                raise ValueError(f"--set {k.strip()}: malformed TOML value {v.strip()!r} ({e})") from None
+        phases = [p.strip() for p in args.phases.split(",") if p.strip()]
+        for p in phases:
+            if p not in PHASES:
+                raise ValueError(f"--phases: unknown phase {p!r}; allowed: {list(PHASES)}")
         cfg = load_config(args.config, overrides)
+        out = outdir.prepare(args.out or os.path.join(cfg.out_dir, cfg.name), field="--out")
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    out = args.out or os.path.join(cfg.out_dir, cfg.name)
-    os.makedirs(out, exist_ok=True)
+    log(f"study {cfg.name!r}, phases {','.join(phases)}, results in {out}")
     with open(os.path.join(out, "config.json"), "w") as f:
         json.dump(dict(dataclasses.asdict(cfg), device=device_info()), f, indent=1)
-    phases = [p.strip() for p in args.phases.split(",") if p.strip()]
-    for p in phases:
-        if p not in PHASES:
-            print(f"error: --phases: unknown phase {p!r}; allowed: {list(PHASES)}", file=sys.stderr)
-            return 2
     scene = mh.make_scene()
-    log(f"study {cfg.name!r} on {device_info()['device_kind']}, results in {out}")
+    log(f"study {cfg.name!r} on {device_info()['device_kind']}")
     t_all = time.perf_counter()
     for p in phases:
+        interrupts.check()  # a safe point between phases
         path = os.path.join(out, f"{p}.json")
         if os.path.exists(path) and not args.force:
             log(f"{p}: done already ({path}); skipping")
             continue
+        log(f"{p}: running (the first round compiles)")
         t0 = time.perf_counter()
         if p == "gradient":
             prot = os.path.join(out, "protocol.json")
@@ -423,4 +431,10 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    import shlex
+
+    again = shlex.join(["python", "-m", "experiments.hexarotor.run", *sys.argv[1:]])
+    sys.exit(interrupts.run(main, hint=f"finished phases are kept; run the same command again to "
+                            f"resume: {again}", prog="experiments.hexarotor.run",
+                            message="interrupt: stopping after the round in flight "
+                            "(finished phases are kept)"))

@@ -91,7 +91,8 @@ def test_steady_pressing_force_is_stiffness_times_depth(scene, kt_x):
     gains = mh.DEFAULT_GAINS.copy()
     gains[0] = kt_x
     task = mh.make_task("circle", "aluminum", preset="fast")
-    spec = mh.EpisodeSpec(trace_s=0.1, settle_s=0.5, ramp_s=0.5, hold_s=4.0, record_every=5)
+    spec = mh.EpisodeSpec(trace_s=0.1, settle_s=0.5, ramp_s=0.5, hold_s=4.0, record_every=5,
+                          partial_trace=True)  # the pressing phase is what is measured
     m = mh.evaluate(scene, np.stack([gains, gains]), task, spec)
     tr = jax.tree_util.tree_map(lambda x: np.asarray(x[0]), m.trace)
     window = (tr["time_s"] > spec.trace_start_s - 0.5) & (tr["time_s"] < spec.trace_start_s)
@@ -116,7 +117,7 @@ def test_reference_task_orderings(reference_results):
 
 def test_chunked_equals_unchunked(scene):
     tasks = mh.stack_tasks([mh.make_task("circle", s, preset="fast") for s in mh.FRICTION_PRESETS][:3])
-    spec = mh.EpisodeSpec(trace_s=0.3, settle_s=0.1, ramp_s=0.1, hold_s=0.05)
+    spec = mh.EpisodeSpec(trace_s=0.3, settle_s=0.1, ramp_s=0.1, hold_s=0.05, partial_trace=True)
     g = np.stack([mh.DEFAULT_GAINS, mh.EXPERT_GAINS, mh.DEFAULT_GAINS * 1.1])
     a = mh.evaluate(scene, g, tasks, spec, chunk_size=None)
     b = mh.evaluate(scene, g, tasks, spec, chunk_size=2)

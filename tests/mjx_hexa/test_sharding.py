@@ -11,7 +11,7 @@ SCRIPT = textwrap.dedent("""
     assert jax.device_count() == 2, jax.devices()
     scene = mh.make_scene()
     tasks = mh.stack_tasks([mh.make_task("circle", s, preset="fast") for s in ("glass", "silver", "graphite")])
-    spec = mh.EpisodeSpec(trace_s=0.2, settle_s=0.1, ramp_s=0.1, hold_s=0.05)
+    spec = mh.EpisodeSpec(trace_s=0.2, settle_s=0.1, ramp_s=0.1, hold_s=0.05, partial_trace=True)
     g = np.stack([mh.DEFAULT_GAINS, mh.EXPERT_GAINS, mh.DEFAULT_GAINS * 1.2])
     one = mh.evaluate(scene, g, tasks, spec, num_devices=1)
     two = mh.evaluate(scene, g, tasks, spec, num_devices=2)   # B = 3 is padded to 4, then cut
