@@ -25,7 +25,7 @@ import threading
 import time
 
 PY = sys.executable
-# A hexarotor study small enough for a probe: one cell, one seed, a sequential BO of 4 rounds.
+# A hexarotor study small enough for a probe: one cell, one seed, a sequential BO of 30 rounds.
 TINY_STUDY = """name = "tiny"
 preset = "fast"
 shapes = ["circle"]
@@ -42,7 +42,7 @@ num_steps = 5
 num_samples_per_box = 16
 num_restarts_per_box = 1
 batch_q = [1]
-batch_rounds = [4]
+batch_rounds = [30]
 """
 
 
@@ -239,18 +239,17 @@ def probe_sigint_study(ctx):
     err = errf.read()
     errf.close()
     rerun = run(ctx, argv)
-    return dict(command=shown(argv, ctx) + "   (SIGINT after round 1 of 4)", rc=rc,
+    return dict(command=shown(argv, ctx) + "   (SIGINT after round 1 of 30)", rc=rc,
                 seconds_to_exit=exit_s, hung_killed_after_120s=hung,
                 output_tail=(lines + [ln for ln in err.splitlines() if ln.strip()])[-3:],
                 rerun=rerun, batch_json_after_rerun=os.path.exists(os.path.join(out, "batch.json")))
 
 
-def _study_sigint(ctx, name, signals_at):
-    """`study hexarotor --config small.toml --phases baselines`, SIGINT at each of `signals_at`
-    (seconds after the first output line), i.e. while the main thread is inside XLA (compiling or
-    running the baseline batch)."""
+def _study_sigint(ctx, name, phase, signals_at):
+    """`study hexarotor --config small.toml --phases PHASE`, SIGINT at each of `signals_at` (seconds
+    after the first output line), i.e. while the main thread is inside XLA (compiling or running)."""
     out = os.path.join(ctx.work, name)
-    argv = ctx.cmd("study", "hexarotor", "--config", ctx.small, "--phases", "baselines", "--out", out)
+    argv = ctx.cmd("study", "hexarotor", "--config", ctx.small, "--phases", phase, "--out", out)
     p = subprocess.Popen(argv, env=ctx.env, cwd=ctx.folder("cwd"), stdout=subprocess.PIPE,
                          stderr=subprocess.STDOUT, text=True)
     lines, first = [], threading.Event()
@@ -277,15 +276,15 @@ def _study_sigint(ctx, name, signals_at):
     return dict(command=shown(argv, ctx), sigint_at_s_after_first_line=sent, rc=rc,
                 seconds_to_exit_after_last_sigint=round(time.perf_counter() - t_last, 1),
                 hung_killed_after_120s=hung, output_tail=lines[-2:],
-                baselines_json=os.path.exists(os.path.join(out, "baselines.json")))
+                phase_result_written=os.path.exists(os.path.join(out, f"{phase}.json")))
 
 
 def probe_sigint_study_in_xla(ctx):
-    return _study_sigint(ctx, "sigint-xla", [25.0])
+    return _study_sigint(ctx, "sigint-xla", "baselines", [10.0])
 
 
 def probe_double_sigint_study_in_xla(ctx):
-    return _study_sigint(ctx, "sigint-xla2", [25.0, 27.0])
+    return _study_sigint(ctx, "sigint-xla2", "protocol", [20.0, 22.0])
 
 
 # ------------------------------------------------------------------------------------ item 3

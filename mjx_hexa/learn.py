@@ -216,11 +216,13 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
 
 
 def _read_for_resume(log_path, repair_log, echo):
-    """(header, records) of a log to resume. With repair_log a truncated last line is moved aside and
-    evaluations logged twice are cut to their first copy (each repair announced on echo)."""
+    """(header, records, deduplicated) of a log to resume. With repair_log a truncated last line is
+    moved aside and evaluations logged twice are cut to their first copy (each repair announced on
+    echo); deduplicated says whether the latter happened."""
+    deduplicated = False
     for _ in range(2):
         try:
-            return runlog.read(log_path)
+            return (*runlog.read(log_path), deduplicated)
         except runlog.TruncatedLogError as err:
             if not repair_log:
                 raise
@@ -232,12 +234,14 @@ def _read_for_resume(log_path, repair_log, echo):
             if not repair_log:
                 raise
             dup_path, differing = runlog.repair_duplicates(err)
+            deduplicated = True
             if echo:
                 echo(f"warning: {err.path}: {len(err.duplicates)} evaluations were logged twice; kept "
                      f"the first copy of each, moved the later copies to {dup_path} ({differing} of "
                      f"them differ from the kept copy beyond timing; original kept as "
-                     f"{err.path}{runlog.DEDUP_BACKUP})")
-    return runlog.read(log_path)
+                     f"{err.path}{runlog.DEDUP_BACKUP}); every kept point is checked against "
+                     "its replay")
+    return (*runlog.read(log_path), deduplicated)
 
 
 def _run(cfg, out_dir, task, spec, space, config, resume, repair_log, show_progress, evaluate_fn,
@@ -253,8 +257,11 @@ def _run(cfg, out_dir, task, spec, space, config, resume, repair_log, show_progr
     header = dict(config=cfg, device=device_info(), space=space.name, dims=space.dim,
                   gain_names_learned=list(space.names))
     logged: list[dict] = []
+    # Resume takes the points of a finished round from the log (an ask costs a GP fit). After
+    # duplicates were cut, each round is asked again and the kept points must equal the replay.
+    verify_points = False
     if resume:
-        old_header, logged = _read_for_resume(log_path, repair_log, echo)
+        old_header, logged, verify_points = _read_for_resume(log_path, repair_log, echo)
         changed = cfgm.diff(old_header["config"], cfg, sections=("task", "episode", "gains", "learn"))
         if old_header["config"]["run"]["seed"] != cfg["run"]["seed"]:
             changed.append(f"run.seed: {old_header['config']['run']['seed']} != {cfg['run']['seed']}")
@@ -306,7 +313,7 @@ def _run(cfg, out_dir, task, spec, space, config, resume, repair_log, show_progr
                 state = dataclasses.replace(state, key=key)
                 past = [r for r in logged if r["round"] == rnd]
                 need = min(config.q, config.budget - int(state.count))
-                if len(past) == need:  # a finished round: the log holds its points
+                if len(past) == need and not verify_points:  # a finished round: the log has its points
                     X = np.asarray([r["x"] for r in past] + [past[-1]["x"]] * (config.q - need))
                 else:
                     X = np.asarray(jask(state, sub))

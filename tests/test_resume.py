@@ -1,4 +1,5 @@
-"""Checkpoint and resume of `mjx-hexa learn`: kill -9 a real subprocess, resume, compare histories."""
+"""Checkpoint and resume of `mjx-hexa learn`: kill -9 (or Ctrl-C) a real subprocess, resume, compare
+histories."""
 
 import json
 import os
@@ -76,6 +77,34 @@ def test_kill9_then_resume_equals_uninterrupted_run(reference_run, tmp_path):
     with open(os.path.join(out, "result.json")) as f, open(os.path.join(reference_run, "result.json")) as g:
         a, b = json.load(f), json.load(g)
     assert a["y"] == b["y"] and a["best_x"] == b["best_x"]
+
+
+def test_sigint_stops_after_the_evaluation_in_flight_and_resume_completes(reference_run, tmp_path):
+    """Ctrl-C: exit 130 within seconds, every logged line complete, the hint names the resume
+    command, and the resumed history equals an uninterrupted run's."""
+    out = str(tmp_path / "sigint")
+    log_path = os.path.join(out, learn.LOG_NAME)
+    proc = subprocess.Popen(_cmd("--out", out), env=_env(**{learn._DELAY_ENV: "0.7"}), cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    t0 = time.time()
+    while _lines(log_path) < 1 + 4 and proc.poll() is None and time.time() - t0 < 240:
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be interrupted: " + proc.stderr.read()[-1000:]
+    t_sig = time.perf_counter()
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=60) == 130
+    assert time.perf_counter() - t_sig < 10
+    err = proc.stderr.read()
+    assert "stopping once the evaluation in flight is logged" in err
+    assert f"continue with: mjx-hexa learn --out {out} --resume" in err
+    _, before = runlog.read(log_path)  # complete lines only, nothing truncated
+    assert 4 <= len(before) < BUDGET
+    assert not os.path.exists(os.path.join(out, "result.json"))
+
+    p = subprocess.run([sys.executable, "-m", "mjx_hexa.cli", "learn", "--out", out, "--resume", "-q"],
+                       env=_env(), capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert learn.read_history(out) == learn.read_history(reference_run)
 
 
 def _truncate_last_line(path, keep_bytes=-15):
