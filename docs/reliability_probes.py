@@ -3,6 +3,8 @@ folders, README commands), run against one source checkout; writes what each pro
 
   python docs/reliability_probes.py --src /tmp/before --out docs/results/reliability/before.json
   python docs/reliability_probes.py --src . --out docs/results/reliability/after.json
+  python docs/reliability_probes.py --table docs/results/reliability/before.json \\
+      docs/results/reliability/after.json        # the table of docs/reliability.md
 
 Every command runs as a subprocess with PYTHONPATH=--src on the CPU, in a fresh temporary working
 folder (so default output folders land there). docs/reliability.md tabulates the two JSON files.
@@ -280,7 +282,8 @@ def _study_sigint(ctx, name, phase, signals_at):
 
 
 def probe_sigint_study_in_xla(ctx):
-    return _study_sigint(ctx, "sigint-xla", "baselines", [10.0])
+    """One SIGINT at several moments of the baselines phase (compile, then the batch)."""
+    return [_study_sigint(ctx, f"sigint-xla-{at:g}", "baselines", [at]) for at in (2.0, 4.0, 6.0)]
 
 
 def probe_double_sigint_study_in_xla(ctx):
@@ -333,13 +336,16 @@ def probe_default_folders(ctx):
     ev = run(ctx, ctx.cmd("evaluate", "--no-figure", "-q"), cwd=cwd)
     rd = run(ctx, ctx.cmd("render", "-q", "--no-frames", "--width", "64", "--height", "48",
                           "--set", "render.gif=false"), env=ctx.environ(MUJOCO_GL="egl"), cwd=cwd)
-    configs = sorted(os.path.relpath(os.path.join(d, "config.toml"), cwd)
-                     for d, _, files in os.walk(cwd) if "config.toml" in files)
+    # evaluate ran with --no-figure, render did not: `figure = false` marks evaluate's config.toml.
     found = {}
-    for c in configs:
-        with open(os.path.join(cwd, c)) as f:
-            found[c] = [s for s in ("[evaluate]", "[render]") if s in f.read()]
-    return dict(evaluate=ev, render=rd, config_files=found)
+    for d, _, files in os.walk(cwd):
+        if "config.toml" in files:
+            with open(os.path.join(d, "config.toml")) as f:
+                text = f.read()
+            found[os.path.relpath(os.path.join(d, "config.toml"), cwd)] = dict(
+                written_by="evaluate" if "figure = false" in text else "render",
+                beside=sorted(f for f in files if f in ("metrics.json", "final.png")))
+    return dict(evaluate=ev, render=rd, config_files=dict(sorted(found.items())))
 
 
 def probe_gl_bogus(ctx):
@@ -420,12 +426,141 @@ def probe_readme_study(ctx):
 PROBES = {name[len("probe_"):]: fn for name, fn in globals().items() if name.startswith("probe_")}
 
 
+# ------------------------------------------------------------------------------------ the table
+def _cut(text, n=170):
+    text = " ".join(str(text).split()).replace("|", "\\|")
+    text = re.sub(r"/tmp/probes-[a-z0-9_]+/", "", text)
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
+def _said(r):
+    lines = r.get("stderr_tail") or r.get("stdout_tail") or []
+    return f"`{_cut(lines[-1])}`" if lines else "(nothing)"
+
+
+def _rc(r):
+    return f"exit {r['rc']}" + (" with a traceback" if r.get("traceback") else "")
+
+
+def _compact(ix):
+    out, i = [], 0
+    while i < len(ix):
+        j = i
+        while j + 1 < len(ix) and ix[j + 1] == ix[j] + 1:
+            j += 1
+        out.append(f"{ix[i]}..{ix[j]}" if j > i else f"{ix[i]}")
+        i = j + 1
+    return ", ".join(out)
+
+
+def _cell(name, r):
+    if r is None:
+        return "not run"
+    if name == "two_writers":
+        return (f"second writer: {_rc(r['second_writer'])} in {r['second_writer']['wall_s']} s, "
+                f"{_said(r['second_writer'])}; first writer: exit {r['first']['rc']}; log holds "
+                f"evaluations {_compact(r['log_indices'])}; a later `--resume`: "
+                f"{_rc(r['later_resume'])}, {_said(r['later_resume'])}")
+    if name == "repair_duplicates":
+        return (f"`--resume`: {_rc(r['resume'])}, {_said(r['resume'])}; `--resume --repair-log`: "
+                f"{_rc(r['repair'])}, {_said(r['repair'])}; log then holds "
+                f"{_compact(r['log_indices_after'])}, history equals the uninterrupted run: "
+                f"{r['history_equals_uninterrupted']}")
+    if name in ("sigint_learn", "sigint_study"):
+        tail = r.get("stderr_tail") or r.get("output_tail") or []
+        again = r.get("resume") or r.get("rerun")
+        hung = " (hung: killed after 120 s)" if r["hung_killed_after_120s"] else ""
+        extra = (f"history equals the uninterrupted run: {r['history_equals_uninterrupted']}"
+                 if "history_equals_uninterrupted" in r else
+                 f"batch.json written: {r['batch_json_after_rerun']}")
+        return (f"exit {r['rc']} {r['seconds_to_exit']} s after SIGINT{hung}, `{_cut(tail[-1]) if tail else ''}`; "
+                f"then `{_cut(again['command'], 80)}`: exit {again['rc']}; {extra}")
+    if name in ("sigint_study_in_xla", "double_sigint_study_in_xla"):
+        rs = r if isinstance(r, list) else [r]
+        parts = []
+        for x in rs:
+            hung = ", hung: killed after 120 s" if x["hung_killed_after_120s"] else ""
+            at = "+".join(f"{a:g}" for a in x["sigint_at_s_after_first_line"]) or "none sent"
+            parts.append(f"SIGINT at {at} s: exit {x['rc']} after {x['seconds_to_exit_after_last_sigint']} s"
+                         f"{hung}, phase result written: {x['phase_result_written']}")
+        last = rs[-1]["output_tail"]
+        return "; ".join(parts) + (f"; last line `{_cut(last[-1], 90)}`" if last else "")
+    if name == "trace_cli":
+        return (f"whole path: `{_cut(r['full_path']['stdout_tail'][0], 60)}`; `trace_s=0.001`: "
+                f"{_rc(r['short_window'])}, "
+                + (f"`{_cut(r['short_window']['stdout_tail'][0], 60)}`" if r['short_window']['rc'] == 0
+                   else _said(r['short_window'])))
+    if name == "trace_api":
+        return "; ".join(f"`{_cut(x, 200)}`" for x in r["stdout_tail"]) + (
+            "" if r["rc"] == 0 else f"; {_rc(r)}, {_said(r)}")
+    if name in ("out_file_parent", "out_unwritable", "study_set"):
+        return f"{_rc(r)} after {r['wall_s']} s: {_said(r)}"
+    if name == "study_phases":
+        return (f"{_rc(r)}: {_said(r)}; `--out` created: {r['out_folder_created']}, files written: "
+                f"{r['files_written'] or 'none'}")
+    if name == "default_folders":
+        files = "; ".join(f"`{k}` written by {v['written_by']}, beside {', '.join(v['beside'])}"
+                          for k, v in r["config_files"].items())
+        return (f"evaluate: exit {r['evaluate']['rc']}, render: exit {r['render']['rc']}; "
+                f"config.toml files left: {files}")
+    if name == "gl_bogus":
+        return "; ".join(f"{k}: {_rc(v)}, {_said(v)}" for k, v in r.items())
+    if name == "readme_evaluate":
+        return f"exit {r['rc']}: `{_cut(r['result_line'] or '')}`"
+    if name == "readme_study":
+        first = r["output_in_first_60s"]
+        return (f"phases {r['phases']}; first output after {r['seconds_to_first_output']} s: "
+                + "; ".join(f"`{_cut(x, 90)}`" for x in first[:3])
+                + f"; after SIGINT at 60 s: exit {r['rc_after_sigint']}")
+    return _cut(json.dumps(r))
+
+
+ITEMS = [  # (issue item, probe, what it does)
+    ("1", "two_writers", "`learn --out D --resume` started while `learn --out D` still writes"),
+    ("1", "repair_duplicates", "resume a log holding evaluations 0..7 then 3..7 again"),
+    ("2", "sigint_learn", "SIGINT to `learn` (tiny.toml) after 4 logged evaluations"),
+    ("2", "sigint_study", "SIGINT to `study hexarotor` (tiny study, batch phase) after round 1"),
+    ("2", "sigint_study_in_xla", "one SIGINT 2, 4 or 6 s into `study hexarotor` (small.toml, baselines: inside XLA)"),
+    ("2", "double_sigint_study_in_xla", "two SIGINTs 2 s apart while the protocol phase compiles"),
+    ("3", "trace_cli", "`evaluate -c tiny.toml --set episode.trace_s=0.001`"),
+    ("3", "trace_api", "`mh.evaluate(..., dataclasses.replace(spec, trace_s=0.01))`"),
+    ("4", "out_file_parent", "`evaluate -c tiny.toml --out a_file/sub` (a file as parent)"),
+    ("4", "out_unwritable", "`evaluate -c tiny.toml --out /sys/kernel` (not writable, as root)"),
+    ("4", "default_folders", "`evaluate`, then `render`, both without `--out`"),
+    ("4", "gl_bogus", "`MUJOCO_GL=bogus` with `evaluate`, `learn`, `render`"),
+    ("4", "study_set", "`study hexarotor --set 'seeds=[1'`"),
+    ("4", "study_phases", "`study hexarotor --phases bogus --out O`"),
+    ("5", "readme_evaluate", "the README's first command, verbatim"),
+    ("5", "readme_study", "the README's study command, verbatim (SIGINT after 60 s)"),
+]
+
+
+def table(before_path, after_path):
+    with open(before_path) as f:
+        before = json.load(f)
+    with open(after_path) as f:
+        after = json.load(f)
+    rows = [f"| item | probe | before ({before['src_commit']}) | after ({after['src_commit']}) |",
+            "|---|---|---|---|"]
+    for item, name, what in ITEMS:
+        rows.append(f"| {item} | {what} | {_cell(name, before['probes'].get(name))} | "
+                    f"{_cell(name, after['probes'].get(name))} |")
+    return "\n".join(rows)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--src", required=True, help="source checkout to probe")
-    ap.add_argument("--out", required=True, help="JSON file to write")
+    ap.add_argument("--src", help="source checkout to probe")
+    ap.add_argument("--out", help="JSON file to write")
     ap.add_argument("--only", default="", help="comma-separated probe names (default: all)")
+    ap.add_argument("--table", nargs=2, metavar=("BEFORE_JSON", "AFTER_JSON"),
+                    help="print the markdown table of docs/reliability.md from two probe files")
     args = ap.parse_args(argv)
+    if args.table:
+        print(table(*args.table))
+        return 0
+    if not (args.src and args.out):
+        ap.error("--src and --out are required to run probes")
     names = [n for n in args.only.split(",") if n] or list(PROBES)
     results = {}
     if os.path.exists(args.out):

@@ -426,6 +426,7 @@ def main(argv=None):
             os.fsync(f.fileno())
         os.replace(tmp, path)
         log(f"{p}: {res['phase_wall_s']:.1f} s")
+    interrupts.check()  # a Ctrl-C during the last phase still ends in exit status 130
     log(f"all phases: {time.perf_counter() - t_all:.1f} s")
     return 0
 
