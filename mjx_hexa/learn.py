@@ -228,7 +228,7 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
     outdir.prepare(out_dir)
     with runlock.hold(out_dir):
         return _run(cfg, out_dir, task, spec, space, config, resume, repair_log, show_progress,
-                    evaluate_fn, scene, echo)
+                    evaluate_fn, scene, echo, on_progress)
 
 
 def _read_for_resume(log_path, repair_log, echo):
@@ -261,7 +261,7 @@ def _read_for_resume(log_path, repair_log, echo):
 
 
 def _run(cfg, out_dir, task, spec, space, config, resume, repair_log, show_progress, evaluate_fn,
-         scene, echo) -> LearnResult:
+         scene, echo, on_progress) -> LearnResult:
     """`learn` once its inputs are checked and the run folder is locked."""
     lc = cfg["learn"]
     lo, hi = space.lower_upper()
