@@ -283,19 +283,26 @@ def _traced_error(arr, i) -> float:
     return float(np.sum(np.sqrt(np.mean(e**2, axis=0)))) if tr.any() else float("nan")
 
 
+def _run_labels(cells, n_runs):
+    """A label per run: the study's runs are its cells x seeds, seed fastest."""
+    seeds = max(1, n_runs // max(len(cells), 1))
+    return [list(c) + ([f"seed {k}"] if seeds > 1 else []) for c in cells for k in range(seeds)]
+
+
 def _study_best(st: Study):
-    """(method or variant, its SearchSpace, cells, best learned x per cell (C, d), reward (C,),
-    E_t (C,)) of the protocol's main method, else of the batch phase's first variant (4-D)."""
+    """(method or variant, its SearchSpace, run labels, best learned x per run (R, d), reward (R,),
+    E_t (R,)) of the protocol's main method, else of the batch phase's first variant (4-D)."""
     prot = st.phases.get("protocol")
     if prot:
         m = prot["methods"][0]
         b = prot["best"][m]
-        return (m, search_space(m.split(":")[0]), prot["cells"], np.asarray(b["x"]),
-                np.asarray(b["reward"]), np.asarray(b["tracking_error_m"]))
+        return (m, search_space(m.split(":")[0]), _run_labels(prot["cells"], len(b["reward"])),
+                np.asarray(b["x"]), np.asarray(b["reward"]), np.asarray(b["tracking_error_m"]))
     bat = st.phases.get("batch")
     if bat and bat.get("variants"):
         v = bat["variants"][0]
-        return (f"batch q = {v['q']}", search_space("4d"), bat["cells"], np.asarray(v["best_x"]),
+        return (f"batch q = {v['q']}", search_space("4d"),
+                _run_labels(bat["cells"], len(v["best_reward"])), np.asarray(v["best_x"]),
                 np.asarray(v["best_reward"]), np.asarray(v["best_tracking_error_m"]))
     return None
 
@@ -359,7 +366,7 @@ def _study_body(st: Study) -> str:
         name, _, cells, x, r, _ = best
         parts.append(_figure(figures.parallel_coordinates(x, space.names, lo, hi, r,
                                                           np.zeros(len(r), bool), best=int(np.argmax(r))),
-                             "fig-gains-tried", f"Best gains of {name} on each cell (the NPZ "
+                             "fig-gains-tried", f"Best gains of {name} of each run (the NPZ "
                              "histories are not in this folder)."))
 
     parts.append("<h2>Best gains</h2>")
@@ -367,14 +374,14 @@ def _study_body(st: Study) -> str:
         name, _, cells, x, r, et = best
         rows = [(" / ".join(cl), f"{r[i]:.4f}", f"{100 * et[i]:.2f}",
                  *[f"{v:.3g}" for v in x[i]]) for i, cl in enumerate(cells)]
-        parts.append(f"<p>{_e(name)}, best of each cell:</p>"
-                     + _table(["cell", "reward", "E_t (cm)", *space.names], rows))
+        parts.append(f"<p>{_e(name)}, best of each run:</p>"
+                     + _table(["run", "reward", "E_t (cm)", *space.names], rows))
         i = int(np.argmax(r))
         gains = np.asarray(space.expand(np.asarray(x[i], float)))
         p = HexaParams()
         ctrl = dict(mass_kg=p.total_mass_kg, inertia_kgm2=list(p.airframe_inertia_kgm2),
                     parameterisation="source")
-        parts.append(f"<p>The best of all cells ({_e(' / '.join(cells[i]))}), in physical units "
+        parts.append(f"<p>The best of all runs ({_e(' / '.join(cells[i]))}), in physical units "
                      "(the study simulates the default airframe):</p>")
         parts.append(_gains_tables(gains, ctrl, _learned_names(space)))
     else:

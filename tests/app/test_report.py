@@ -121,3 +121,14 @@ def test_live_report_is_throttled_but_always_written_at_the_end(fake_run, copy_o
     msgs = []
     shutil.rmtree(run)
     assert broken(run, finished=True) is None and len(msgs) == 1  # never stops the run
+
+
+def test_study_runs_are_labelled_per_seed():
+    """A study's best-gains arrays hold cells x seeds runs (seed fastest), not one row per cell."""
+    from mjx_hexa.app.report import _run_labels
+
+    cells = [["circle", "silver"], ["square", "silver"]]
+    labels = _run_labels(cells, 6)
+    assert labels[0] == ["circle", "silver", "seed 0"] and labels[3] == ["square", "silver", "seed 0"]
+    assert len(labels) == 6 and labels[5] == ["square", "silver", "seed 2"]
+    assert _run_labels(cells, 2) == cells
