@@ -25,7 +25,8 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "task": dict(shape="circle", surface="glass", preset="fast", radius_m=None, speed_mps=None,
                  depth_m=None, center_y_m=None, center_z_m=None),
     # EpisodeSpec fields; trace_s defaults to the length of the task's path.
-    "episode": dict(phases="fast", trace_s=None, settle_s=None, ramp_s=None, hold_s=None,
+    # phases: settle/ramp/hold durations (task.PHASES); not set = those of task.preset.
+    "episode": dict(phases=None, trace_s=None, settle_s=None, ramp_s=None, hold_s=None,
                     control_decimation=1, max_no_contact_s=None, max_saturation_s=None),
     "gains": dict(base="default", values=None),
     "learn": dict(space="4d", budget=30, n_init=8, q=1, bounds=None, acquisition="pi",
@@ -37,7 +38,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "render": dict(width=480, height=360, fps=20, frames=True, gif=True, max_frames=400,
                    azimuth=-30.0, elevation=-12.0, distance=None),
 }
-_TYPES = {"task.radius_m": float, "task.speed_mps": float, "task.depth_m": float,
+_TYPES = {"episode.phases": str, "task.radius_m": float, "task.speed_mps": float, "task.depth_m": float,
           "task.center_y_m": float, "task.center_z_m": float, "episode.trace_s": float,
           "episode.settle_s": float, "episode.ramp_s": float, "episode.hold_s": float,
           "episode.max_no_contact_s": float, "episode.max_saturation_s": float,

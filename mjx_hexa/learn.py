@@ -54,7 +54,8 @@ def build_spec(cfg: dict, task: Task, record_every: int = 0) -> EpisodeSpec:
     e = cfg["episode"]
     over = {k: v for k, v in e.items() if k not in ("phases", "trace_s") and v is not None}
     try:
-        spec = spec_for(task, phases=e["phases"], record_every=record_every, **over)
+        phases = e["phases"] if e["phases"] is not None else cfg["task"]["preset"]
+        spec = spec_for(task, phases=phases, record_every=record_every, **over)
     except ValueError as err:
         raise cfgm.ConfigError(f"episode: {err}") from None
     if e["trace_s"] is not None:
