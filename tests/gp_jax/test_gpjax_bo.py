@@ -31,7 +31,9 @@ def test_vmapped_runs_equal_one_by_one():
     np.testing.assert_array_equal(many.obs_round[0], [0] * 6 + list(range(1, 11)))
 
 
-@pytest.mark.parametrize("fn,seeds", [(gj.branin, 5), (gj.hartmann6, 5)])
+# Hartmann-6 costs ~100 s on the 2-core CPU: it runs with `make test-slow`.
+@pytest.mark.parametrize("fn,seeds", [(gj.branin, 5),
+                                      pytest.param(gj.hartmann6, 5, marks=pytest.mark.slow)])
 def test_bo_beats_random_search_in_50_evaluations(fn, seeds):
     f = fn()
     cfg = bo.BOConfig(dims=f.dims, budget=50, n_init=10, acquisition="logei", acq_param=0.0,
