@@ -25,6 +25,30 @@ def surface_label(mu: float) -> str:
     return f"mu = {mu:.2f}"
 
 
+def _tracking_label(label, et):
+    return f"{label} (E_t = {100 * et:.1f} cm)" if np.isfinite(et) else f"{label} (failed)"
+
+
+def draw_shape_panel(ax, panel, colors=_COLORS, lw=1.3, legend_fontsize=6.5):
+    """One panel on `ax`: the commanded path (dashed) and each tool path in the wall plane (y, z).
+
+    panel: dict with `title`, `surface` (K, 3), `tracing` (K,) bool and `tools`, a list of
+    (label, tool positions (K, 3), E_t m; NaN for a failed episode)."""
+    tr = np.asarray(panel["tracing"], bool)
+    s = np.asarray(panel["surface"])[tr]
+    ax.plot(s[:, 1], s[:, 2], "k--", lw=1.2, label="command")
+    for k, (label, tool, et) in enumerate(panel["tools"]):
+        t = np.asarray(tool)[tr]
+        ax.plot(t[:, 1], t[:, 2], color=colors[k % len(colors)], lw=lw,
+                label=_tracking_label(label, float(et)))
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_title(panel["title"], fontsize=9)
+    ax.set_xlabel("y on wall (m)")
+    ax.set_ylabel("z on wall (m)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=legend_fontsize, loc="upper right")
+
+
 def plot_drawn_shapes(panels, path, title="Drawn shapes on the wall"):
     """Commanded path against the tool path in the wall plane (y, z), one panel per entry.
 
@@ -40,20 +64,7 @@ def plot_drawn_shapes(panels, path, title="Drawn shapes on the wall"):
             if j >= len(row):
                 ax.axis("off")
                 continue
-            p = row[j]
-            tr = np.asarray(p["tracing"], bool)
-            s = np.asarray(p["surface"])[tr]
-            ax.plot(s[:, 1], s[:, 2], "k--", lw=1.2, label="command")
-            for k, (label, tool, et) in enumerate(p["tools"]):
-                t = np.asarray(tool)[tr]
-                ax.plot(t[:, 1], t[:, 2], color=_COLORS[k % len(_COLORS)], lw=1.3,
-                        label=f"{label} (E_t = {100 * et:.1f} cm)")
-            ax.set_aspect("equal", adjustable="datalim")
-            ax.set_title(p["title"], fontsize=9)
-            ax.set_xlabel("y on wall (m)")
-            ax.set_ylabel("z on wall (m)")
-            ax.grid(alpha=0.3)
-            ax.legend(fontsize=6.5, loc="upper right")
+            draw_shape_panel(ax, row[j])
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -7,6 +7,8 @@ import re
 
 import numpy as np
 
+from ..plots import draw_shape_panel
+
 # Colours of the failure reasons (the markers of failed episodes), and of the series.
 REASON_COLORS = {"diverged": "tab:red", "crash_or_flip": "tab:purple", "lost_contact": "tab:orange",
                  "saturation": "tab:brown", "nonfinite": "black", "nonfinite_reward": "black"}
@@ -91,19 +93,7 @@ def drawn_shape(panels, title="Tool path on the wall against the command", tag="
     n = max(1, len(panels))
     fig, axes = plt.subplots(1, n, figsize=(3.6 * n, 3.6), squeeze=False)
     for ax, p in zip(axes[0], panels):
-        tr = np.asarray(p["tracing"], bool)
-        s = np.asarray(p["surface"])[tr]
-        ax.plot(s[:, 1], s[:, 2], "k--", lw=1.2, label="command")
-        for k, (label, tool, et) in enumerate(p["tools"]):
-            t = np.asarray(tool)[tr]
-            ax.plot(t[:, 1], t[:, 2], color=SERIES_COLORS[(k + 1) % len(SERIES_COLORS)], lw=1.4,
-                    label=f"{label} (E_t = {100 * et:.1f} cm)")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_title(p["title"], fontsize=9)
-        ax.set_xlabel("y on wall (m)")
-        ax.set_ylabel("z on wall (m)")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="upper right")
+        draw_shape_panel(ax, p, colors=SERIES_COLORS[1:], lw=1.4, legend_fontsize=7)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     return to_svg(fig, tag)
