@@ -5,6 +5,8 @@ CPU in one run, plus a device mode that advances 1,000 vmapped gp_jax runs by on
   python benchmarks/bench_bo.py --quick          # small subset, ~3 min on a loaded 2-core box
   python benchmarks/bench_bo.py --parts timing --cells '12,200,1'   # chosen cells only
   python benchmarks/bench_bo.py --parts timing   # one part (timing | efficiency)
+  python benchmarks/bench_bo.py --parts timing --cells '12,200,1' --gpjax-fits adam,lbfgs --no-baselines
+                                                 # gp_jax's Adam and L-BFGS fits, interleaved, no torch
   python benchmarks/bench_bo.py --plot-only      # redraw PNGs from the JSON already written
   python benchmarks/bench_bo.py --merge-timing DIR/bench_bo_timing.json   # fold re-measured cells in
   python benchmarks/bench_bo.py --gpu-round      # one vmapped round of 1,000 runs on jax.devices()[0]
@@ -65,6 +67,19 @@ GPJAX_SETTINGS = dict(
     lengthscale_prior="lognormal",
     prior_params=(-1.0, 1.0),
 )
+# gp_jax fits that `--gpjax-fits` times side by side (one child process each, rounds interleaved)
+# and `--gpjax-fit` runs in the efficiency part; each overrides GPJAX_SETTINGS. "adam" is the
+# setting above; "lbfgs" the bounded log-space L-BFGS fit (gp_jax/fit.py), warm-started the same
+# way, at most 30 iterations per round and stopping at the tolerances below.
+GPJAX_FITS = {
+    "adam": {},
+    "lbfgs": dict(fit_optimizer="lbfgs", fit_steps=30),
+}
+
+
+def gpjax_lib(fit: str) -> str:
+    """Result key of a gp_jax fit: "gp_jax" for the default ("adam"), "gp_jax_<fit>" otherwise."""
+    return "gp_jax" if fit == "adam" else f"gp_jax_{fit}"
 
 
 def _now():
@@ -163,16 +178,17 @@ def timed(fn, timeout_s):
 
 
 # --------------------------------------------------------------------------- one BO round per library
-def gpjax_config(dims, budget, q, n_init=10):
-    return bo.BOConfig(dims=dims, budget=budget, n_init=min(n_init, budget), q=q, **GPJAX_SETTINGS)
+def gpjax_config(dims, budget, q, n_init=10, fit="adam"):
+    return bo.BOConfig(dims=dims, budget=budget, n_init=min(n_init, budget), q=q,
+                       **dict(GPJAX_SETTINGS, **GPJAX_FITS[fit]))
 
 
 def gpjax_state(cfg, X, y, key):
     """A BOState holding the n rows of X, y, as a BO loop would have it at this round.
 
     With warm-started fits (cfg.fit_warm_start) the state also carries the previous round's
-    hyperparameters. Here they come from a thorough cold fit (8 restarts x 100 Adam steps) to the
-    rows before this round (all but the last q): the converged model of the loop so far.
+    hyperparameters. Here they come from a thorough cold fit (8 restarts x 100 steps of the config's
+    optimiser) to the rows before this round (all but the last q): the converged model of the loop so far.
     """
     unit = np.stack([np.zeros(cfg.dims), np.ones(cfg.dims)])
     state = bo.init(cfg, unit, key)
@@ -199,14 +215,14 @@ def gpjax_round_fn(cfg, state, key):
     return compile_s, round_fn
 
 
-def gpjax_worker(d, n, q):
+def gpjax_worker(d, n, q, fit="adam"):
     """Child process: compile, then time one round per 'r' line read on stdin (protocol '@@ json').
 
     A jitted XLA call cannot be interrupted by a signal, so the parent caps gp_jax by killing
     this process instead.
     """
     X, y = timing_data(d, n)
-    cfg = gpjax_config(d, n, q)
+    cfg = gpjax_config(d, n, q, fit=fit)
     key = jax.random.PRNGKey(d * 1000 + n + q)
     state = gpjax_state(cfg, X, y, key)
     t0 = _now()
@@ -222,8 +238,8 @@ def gpjax_worker(d, n, q):
 class GpJaxProcess:
     """Parent side of gpjax_worker: every reply is awaited under a wall-clock cap."""
 
-    def __init__(self, d, n, q):
-        self.proc = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--worker", f"{d},{n},{q}"],
+    def __init__(self, d, n, q, fit="adam"):
+        self.proc = subprocess.Popen([sys.executable, os.path.abspath(__file__), "--worker", f"{d},{n},{q},{fit}"],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
 
     def reply(self, timeout_s):
@@ -302,7 +318,13 @@ def quiet_warnings():
 # --------------------------------------------------------------------------- part 1: time per round
 def run_timing(args, out: Path):
     quiet_warnings()
-    import torch
+    fits = [f.strip() for f in args.gpjax_fits.split(",") if f.strip()]
+    unknown = set(fits) - set(GPJAX_FITS)
+    if unknown:
+        sys.exit(f"--gpjax-fits: unknown {sorted(unknown)}; known {sorted(GPJAX_FITS)}")
+    gp_libs = {gpjax_lib(f): f for f in fits}
+    if not args.no_baselines:
+        import torch
 
     if args.cells:
         cells = [tuple(map(int, c.split(","))) for c in args.cells.split(";") if c.strip()]
@@ -322,29 +344,32 @@ def run_timing(args, out: Path):
         reps = repeats if q == 1 else repeats_q64
         target = (d, n, q) == (12, 200, 1)
         cap = args.target_timeout_s if target and not args.quick else args.timeout_s
-        libs = ["gp_jax", "botorch"] + (["bayes_opt"] if q == 1 else [])
+        baselines = [] if args.no_baselines else ["botorch"] + (["bayes_opt"] if q == 1 else [])
+        libs = list(gp_libs) + baselines
         times = {k: [] for k in libs}
         status = {k: "ok" for k in libs}
         for lib in libs:
             if (lib, d, q) in capped_at and not target:
                 status[lib] = f"skipped (cap hit at n={capped_at[lib, d, q]})"
         la0 = loadavg()
-        compile_s = first_s = None
-        worker = None
-        if status["gp_jax"] == "ok":
-            worker = GpJaxProcess(d, n, q)
-            info = worker.reply(args.compile_timeout_s + cap)
-            if info is None:
-                status["gp_jax"] = "timeout"
-            else:
-                compile_s, first_s = info["compile_s"], info["first_call_s"]
+        compile_s = {lib: None for lib in gp_libs}
+        first_s = {lib: None for lib in gp_libs}
+        workers = {}
+        for lib, fit in gp_libs.items():
+            if status[lib] == "ok":
+                workers[lib] = GpJaxProcess(d, n, q, fit)
+                info = workers[lib].reply(args.compile_timeout_s + cap)
+                if info is None:
+                    status[lib] = "timeout"
+                else:
+                    compile_s[lib], first_s[lib] = info["compile_s"], info["first_call_s"]
         bo_opt = bayes_opt_optimizer(X, y, 0) if "bayes_opt" in libs else None
-        for r in range(reps):  # interleaved: gp_jax, botorch, bayes_opt, gp_jax, ...
+        for r in range(reps):  # interleaved: gp_jax (each fit), botorch, bayes_opt, gp_jax, ...
             for lib in libs:
                 if status[lib] != "ok":
                     continue
-                if lib == "gp_jax":
-                    t = worker.round(r, cap)
+                if lib in gp_libs:
+                    t = workers[lib].round(r, cap)
                     err = "timeout" if t is None else None
                 elif lib == "botorch":
                     t, err = timed(functools.partial(botorch_round, X, y, q, r), cap)
@@ -354,25 +379,28 @@ def run_timing(args, out: Path):
                     status[lib] = "timeout"  # a later rep hit the cap: times_s holds the completed ones
                 else:
                     times[lib].append(t)
-        if worker is not None:
+        for worker in workers.values():
             worker.close()
         for lib in libs:
             if status[lib] == "timeout" and (lib, d, q) not in capped_at:
                 capped_at[lib, d, q] = n
         la1 = loadavg()
-        row = dict(d=d, n=n, q=q, repeats=reps, gp_jax_compile_s=compile_s, gp_jax_first_call_s=first_s,
-                   timeout_s=cap, loadavg_before=la0, loadavg_after=la1)
+        row = dict(d=d, n=n, q=q, repeats=reps, timeout_s=cap, loadavg_before=la0, loadavg_after=la1)
+        for lib in gp_libs:
+            row[f"{lib}_compile_s"], row[f"{lib}_first_call_s"] = compile_s[lib], first_s[lib]
         for lib in libs:
             row[lib] = dict(times_s=times[lib], median_s=float(np.median(times[lib])) if times[lib] else None,
                             status=status[lib])
         rows.append(row)
         msg = " ".join(f"{lib}={row[lib]['median_s']:.3g}s" if row[lib]["median_s"] else f"{lib}={status[lib]}"
                        for lib in libs)
-        print(f"[timing] d={d:2d} n={n:3d} q={q:2d}  compile={compile_s}  {msg}  load={la1[0]:.2f}",
-              flush=True)
+        comp = " ".join(f"{lib}={c:.1f}s" for lib, c in compile_s.items() if c is not None)
+        print(f"[timing] d={d:2d} n={n:3d} q={q:2d}  compile: {comp}  {msg}  load={la1[0]:.2f}", flush=True)
     result = dict(
-        part="timing", quick=args.quick, machine=dict(machine_info(), loadavg_start=load_start), versions=versions(True),
-        torch_threads=torch.get_num_threads(), loadavg_end=loadavg(), wall_s=_now() - t_part,
+        part="timing", quick=args.quick, machine=dict(machine_info(), loadavg_start=load_start),
+        versions=versions(not args.no_baselines),
+        torch_threads=None if args.no_baselines else torch.get_num_threads(), loadavg_end=loadavg(),
+        wall_s=_now() - t_part, gpjax_fits={gpjax_lib(f): dict(GPJAX_FITS[f]) for f in fits},
         objective="bumps: sum of 4 anisotropic Gaussian bumps on [0,1]^d (benchmarks/bench_bo.py)",
         settings=dict(
             gp_jax=dict(GPJAX_SETTINGS, note="jitted bo.propose on a BOState holding exactly n observations "
@@ -399,8 +427,8 @@ def problems():
     return {"branin": gj.branin(), "hartmann6": gj.hartmann6()}
 
 
-def gpjax_efficiency(f, seeds, budget, n_init):
-    cfg = gpjax_config(f.dims, budget, 1, n_init)
+def gpjax_efficiency(f, seeds, budget, n_init, fit="adam"):
+    cfg = gpjax_config(f.dims, budget, 1, n_init, fit=fit)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds))
     run = jax.jit(jax.vmap(lambda k: bo.run_bo(cfg, f, f.bounds, k)))
     t0 = _now()
@@ -472,7 +500,7 @@ def run_efficiency(args, out: Path):
     for name in names:
         f = problems()[name]
         la0 = loadavg()
-        best_gj, X0, compile_s, run_s = gpjax_efficiency(f, seeds, budget, n_init)
+        best_gj, X0, compile_s, run_s = gpjax_efficiency(f, seeds, budget, n_init, args.gpjax_fit)
         curves = {"gp_jax": best_gj, "botorch": [], "bayes_opt": []}
         wall = {"gp_jax": run_s, "botorch": 0.0, "bayes_opt": 0.0}
         r_gj = f.optimum_value - np.asarray(best_gj)[:, -1]
@@ -519,7 +547,8 @@ def run_efficiency(args, out: Path):
         settings=dict(
             common="same n_init-point Latin-hypercube initial design per seed for all libraries (drawn by "
                    "gp_jax's bo.init); maximisation form; regret = optimum - best observed",
-            gp_jax=dict(GPJAX_SETTINGS, note="all seeds in one jit(vmap(run_bo)) call"),
+            gp_jax=dict(GPJAX_SETTINGS, **GPJAX_FITS[args.gpjax_fit], gpjax_fit=args.gpjax_fit,
+                        note="all seeds in one jit(vmap(run_bo)) call"),
             botorch="SingleTaskGP + fit_gpytorch_mll, LogEI, optimize_acqf(num_restarts=10, raw_samples=512), "
                     "inputs scaled to the unit cube",
             bayes_opt="library defaults (UCB kappa=2.576), suggest/register loop"),
@@ -575,7 +604,8 @@ def run_gpu_round(args, out: Path):
 
 
 # --------------------------------------------------------------------------- plots (read JSON only)
-LIB_STYLE = {"gp_jax": dict(color="C0", marker="o"), "botorch": dict(color="C3", marker="s"),
+LIB_STYLE = {"gp_jax": dict(color="C0", marker="o"), "gp_jax_lbfgs": dict(color="C1", marker="D"),
+             "botorch": dict(color="C3", marker="s"),
              "bayes_opt": dict(color="C2", marker="^")}
 
 
@@ -684,6 +714,12 @@ def main(argv=None):
     ap.add_argument("--target-timeout-s", type=float, default=120.0,
                     help="cap for the target cell d=12, n=200, q=1 [s]")
     ap.add_argument("--compile-timeout-s", type=float, default=120.0, help="cap on gp_jax compile [s]")
+    ap.add_argument("--gpjax-fits", default="adam",
+                    help=f"timing: comma list of gp_jax fits to time side by side, from {sorted(GPJAX_FITS)}")
+    ap.add_argument("--gpjax-fit", default="adam", choices=sorted(GPJAX_FITS),
+                    help="efficiency: the gp_jax fit to run")
+    ap.add_argument("--no-baselines", action="store_true",
+                    help="timing: gp_jax only (no BoTorch / bayes_opt, no torch import)")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--seed-offset", type=int, default=20,
@@ -695,7 +731,8 @@ def main(argv=None):
     ap.add_argument("--n-init", type=int, default=10)
     args = ap.parse_args(argv)
     if args.worker:
-        gpjax_worker(*map(int, args.worker.split(",")))
+        d, n, q, fit = args.worker.split(",")
+        gpjax_worker(int(d), int(n), int(q), fit)
         return
     out = args.out
     out.mkdir(parents=True, exist_ok=True)

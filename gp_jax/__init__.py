@@ -8,7 +8,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from . import test_functions  # noqa: E402
+from . import lbfgs, test_functions  # noqa: E402
 from .acquisition import (  # noqa: E402
     ACQUISITIONS,
     acquisition_from_moments,
@@ -37,6 +37,7 @@ from .bo import (  # noqa: E402
     initial_points,
     mean_seen,
     metrics,
+    model_mask,
     num_failures,
     propose,
     run_bo,
@@ -45,7 +46,7 @@ from .bo import (  # noqa: E402
     worst_seen,
 )
 from .design import initial_design, latin_hypercube, sobol, uniform  # noqa: E402
-from .fit import fit_gp, lengthscale_log_prior, log_posterior_objective  # noqa: E402
+from .fit import FitInfo, data_finite, fit_gp, lengthscale_log_prior, log_posterior_objective  # noqa: E402
 from .gp import (  # noqa: E402
     JITTER_LADDER,
     NOISE_FLOOR,
@@ -58,6 +59,7 @@ from .gp import (  # noqa: E402
     masked_gram,
     masked_mean_std,
     mean_and_var,
+    observed_rows,
     posterior,
     predict,
     prepare_data,

@@ -39,8 +39,12 @@ class BOConfig:
     "kriging_believer" | "constant_liar" (liar = min observed) | "thompson".
     conditioning: "none" | "logistic" (S = 1 / (1 + exp(-l (r - r0))), r0 the best
     initial reward). Non-finite or flagged-failed observations get failure_value.
-    GP fit: fit_restarts starts x fit_steps steps of fit_optimizer ("adam" | "lbfgs") at
-    fit_learning_rate (Adam). fit_warm_start: restart 0 starts from the hyperparameters of
+    GP fit: fit_restarts starts of fit_optimizer. "adam" (the default, kept so that earlier
+    studies reproduce): fit_steps Adam steps at fit_learning_rate on the softplus-raw leaves.
+    "lbfgs": bounded L-BFGS on the log hyperparameters (`fit.fit_gp`), at most fit_steps
+    iterations, stopping at fit_gtol / fit_ftol, inside fit_lengthscale_bounds,
+    fit_variance_bounds and fit_noise_bounds (noise above noise_floor); it reaches the ML-II
+    optimum (docs/gp_jax.md). fit_warm_start: restart 0 starts from the hyperparameters of
     the previous round's fit (state.gp_params, kept by `propose` / `run_bo`) instead of the
     fixed default, so a few steps per round suffice; the other restarts are random.
     """
@@ -65,6 +69,11 @@ class BOConfig:
     fit_learning_rate: float = 0.05
     fit_optimizer: str = "adam"
     fit_warm_start: bool = False
+    fit_gtol: float = 1e-5
+    fit_ftol: float = 2.2e-9
+    fit_lengthscale_bounds: tuple = fitm.LENGTHSCALE_BOUNDS
+    fit_variance_bounds: tuple = fitm.VARIANCE_BOUNDS
+    fit_noise_bounds: tuple = fitm.NOISE_BOUNDS
     lengthscale_prior: str = "none"
     prior_params: tuple = (0.0, 1.0)
     num_raw_samples: int = 4096
@@ -91,6 +100,12 @@ class BOConfig:
             raise ValueError(f"fit_restarts must be >= 1, got {self.fit_restarts}")
         if self.fit_steps < 0:
             raise ValueError(f"fit_steps must be >= 0, got {self.fit_steps}")
+        for name in ("fit_lengthscale_bounds", "fit_variance_bounds", "fit_noise_bounds"):
+            b = getattr(self, name)
+            if len(b) != 2 or not 0.0 < b[0] <= b[1]:
+                raise ValueError(f"{name} must be (lower, upper) with 0 < lower <= upper, got {b}")
+        if not (self.fit_gtol >= 0.0 and self.fit_ftol >= 0.0):
+            raise ValueError(f"fit_gtol and fit_ftol must be >= 0, got {self.fit_gtol}, {self.fit_ftol}")
         if self.dims < 1:
             raise ValueError(f"dims must be >= 1, got {self.dims}")
         if not 1 <= self.n_init <= self.budget:
@@ -117,7 +132,10 @@ class BOState:
     row was observed in (0 = initial design, -1 = not yet); count, round: scalars;
     key; bounds (2, d); acq_param (xi or kappa, data); r0: logistic centre; gp_params:
     hyperparameters of the last fit (`propose` / `run_bo` keep them; the fixed default
-    before any fit), the warm start of the next fit when config.fit_warm_start.
+    before any fit), the warm start of the next fit when config.fit_warm_start;
+    fit_info: `fit.FitInfo` of the last fit (`FitInfo.empty()` before any);
+    num_fit_failures: int, fits so far whose every restart ended non-finite (their round
+    went on with the start hyperparameters). A host loop reads these two to report failures.
     """
 
     X: jax.Array
@@ -134,6 +152,8 @@ class BOState:
     acq_param: jax.Array
     r0: jax.Array
     gp_params: gpm.GPParams
+    fit_info: fitm.FitInfo
+    num_fit_failures: jax.Array
 
 
 jax.tree_util.register_dataclass(
@@ -170,6 +190,8 @@ def init(config: BOConfig, bounds, key, initial_points=None, acq_param=None) -> 
         acq_param=jnp.asarray(ap, _F64),
         r0=jnp.zeros((), _F64),
         gp_params=fitm.default_init(d, config.kernel, config.mean_kind, config.noise_floor),
+        fit_info=fitm.FitInfo.empty(),
+        num_fit_failures=jnp.zeros((), jnp.int32),
     )
 
 
@@ -196,7 +218,9 @@ def tell(config: BOConfig, state: BOState, x, y, failed=None) -> BOState:
     """Record k observations x: (k, d), y: (k,), failed: optional (k,) bool.
 
     Non-finite y or failed=True rows are flagged failed and get config.failure_value
-    (never NaN into the GP); y_raw keeps what was returned. Rows past the budget are dropped.
+    (never NaN into the GP); y_raw keeps what was returned. A row of x with NaN/inf is
+    flagged failed too and stored as given, but the GP never sees it (`model_mask`).
+    Rows past the budget are dropped.
     """
     validation.check_matrix(x, "x", dims=config.dims)
     k = jnp.shape(x)[0]
@@ -207,7 +231,7 @@ def tell(config: BOConfig, state: BOState, x, y, failed=None) -> BOState:
         raise ValueError(f"failed must have shape ({k},), got {np.shape(failed)}")
     x = jnp.asarray(x, _F64)
     y_raw = jnp.asarray(y).astype(_F64)
-    bad = ~jnp.isfinite(y_raw)
+    bad = ~jnp.isfinite(y_raw) | ~jnp.all(jnp.isfinite(x), axis=1)
     if failed is not None:
         bad = bad | jnp.asarray(failed, bool)
     y_clean = jnp.where(bad, jnp.asarray(config.failure_value, _F64), y_raw)
@@ -231,11 +255,29 @@ def tell(config: BOConfig, state: BOState, x, y, failed=None) -> BOState:
     )
 
 
+def model_mask(state: BOState):
+    """(budget,) bool: the rows the GP is fitted to, the observed rows whose x is finite."""
+    return state.mask & jnp.all(jnp.isfinite(state.X), axis=1)
+
+
 def fit_model(config: BOConfig, state: BOState, key):
     """Fit the GP to the state's data. Returns (GPParams, X_unit, y_std, DataScaling)."""
-    Xu, ys, scaling = gpm.prepare_data(state.X, state.y_model, state.mask, state.bounds)
-    params = fitm.fit_gp(
-        key, Xu, ys, state.mask,
+    params, _, Xu, ys, scaling = fit_model_with_info(config, state, key)
+    return params, Xu, ys, scaling
+
+
+def fit_model_with_info(config: BOConfig, state: BOState, key):
+    """`fit_model` plus the fit's `FitInfo`: (GPParams, FitInfo, X_unit, y_std, DataScaling).
+
+    Fitted to the rows of `model_mask(state)`; rows of x with NaN/inf are moved to the box
+    centre in X_unit (where the unobserved rows already are), so nothing non-finite is left.
+    """
+    gm = model_mask(state)
+    finite_rows = jnp.all(jnp.isfinite(state.X), axis=1)
+    X = jnp.where(finite_rows[:, None], state.X, 0.5 * (state.bounds[0] + state.bounds[1]))
+    Xu, ys, scaling = gpm.prepare_data(X, state.y_model, gm, state.bounds)
+    params, info = fitm.fit_gp(
+        key, Xu, ys, gm,
         kernel_kind=config.kernel,
         num_restarts=config.fit_restarts,
         num_steps=config.fit_steps,
@@ -246,8 +288,14 @@ def fit_model(config: BOConfig, state: BOState, key):
         noise_floor=config.noise_floor,
         optimizer=config.fit_optimizer,
         init_params=state.gp_params if config.fit_warm_start else None,
+        lengthscale_bounds=config.fit_lengthscale_bounds,
+        variance_bounds=config.fit_variance_bounds,
+        noise_bounds=config.fit_noise_bounds,
+        gtol=config.fit_gtol,
+        ftol=config.fit_ftol,
+        return_info=True,
     )
-    return params, Xu, ys, scaling
+    return params, info, Xu, ys, scaling
 
 
 def make_maximizer(config: BOConfig):
@@ -273,7 +321,8 @@ def propose(config: BOConfig, state: BOState, key):
     """(candidates (q, d) in original units inside the bounds, state with the new fit).
 
     The returned state differs from `state` only in gp_params (the hyperparameters just
-    fitted): pass it on to `tell` so the next fit can warm-start from them.
+    fitted), fit_info and num_fit_failures: pass it on to `tell` so the next fit can
+    warm-start from them and the failure count carries on.
 
     Fits the GP (restarts), builds the acquisition from the posterior and the incumbent
     (max of y_model), maximises it (q == 1) or proposes a batch (q > 1, config.batch_method).
@@ -282,28 +331,30 @@ def propose(config: BOConfig, state: BOState, key):
     if not validation.is_traced(state.count) and int(state.count) < 1:
         raise ValueError("state has no observations: tell the initial design before ask")
     kf, ka = jax.random.split(key)
-    params, Xu, ys, scaling = fit_model(config, state, kf)
+    params, info, Xu, ys, scaling = fit_model_with_info(config, state, kf)
+    gm = model_mask(state)
     maximize = make_maximizer(config)
     if config.q == 1:
-        post = gpm.posterior(params, Xu, ys, state.mask)
-        y_best = jnp.max(jnp.where(state.mask, ys, -jnp.inf))
+        post = gpm.posterior(params, Xu, ys, gm)
+        y_best = jnp.max(jnp.where(gm, ys, -jnp.inf))
         acq = acqm.make_acquisition(config.acquisition, post, y_best, state.acq_param)
-        u, _ = maximize(ka, acq, Xu, state.mask)
+        u, _ = maximize(ka, acq, Xu, gm)
         U = u[None, :]
     elif config.batch_method == "thompson":
         U = batchm.propose_batch_thompson(
-            ka, params, Xu, ys, state.mask, config.q,
+            ka, params, Xu, ys, gm, config.q,
             num_features=config.thompson_features, num_candidates=config.thompson_candidates,
             num_steps=config.num_steps,
         )
     else:
         liar = "believer" if config.batch_method == "kriging_believer" else "min"
         U = batchm.propose_batch_greedy(
-            ka, params, Xu, ys, state.mask, config.q, maximize, config.acquisition,
+            ka, params, Xu, ys, gm, config.q, maximize, config.acquisition,
             state.acq_param, liar,
         )
     x = jnp.clip(scaling.from_unit(U), state.bounds[0], state.bounds[1])
-    return x, dataclasses.replace(state, gp_params=params)
+    return x, dataclasses.replace(state, gp_params=params, fit_info=info,
+                                  num_fit_failures=state.num_fit_failures + (~info.ok).astype(jnp.int32))
 
 
 def ask(config: BOConfig, state: BOState, key):

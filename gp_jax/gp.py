@@ -120,13 +120,21 @@ def masked_gram(params: GPParams, X, mask):
     """Noisy covariance on the buffer, padded rows decoupled: (n, n).
 
     Observed block: K + noise I. Padded rows/cols: identity, so they leave the
-    Cholesky factor, the solves and the log-determinant unchanged.
+    Cholesky factor, the solves and the log-determinant unchanged (whatever X holds there,
+    NaN included: those rows are zeroed before the kernel sees them, so no gradient is NaN).
     """
     m = jnp.asarray(mask, bool)
+    X = observed_rows(X, m)
     K = params.kernel.gram(X, X)
     both = m[:, None] & m[None, :]
     K = jnp.where(both, K, 0.0)
     return K + jnp.diag(jnp.where(m, params.noise, 1.0))
+
+
+def observed_rows(X, mask):
+    """X: (n, d) with the rows outside mask set to 0 (padding may hold anything, NaN included)."""
+    X = jnp.asarray(X, _F64)
+    return jnp.where(jnp.asarray(mask, bool)[:, None], X, 0.0)
 
 
 def _observed_eye(K, mask):
@@ -265,8 +273,8 @@ jax.tree_util.register_dataclass(
 def posterior(params: GPParams, X, y, mask) -> Posterior:
     """Condition the GP on the observed rows of a buffer X: (n, d), y: (n,), mask: (n,)."""
     validation.check_data(X, y, mask)
-    X = jnp.asarray(X, _F64)
     mask = jnp.asarray(mask, bool)
+    X = observed_rows(X, mask)
     r = _residual(params, y, mask)
     L, _ = cholesky_with_jitter(masked_gram(params, X, mask), mask)
     Li = lower_triangular_inverse(L)

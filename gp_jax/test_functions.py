@@ -146,3 +146,31 @@ def rosenbrock(dims: int = 2, maximize: bool = True) -> TestFunction:
         _rosenbrock,
         maximize,
     )
+
+
+# --------------------------------------------------------------------------- GP regression data
+def regression_problem(seed: int, n: int, dims: int, relevant: int, noise_std: float):
+    """A deterministic GP-fitting data set: X: (n, dims) uniform on the unit cube and
+    y: (n,) standardised (mean 0, std 1) values of a smooth function of the first `relevant`
+    inputs plus Gaussian noise (noise_std before standardising); the other inputs are irrelevant,
+    so their ML-II lengthscales should run to the upper bound. numpy arrays, float64.
+    """
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(0.0, 1.0, (n, dims))
+    w = rng.uniform(2.0, 6.0, relevant)
+    phase = rng.uniform(0.0, 2.0 * math.pi, relevant)
+    f = np.sum(np.sin(w * X[:, :relevant] + phase), axis=1) + 0.5 * X[:, 0] * X[:, relevant - 1]
+    y = f + noise_std * rng.normal(size=n)
+    return X, (y - y.mean()) / y.std()
+
+
+# Fixed problems on which `fit_gp` is checked against scikit-learn's L-BFGS-B with restarts
+# (tests/gp_jax/test_gpjax_fit_sklearn.py, benchmarks/gp_fit_vs_sklearn.py).
+REGRESSION_PROBLEMS = {
+    "d5_two_irrelevant_rbf": dict(kernel="rbf", seed=0, n=50, dims=5, relevant=3, noise_std=0.05),
+    "d5_two_irrelevant_matern52": dict(kernel="matern52", seed=0, n=50, dims=5, relevant=3, noise_std=0.05),
+    "d5_two_irrelevant_noisy_rbf": dict(kernel="rbf", seed=1, n=50, dims=5, relevant=3, noise_std=0.3),
+    "d5_two_irrelevant_noisy_matern52": dict(kernel="matern52", seed=1, n=50, dims=5, relevant=3, noise_std=0.3),
+    "d5_all_relevant_matern52": dict(kernel="matern52", seed=2, n=50, dims=5, relevant=5, noise_std=0.1),
+    "d5_one_relevant_rbf": dict(kernel="rbf", seed=3, n=50, dims=5, relevant=1, noise_std=0.1),
+}
