@@ -3,8 +3,11 @@
   python benchmarks/bench_gp_fit.py
 
 - one LML value, and one value-and-gradient (the unit of every fit step);
-- the cold vmapped fit, 8 restarts x 100 Adam steps (BOConfig's default);
-- one warm-started restart x 30 Adam steps with the log-normal prior (bench_bo.py's setting);
+- the cold vmapped fit, 8 restarts x 100 Adam steps (BOConfig's default), and 8 restarts x at most
+  100 iterations of the bounded L-BFGS fit (`optimizer="lbfgs"`);
+- one warm-started restart x 30 Adam steps with the log-normal prior (bench_bo.py's setting), and
+  the same with L-BFGS (at most 30 iterations; the number it ran is printed), each from its own
+  cold fit;
 - the acquisition optimisation alone (bench_bo.py's settings with 0 fit steps: `propose` then
   does no fit work beyond evaluating its start).
 Each figure is the best of 5 calls (3 for the cold fit), in seconds.
@@ -46,15 +49,19 @@ def main():
     print(f"device {jax.devices()[0]}, n={n}, d={d}")
     print(f"LML value:            {best_of(lml, p0) * 1e3:.2f} ms")
     print(f"LML value + gradient: {best_of(jax.jit(jax.value_and_grad(lml)), p0) * 1e3:.2f} ms")
-    cold = jax.jit(lambda k: fit.fit_gp(k, X, y, mask, kernel_kind="matern52", num_restarts=8, num_steps=100))
-    print(f"cold fit, 8 restarts x 100 Adam steps: {best_of(cold, jax.random.PRNGKey(1), repeats=3):.3f} s")
     s = bb.GPJAX_SETTINGS
-    warm = jax.jit(lambda k, p: fit.fit_gp(
-        k, X, y, mask, kernel_kind="matern52", num_restarts=s["fit_restarts"], num_steps=s["fit_steps"],
-        prior=s["lengthscale_prior"], prior_params=s["prior_params"], init_params=p))
-    p_fit = cold(jax.random.PRNGKey(1))
-    print(f"warm fit, {s['fit_restarts']} x {s['fit_steps']} Adam steps from the cold fit: "
-          f"{best_of(warm, jax.random.PRNGKey(2), p_fit):.3f} s")
+    for opt in ("adam", "lbfgs"):
+        cold = jax.jit(lambda k, opt=opt: fit.fit_gp(k, X, y, mask, kernel_kind="matern52", num_restarts=8,
+                                                     num_steps=100, optimizer=opt))
+        print(f"cold fit, 8 restarts x 100 {opt} steps: {best_of(cold, jax.random.PRNGKey(1), repeats=3):.3f} s")
+        warm = jax.jit(lambda k, p, opt=opt: fit.fit_gp(
+            k, X, y, mask, kernel_kind="matern52", num_restarts=s["fit_restarts"], num_steps=s["fit_steps"],
+            prior=s["lengthscale_prior"], prior_params=s["prior_params"], init_params=p, optimizer=opt,
+            return_info=True))
+        p_fit = cold(jax.random.PRNGKey(1))
+        iters = int(warm(jax.random.PRNGKey(2), p_fit)[1].num_iterations)
+        print(f"warm fit, {s['fit_restarts']} x {s['fit_steps']} {opt} steps from the cold fit ({iters} run): "
+              f"{best_of(warm, jax.random.PRNGKey(2), p_fit):.3f} s")
     Xd, yd = bb.timing_data(d, n)
     cfg = dataclasses.replace(bb.gpjax_config(d, n, 1), fit_steps=0)
     state = bb.gpjax_state(cfg, Xd, yd, jax.random.PRNGKey(0))

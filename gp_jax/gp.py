@@ -12,11 +12,14 @@ import jax
 import jax.numpy as jnp
 
 from . import kernels as kern
+from . import linalg
 from . import validation
 
 _F64 = jnp.float64
 NOISE_FLOOR = 1e-6
-JITTER_LADDER = (1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
+# Diagonal jitter tried in turn until the Cholesky factor is finite. 0 first: a gram that
+# factors as it is (the noise floor makes that the rule) is left exact.
+JITTER_LADDER = (0.0, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
 MEAN_KINDS = ("zero", "constant")
 
 
@@ -157,12 +160,12 @@ def _factor_with_jitter(K, mask, ladder=JITTER_LADDER):
 
     def body(state):
         i, _, _ = state
-        L = jnp.linalg.cholesky(Ks + levels[i] * eye)
+        L = linalg.cholesky(Ks + levels[i] * eye)
         good = jnp.all(jnp.isfinite(L))
         return jnp.where(good, i, i + 1), good, L
 
     # Level 0 outside the loop: when it succeeds (the common case) the loop runs no iteration.
-    L0 = jnp.linalg.cholesky(Ks + levels[0] * eye)
+    L0 = linalg.cholesky(Ks + levels[0] * eye)
     good0 = jnp.all(jnp.isfinite(L0))
     i0 = jnp.where(good0, 0, 1)
     i, _, L = jax.lax.while_loop(cond, body, (i0, good0, L0))
@@ -177,7 +180,7 @@ def cholesky_with_jitter(K, mask=None, ladder=JITTER_LADDER):
     differentiable. Jitter is added only on observed rows (mask). Returns (L, jitter).
     """
     _, jitter = _factor_with_jitter(K, mask, ladder)
-    return jnp.linalg.cholesky(K + jitter * _observed_eye(K, mask)), jitter
+    return linalg.cholesky(K + jitter * _observed_eye(K, mask)), jitter
 
 
 def lower_triangular_inverse(L):
@@ -185,10 +188,10 @@ def lower_triangular_inverse(L):
 
     Solved as X L = I (right-side, untransposed): on CPU this variant of XLA's triangular
     solve is ~100x faster than the left-side/transposed ones, and with L^-1 in hand every
-    later solve is a matmul (fast and trivially differentiable on any device).
+    later solve is a matmul (fast and trivially differentiable on any device). Like every
+    factorisation here it goes through `gp_jax.linalg` (one matrix at a time under vmap on CPU).
     """
-    eye = jnp.eye(L.shape[-1], dtype=L.dtype)
-    return jax.lax.linalg.triangular_solve(L, eye, left_side=False, lower=True, transpose_a=False)
+    return linalg.lower_triangular_inverse(L)
 
 
 @jax.custom_vjp

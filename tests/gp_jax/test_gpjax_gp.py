@@ -7,7 +7,7 @@ import pytest
 
 import gp_jax as gj
 
-JIT = gj.JITTER_LADDER[0]  # the smallest ladder level is always added on observed rows
+JIT = gj.JITTER_LADDER[0]  # the first ladder level (0: none) is what a well-conditioned gram gets
 
 
 def np_matern52(A, B, ls, var):
