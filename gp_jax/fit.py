@@ -33,8 +33,10 @@ class FitInfo:
     failed: the start of restart 0 is returned). data_finite: bool, X and y are finite on the
     observed rows. log_posterior: LML + log prior of the returned hyperparameters (-inf when
     not ok). num_finite: int, restarts that ended finite. num_iterations: int, optimiser
-    iterations of the returned restart. converged: bool, its L-BFGS tolerance was met (always
-    False for Adam, which runs its fixed number of steps).
+    iterations of the returned restart; num_evaluations: int, its objective-and-gradient
+    evaluations (the cost: Adam's num_steps + 1; L-BFGS's one per line-search trial, plus the
+    start). converged: bool, its L-BFGS tolerance was met (always False for Adam, which runs
+    its fixed number of steps).
     """
 
     ok: jax.Array
@@ -42,13 +44,15 @@ class FitInfo:
     log_posterior: jax.Array
     num_finite: jax.Array
     num_iterations: jax.Array
+    num_evaluations: jax.Array
     converged: jax.Array
 
     @classmethod
     def empty(cls):
         """The info of no fit yet (ok, nothing run)."""
         return cls(jnp.ones((), bool), jnp.ones((), bool), jnp.full((), -jnp.inf, _F64),
-                   jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), jnp.zeros((), bool))
+                   jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
+                   jnp.zeros((), bool))
 
 
 jax.tree_util.register_dataclass(
@@ -197,10 +201,11 @@ def fit_gp(
       kernel_kind, mean_kind, optimizer, prior, counts, return_info: static.
       optimizer: "lbfgs" (default): projected L-BFGS (`gp_jax.lbfgs.minimize`) on the log
         lengthscales, log variance and log(noise - noise_floor) within the bounds (and the
-        free mean), at most `num_steps` iterations of at most 20 evaluations each, stopping
-        at `gtol` (max |projected gradient| of the total -LML) or `ftol` (relative decrease,
-        SciPy's rule). "adam": `num_steps` Adam steps at `learning_rate` on -LML / n of the
-        softplus-raw leaves, unbounded (the fit of earlier versions).
+        free mean), at most `num_steps` + 1 objective-and-gradient evaluations per restart
+        (Adam's cost for `num_steps` steps), stopping earlier at `gtol` (max |projected
+        gradient| of the total -LML) or `ftol` (relative decrease, SciPy's rule). "adam":
+        `num_steps` Adam steps at `learning_rate` on -LML / n of the softplus-raw leaves,
+        unbounded (the fit of earlier versions).
       learning_rate, prior_params, bounds, gtol, ftol: data.
       init_params: optional GPParams (data) to start restart 0 from instead of
         `default_init`, e.g. the previous round's fit (a warm start).
@@ -233,9 +238,9 @@ def fit_gp(
         return -log_posterior_objective(p, X, y, mask, prior, prior_params)
 
     if optimizer == "adam":
-        ps, losses, iters, converged = _fit_adam(neg_log_posterior, inits, n_obs, num_steps, learning_rate)
+        ps, losses, iters, evals, converged = _fit_adam(neg_log_posterior, inits, n_obs, num_steps, learning_rate)
     else:
-        ps, losses, iters, converged = _fit_lbfgs(
+        ps, losses, iters, evals, converged = _fit_lbfgs(
             neg_log_posterior, inits, num_steps, (lengthscale_bounds, variance_bounds, noise_bounds), gtol, ftol)
     best = jnp.argmin(losses)
     params = jax.tree_util.tree_map(lambda a: a[best], ps)
@@ -248,6 +253,7 @@ def fit_gp(
         log_posterior=jnp.where(ok, -losses[best], -jnp.inf),
         num_finite=jnp.sum(jnp.isfinite(losses)).astype(jnp.int32),
         num_iterations=iters[best].astype(jnp.int32),
+        num_evaluations=evals[best].astype(jnp.int32),
         converged=converged[best] & ok,
     )
     return params, info
@@ -255,7 +261,7 @@ def fit_gp(
 
 def _fit_adam(neg_log_posterior, inits, n_obs, num_steps, learning_rate):
     """Adam on the softplus-raw leaves from each start. Returns (params, total losses (+inf
-    where not finite), iterations, converged) over the restarts."""
+    where not finite), iterations, evaluations, converged) over the restarts."""
     def loss(p):
         # Per-observation scale keeps one learning rate sensible for any n.
         return neg_log_posterior(p) / n_obs
@@ -282,7 +288,8 @@ def _fit_adam(neg_log_posterior, inits, n_obs, num_steps, learning_rate):
 
     ps, losses = jax.vmap(run_one)(inits)
     r = losses.shape[0]
-    return ps, losses, jnp.full((r,), num_steps, jnp.int32), jnp.zeros((r,), bool)
+    return (ps, losses, jnp.full((r,), num_steps, jnp.int32), jnp.full((r,), num_steps + 1, jnp.int32),
+            jnp.zeros((r,), bool))
 
 
 def _fit_lbfgs(neg_log_posterior, inits, num_steps, bounds, gtol, ftol):
@@ -300,11 +307,13 @@ def _fit_lbfgs(neg_log_posterior, inits, num_steps, bounds, gtol, ftol):
 
     def run_one(p0):
         theta0, _ = ravel_pytree(to_log_space(p0))
-        res = lbfgs.minimize(value_and_grad, theta0, lo, hi, max_iterations=num_steps, gtol=gtol, ftol=ftol)
+        # As many objective evaluations as Adam's num_steps at most (and so as many iterations).
+        res = lbfgs.minimize(value_and_grad, theta0, lo, hi, max_iterations=num_steps, gtol=gtol, ftol=ftol,
+                             max_evaluations=num_steps + 1)
         ok = jnp.isfinite(res.value)
         # A start that is not finite returns itself (unprojected), as Adam's skipped steps do.
         p = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b),
                                    from_log_space(unravel(res.x), mean_kind, noise_floor), p0)
-        return p, jnp.where(ok, res.value, jnp.inf), res.num_iterations, res.converged
+        return p, jnp.where(ok, res.value, jnp.inf), res.num_iterations, res.num_evaluations, res.converged
 
     return jax.vmap(run_one)(inits)

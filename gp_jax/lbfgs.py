@@ -1,5 +1,6 @@
 """Box-constrained L-BFGS that always terminates: at most `max_iterations` iterations, each with
-at most `max_linesearch` objective evaluations, in `lax.while_loop`s (eager, jit and vmap alike).
+at most `max_linesearch` objective evaluations, and at most `max_evaluations` in all, in
+`lax.while_loop`s (eager, jit and vmap alike).
 
 Projected L-BFGS: a variable on a bound whose gradient points out of the box is held fixed for
 the step, the two-loop direction is taken on the free ones, and trial points are projected back
@@ -19,9 +20,10 @@ _F64 = jnp.float64
 _EPS = float(jnp.finfo(jnp.float64).eps)
 
 # status codes of LBFGSResult.status
-RUNNING, CONVERGED_GRADIENT, CONVERGED_VALUE, MAX_ITERATIONS, LINESEARCH_FAILED, NONFINITE_START = range(6)
+(RUNNING, CONVERGED_GRADIENT, CONVERGED_VALUE, MAX_ITERATIONS, LINESEARCH_FAILED, NONFINITE_START,
+ MAX_EVALUATIONS) = range(7)
 STATUS_NAMES = ("running", "gradient_tolerance", "value_tolerance", "max_iterations",
-                "linesearch_failed", "nonfinite_start")
+                "linesearch_failed", "nonfinite_start", "max_evaluations")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,19 +82,24 @@ def _two_loop(q, S, Y, rho):
 
 
 def minimize(value_and_grad, x0, lower, upper, max_iterations: int = 100, memory: int = 10,
-             max_linesearch: int = 20, gtol: float = 1e-5, ftol: float = 2.2e-9) -> LBFGSResult:
+             max_linesearch: int = 20, gtol: float = 1e-5, ftol: float = 2.2e-9,
+             max_evaluations: int | None = None) -> LBFGSResult:
     """Minimise f over the box [lower, upper] from x0.
 
     Args:
       value_and_grad: x (p,) -> (f scalar, grad (p,)); non-finite values are rejected trials.
       x0, lower, upper: (p,) float64; bounds may be +-inf; x0 is projected into the box.
       max_iterations, memory, max_linesearch: static ints (the caps that bound the work).
+      max_evaluations: cap on all calls of value_and_grad, the one at x0 included (None: only
+        the caps above, so at most 1 + max_iterations * max_linesearch).
       gtol: stop when max |projected gradient| <= gtol.
       ftol: stop when (f_k - f_{k+1}) / max(|f_k|, |f_{k+1}|, 1) <= ftol (SciPy's L-BFGS-B rule).
     Returns: LBFGSResult. Every accepted step lowered f (Armijo), so `value` is the lowest seen.
     A failed line search drops the memory and retries along the projected steepest descent;
     if that fails too the run stops with status LINESEARCH_FAILED.
     """
+    if max_evaluations is None:
+        max_evaluations = 1 + max_iterations * max_linesearch
     lower = jnp.asarray(lower, _F64)
     upper = jnp.asarray(upper, _F64)
     x0 = jnp.clip(jnp.asarray(x0, _F64), lower, upper)
@@ -109,8 +116,8 @@ def minimize(value_and_grad, x0, lower, upper, max_iterations: int = 100, memory
             jnp.zeros((), jnp.int32), jnp.ones((), jnp.int32), status0.astype(jnp.int32))
 
     def cond(state):
-        *_, it, _, status = state
-        return (status == RUNNING) & (it < max_iterations)
+        *_, it, nfev, status = state
+        return (status == RUNNING) & (it < max_iterations) & (nfev < max_evaluations)
 
     def body(state):
         x, f, g, S, Y, rho, it, nfev, _ = state
@@ -127,7 +134,7 @@ def minimize(value_and_grad, x0, lower, upper, max_iterations: int = 100, memory
 
         def ls_cond(ls):
             _, k, accepted, *_ = ls
-            return ~accepted & (k < max_linesearch)
+            return ~accepted & (k < max_linesearch) & (nfev + k < max_evaluations)
 
         def ls_body(ls):
             step, k, _, _, _, _ = ls
@@ -170,6 +177,10 @@ def minimize(value_and_grad, x0, lower, upper, max_iterations: int = 100, memory
                       jnp.where(rel <= ftol, CONVERGED_VALUE, RUNNING)),
             # Steepest descent that cannot move: failed search, or a step below rounding.
             jnp.where(steepest, jnp.where(accepted, CONVERGED_GRADIENT, LINESEARCH_FAILED), RUNNING))
+        # Out of evaluations (a search cut short by the budget has not failed).
+        out_of_budget = nfev + k >= max_evaluations
+        status = jnp.where(out_of_budget & ((status == RUNNING) | (status == LINESEARCH_FAILED)),
+                           MAX_EVALUATIONS, status)
         return (x_new, f_new, g_new, S_new, Y_new, rho_new, it + 1, nfev + k, status.astype(jnp.int32))
 
     x, f, g, _, _, _, it, nfev, status = jax.lax.while_loop(cond, body, init)

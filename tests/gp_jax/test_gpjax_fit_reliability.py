@@ -55,6 +55,11 @@ def test_minimize_is_bounded_when_the_objective_turns_nan():
                        max_iterations=40, max_linesearch=8)
     np.testing.assert_allclose(r.x, 1.0 / np.sqrt(2.0), atol=1e-5)
     assert int(r.num_evaluations) <= 1 + 40 * 8
+    # An evaluation budget stops it early, and it says so.
+    r = lbfgs.minimize(jax.value_and_grad(f), jnp.full(3, 3.0), -5.0 * jnp.ones(3), 5.0 * jnp.ones(3),
+                       max_iterations=40, max_evaluations=4)
+    assert int(r.num_evaluations) == 4 and int(r.status) == lbfgs.MAX_EVALUATIONS
+    assert float(r.value) < float(f(jnp.full(3, 3.0)))
     # Non-finite everywhere: stops before the first iteration and says why.
     r = lbfgs.minimize(jax.value_and_grad(lambda x: jnp.sum(x) * jnp.nan), jnp.ones(2), -jnp.ones(2), jnp.ones(2))
     assert int(r.num_iterations) == 0 and int(r.status) == lbfgs.NONFINITE_START
@@ -72,7 +77,7 @@ def test_lbfgs_fit_terminates_eagerly_and_under_jit_on_the_n50_rbf_case(jit_fit)
     p_jit, info_jit = jit_fit[kernel](key, X, y, m)
     for info in (info_eager, info_jit):
         assert bool(info.ok) and bool(info.converged)
-        assert 0 < int(info.num_iterations) <= 200
+        assert 0 < int(info.num_iterations) <= int(info.num_evaluations) <= 201
     np.testing.assert_allclose(info_eager.log_posterior, info_jit.log_posterior, rtol=1e-9)
     np.testing.assert_allclose(info_jit.log_posterior, gj.log_marginal_likelihood(p_jit, X, y, m), rtol=1e-9)
 
