@@ -227,7 +227,11 @@ def gpjax_worker(d, n, q, fit="adam"):
     state = gpjax_state(cfg, X, y, key)
     t0 = _now()
     compile_s, round_fn = gpjax_round_fn(cfg, state, key)
-    print("@@ " + json.dumps(dict(compile_s=compile_s, first_call_s=_now() - t0 - compile_s)), flush=True)
+    first_s = _now() - t0 - compile_s
+    info = jax.jit(lambda s, k: bo.propose(cfg, s, k)[1].fit_info)(state, key)  # what the timed fit does
+    fit = dict(ok=bool(info.ok), iterations=int(info.num_iterations), evaluations=int(info.num_evaluations),
+               converged=bool(info.converged), log_posterior=float(info.log_posterior))
+    print("@@ " + json.dumps(dict(compile_s=compile_s, first_call_s=first_s, fit=fit)), flush=True)
     for line in sys.stdin:
         r = int(line)
         t0 = _now()
@@ -354,6 +358,7 @@ def run_timing(args, out: Path):
         la0 = loadavg()
         compile_s = {lib: None for lib in gp_libs}
         first_s = {lib: None for lib in gp_libs}
+        fit_info = {lib: None for lib in gp_libs}
         workers = {}
         for lib, fit in gp_libs.items():
             if status[lib] == "ok":
@@ -362,7 +367,7 @@ def run_timing(args, out: Path):
                 if info is None:
                     status[lib] = "timeout"
                 else:
-                    compile_s[lib], first_s[lib] = info["compile_s"], info["first_call_s"]
+                    compile_s[lib], first_s[lib], fit_info[lib] = info["compile_s"], info["first_call_s"], info["fit"]
         bo_opt = bayes_opt_optimizer(X, y, 0) if "bayes_opt" in libs else None
         for r in range(reps):  # interleaved: gp_jax (each fit), botorch, bayes_opt, gp_jax, ...
             for lib in libs:
@@ -388,6 +393,7 @@ def run_timing(args, out: Path):
         row = dict(d=d, n=n, q=q, repeats=reps, timeout_s=cap, loadavg_before=la0, loadavg_after=la1)
         for lib in gp_libs:
             row[f"{lib}_compile_s"], row[f"{lib}_first_call_s"] = compile_s[lib], first_s[lib]
+            row[f"{lib}_fit"] = fit_info[lib]  # the timed round's fit (the same every repeat but the key)
         for lib in libs:
             row[lib] = dict(times_s=times[lib], median_s=float(np.median(times[lib])) if times[lib] else None,
                             status=status[lib])
