@@ -41,12 +41,13 @@ class BOConfig:
     initial reward). Non-finite or flagged-failed observations get failure_value.
     GP fit: fit_restarts starts of fit_optimizer. "adam" (the default, kept so that earlier
     studies reproduce): fit_steps Adam steps at fit_learning_rate on the softplus-raw leaves.
-    "lbfgs": bounded L-BFGS on the log hyperparameters (`fit.fit_gp`), at most fit_steps
-    iterations, stopping at fit_gtol / fit_ftol, inside fit_lengthscale_bounds,
-    fit_variance_bounds and fit_noise_bounds (noise above noise_floor); it reaches the ML-II
-    optimum (docs/gp_jax.md). fit_warm_start: restart 0 starts from the hyperparameters of
-    the previous round's fit (state.gp_params, kept by `propose` / `run_bo`) instead of the
-    fixed default, so a few steps per round suffice; the other restarts are random.
+    "lbfgs": bounded L-BFGS on the log hyperparameters (`fit.fit_gp`), at most fit_steps + 1
+    objective evaluations (Adam's cost), stopping earlier at fit_gtol / fit_ftol, inside
+    fit_lengthscale_bounds, fit_variance_bounds and fit_noise_bounds (noise above
+    noise_floor); it reaches the ML-II optimum (docs/gp_jax.md). fit_warm_start: restart 0
+    starts from the hyperparameters of the previous round's fit (state.gp_params, kept by
+    `propose` / `run_bo`) instead of the fixed default, so a few steps per round suffice; the
+    other restarts are random.
     """
 
     dims: int

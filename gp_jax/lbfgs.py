@@ -140,7 +140,8 @@ def minimize(value_and_grad, x0, lower, upper, max_iterations: int = 100, memory
             step, k, _, _, _, _ = ls
             xt = jnp.clip(x + step * d, lower, upper)
             ft, gt = value_and_grad(xt)
-            decrease = jnp.dot(g, xt - x)
+            # Armijo on the projected step; never a rise, even if projection spoiled the slope.
+            decrease = jnp.minimum(jnp.dot(g, xt - x), 0.0)
             good = _finite(ft, gt) & (ft <= f + 1e-4 * decrease)
             # Backtrack by a safeguarded quadratic fit when f is finite, else halve.
             denom = 2.0 * (ft - f - step * slope_used)
