@@ -15,7 +15,7 @@ def float64():
     return jax.enable_x64(True)
 
 
-from . import test_functions  # noqa: E402
+from . import lbfgs, test_functions  # noqa: E402
 from .acquisition import (  # noqa: E402
     ACQUISITIONS,
     acquisition_from_moments,
@@ -40,6 +40,7 @@ from .bo import (  # noqa: E402
     mean_seen,
     metrics,
     next_candidates,
+    model_mask,
     num_failures,
     propose,
     run_bo,
@@ -48,7 +49,7 @@ from .bo import (  # noqa: E402
     worst_seen,
 )
 from .design import initial_design, latin_hypercube, sobol, uniform  # noqa: E402
-from .fit import fit_gp, lengthscale_log_prior, log_posterior_objective  # noqa: E402
+from .fit import FitInfo, data_finite, fit_gp, lengthscale_log_prior, log_posterior_objective  # noqa: E402
 from .gp import (  # noqa: E402
     JITTER_LADDER,
     NOISE_FLOOR,
@@ -61,6 +62,7 @@ from .gp import (  # noqa: E402
     masked_gram,
     masked_mean_std,
     mean_and_var,
+    observed_rows,
     posterior,
     predict,
     prepare_data,

@@ -12,11 +12,14 @@ import jax
 import jax.numpy as jnp
 
 from . import kernels as kern
+from . import linalg
 from . import validation
 
 _F64 = jnp.float64
 NOISE_FLOOR = 1e-6
-JITTER_LADDER = (1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
+# Diagonal jitter tried in turn until the Cholesky factor is finite. 0 first: a gram that
+# factors as it is (the noise floor makes that the rule) is left exact.
+JITTER_LADDER = (0.0, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2)
 MEAN_KINDS = ("zero", "constant")
 
 
@@ -120,13 +123,21 @@ def masked_gram(params: GPParams, X, mask):
     """Noisy covariance on the buffer, padded rows decoupled: (n, n).
 
     Observed block: K + noise I. Padded rows/cols: identity, so they leave the
-    Cholesky factor, the solves and the log-determinant unchanged.
+    Cholesky factor, the solves and the log-determinant unchanged (whatever X holds there,
+    NaN included: those rows are zeroed before the kernel sees them, so no gradient is NaN).
     """
     m = jnp.asarray(mask, bool)
+    X = observed_rows(X, m)
     K = params.kernel.gram(X, X)
     both = m[:, None] & m[None, :]
     K = jnp.where(both, K, 0.0)
     return K + jnp.diag(jnp.where(m, params.noise, 1.0))
+
+
+def observed_rows(X, mask):
+    """X: (n, d) with the rows outside mask set to 0 (padding may hold anything, NaN included)."""
+    X = jnp.asarray(X, _F64)
+    return jnp.where(jnp.asarray(mask, bool)[:, None], X, 0.0)
 
 
 def _observed_eye(K, mask):
@@ -149,12 +160,12 @@ def _factor_with_jitter(K, mask, ladder=JITTER_LADDER):
 
     def body(state):
         i, _, _ = state
-        L = jnp.linalg.cholesky(Ks + levels[i] * eye)
+        L = linalg.cholesky(Ks + levels[i] * eye)
         good = jnp.all(jnp.isfinite(L))
         return jnp.where(good, i, i + 1), good, L
 
     # Level 0 outside the loop: when it succeeds (the common case) the loop runs no iteration.
-    L0 = jnp.linalg.cholesky(Ks + levels[0] * eye)
+    L0 = linalg.cholesky(Ks + levels[0] * eye)
     good0 = jnp.all(jnp.isfinite(L0))
     i0 = jnp.where(good0, 0, 1)
     i, _, L = jax.lax.while_loop(cond, body, (i0, good0, L0))
@@ -169,7 +180,7 @@ def cholesky_with_jitter(K, mask=None, ladder=JITTER_LADDER):
     differentiable. Jitter is added only on observed rows (mask). Returns (L, jitter).
     """
     _, jitter = _factor_with_jitter(K, mask, ladder)
-    return jnp.linalg.cholesky(K + jitter * _observed_eye(K, mask)), jitter
+    return linalg.cholesky(K + jitter * _observed_eye(K, mask)), jitter
 
 
 def lower_triangular_inverse(L):
@@ -177,10 +188,10 @@ def lower_triangular_inverse(L):
 
     Solved as X L = I (right-side, untransposed): on CPU this variant of XLA's triangular
     solve is ~100x faster than the left-side/transposed ones, and with L^-1 in hand every
-    later solve is a matmul (fast and trivially differentiable on any device).
+    later solve is a matmul (fast and trivially differentiable on any device). Like every
+    factorisation here it goes through `gp_jax.linalg` (one matrix at a time under vmap on CPU).
     """
-    eye = jnp.eye(L.shape[-1], dtype=L.dtype)
-    return jax.lax.linalg.triangular_solve(L, eye, left_side=False, lower=True, transpose_a=False)
+    return linalg.lower_triangular_inverse(L)
 
 
 @jax.custom_vjp
@@ -265,8 +276,8 @@ jax.tree_util.register_dataclass(
 def posterior(params: GPParams, X, y, mask) -> Posterior:
     """Condition the GP on the observed rows of a buffer X: (n, d), y: (n,), mask: (n,)."""
     validation.check_data(X, y, mask)
-    X = jnp.asarray(X, _F64)
     mask = jnp.asarray(mask, bool)
+    X = observed_rows(X, mask)
     r = _residual(params, y, mask)
     L, _ = cholesky_with_jitter(masked_gram(params, X, mask), mask)
     Li = lower_triangular_inverse(L)

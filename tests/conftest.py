@@ -12,7 +12,12 @@ import pytest  # noqa: E402
 
 @pytest.fixture(scope="session")
 def scene():
-    """The default float32 scene, made once per session (it is data: every test may share it)."""
+    """The default float32 scene, made once per session (it is data: every test may share it).
+    MJX_HEXA_SOLVER_ITERATIONS=N runs the tests at another solver setting (e.g. 1, the old one with
+    the Euler motor filter, to see which physics facts it breaks)."""
     import mjx_hexa as mh
 
+    iterations = os.environ.get("MJX_HEXA_SOLVER_ITERATIONS")
+    if iterations:
+        return mh.make_scene(mh.HexaParams(solver_iterations=int(iterations), motor_dyntype="filter"))
     return mh.make_scene()

@@ -30,6 +30,7 @@ import optax
 import gp_jax
 import mjx_hexa as mh
 from experiments.hexarotor.config import StudyConfig, load_config
+from mjx_hexa.app import interrupts, outdir
 from mjx_hexa.learning import driver, runlog
 from mjx_hexa.learning.objective import GainObjective, Robust
 from mjx_hexa.learning.runlog import device_info
@@ -157,6 +158,10 @@ def protocol_methods(cfg, spec):
     return tuple(methods)
 
 
+# The running study's live report (mjx_hexa.app.report.StudyProgress), refreshed every round.
+_LIVE: list = []
+
+
 def _run_phase(cfg, scene, methods, run_tasks, keys, out, tag):
     """The lock-step run of a phase through the driver; every round is stored in out/rounds/<tag>
     so that a phase cut short resumes at its last finished round (a replay)."""
@@ -171,6 +176,9 @@ def _run_phase(cfg, scene, methods, run_tasks, keys, out, tag):
         store.append(rnd)
         if rnd.index in (1, rnd.num_rounds) or rnd.index % 5 == 0:
             log(f"  round {rnd.index}/{rnd.num_rounds} ({rnd.seconds:.1f} s)")
+        for live in _LIVE:
+            live.round(rnd.index, rnd.num_rounds, rnd.seconds)
+        interrupts.check()  # a safe point after each stored round: a rerun replays up to here
 
     return driver.run(methods, scene, run_tasks, keys, on_round=on_round, replay=replay)
 
@@ -308,8 +316,8 @@ def _bo_starts(cfg, cells, protocol_summary, out):
 
 def phase_gradient(cfg, scene, out, protocol_summary):
     """Gradient ascent on the 4-D learned values in log space with optax Adam, at equal episode budgets:
-    smoothed (antithetic, 2 * pairs + 1 episodes a step) and exact reverse mode (float64, 1 a step),
-    both on the study's objective. Hybrid: BO's best point (protocol, 4d:local+logistic) polished by
+    smoothed (antithetic, 2 * pairs + 1 episodes a step) and exact forward mode through the converged
+    solver (float64, 1 episode and 4 tangents a step), both on the study's objective. Hybrid: BO's best point (protocol, 4d:local+logistic) polished by
     smoothed steps."""
     cells, tasks = task_grid(cfg, cfg.batch_surfaces)
     spec = episode_spec(cfg)
@@ -337,7 +345,9 @@ def phase_gradient(cfg, scene, out, protocol_summary):
 
     def exact_step(carry, _, sc, task):
         z, st = carry
-        val, grad = jax.value_and_grad(lambda zi: reward_fn(sc, zi, task))(z)
+        # Forward mode: the converged solver's while loop is not reverse-differentiable, and the
+        # 4 learned values need only 4 tangents (mjx_hexa/sim/gradients.py).
+        grad, val = jax.jacfwd(lambda zi: (reward_fn(sc, zi, task),) * 2, has_aux=True)(z)
         grad = jnp.where(jnp.isfinite(grad), grad, 0.0)
         upd, st = opt.update(-grad, st, z)
         return (optax.apply_updates(z, upd), st), val
@@ -392,38 +402,48 @@ def main(argv=None):
     import tomllib
 
     overrides = {}
-    for item in args.set:
-        k, _, v = item.partition("=")
-        overrides[k.strip()] = tomllib.loads(f"v = {v}")["v"]
     try:
+        for item in args.set:
+            k, sep, v = item.partition("=")
+            if not sep or not k.strip():
+                raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
+            try:
+                overrides[k.strip()] = tomllib.loads(f"v = {v}")["v"]
+            except tomllib.TOMLDecodeError as e:
+                raise ValueError(f"--set {k.strip()}: malformed TOML value {v.strip()!r} ({e})") from None
+        phases = [p.strip() for p in args.phases.split(",") if p.strip()]
+        for p in phases:
+            if p not in PHASES:
+                raise ValueError(f"--phases: unknown phase {p!r}; allowed: {list(PHASES)}")
         cfg = load_config(args.config, overrides)
+        out = outdir.prepare(args.out or os.path.join(cfg.out_dir, cfg.name), field="--out")
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    out = args.out or os.path.join(cfg.out_dir, cfg.name)
-    os.makedirs(out, exist_ok=True)
     with open(os.path.join(out, "config.json"), "w") as f:
         json.dump(dict(cfg.to_dict(), device=device_info()), f, indent=1)
-    phases = [p.strip() for p in args.phases.split(",") if p.strip()]
-    for p in phases:
-        if p not in PHASES:
-            print(f"error: --phases: unknown phase {p!r}; allowed: {list(PHASES)}", file=sys.stderr)
-            return 2
     with gp_jax.float64():  # BO and the float64 gradient scene; the MJX episodes stay float32
         return _run_phases(cfg, phases, out, args.force)
 
 
 def _run_phases(cfg, phases, out, force):
     scene = mh.make_scene()
-    log(f"study {cfg.name!r} on {device_info()['device_kind']}, results in {out}")
+    log(f"study {cfg.name!r}, phases {','.join(phases)}, on {device_info()['device_kind']}, results "
+        f"in {out} (live view: {os.path.join(out, 'report.html')})")
+    from mjx_hexa.app.report import StudyProgress
+
+    _LIVE[:] = [StudyProgress(out, phases, echo=log)]
     t_all = time.perf_counter()
     for p in phases:
+        interrupts.check()  # a safe point between phases
         path = os.path.join(out, f"{p}.json")
         if os.path.exists(path) and not force:
             log(f"{p}: done already ({path}); skipping")
             continue
         if force:
             shutil.rmtree(os.path.join(out, "rounds"), ignore_errors=True)
+        _LIVE[0].phase(p)
+        log(f"{p}: running (the first round compiles)")
         t0 = time.perf_counter()
         if p == "gradient":
             prot = os.path.join(out, "protocol.json")
@@ -439,9 +459,17 @@ def _run_phases(cfg, phases, out, force):
             os.fsync(f.fileno())
         os.replace(tmp, path)
         log(f"{p}: {res['phase_wall_s']:.1f} s")
+    interrupts.check()  # a Ctrl-C during the last phase still ends in exit status 130
+    _LIVE.pop().finish()
     log(f"all phases: {time.perf_counter() - t_all:.1f} s")
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    import shlex
+
+    again = shlex.join(["python", "-m", "experiments.hexarotor.run", *sys.argv[1:]])
+    sys.exit(interrupts.run(main, hint=f"finished phases and rounds are kept; run the same command "
+                            f"again to resume: {again}", prog="experiments.hexarotor.run",
+                            message="interrupt: stopping after the round in flight "
+                            "(finished rounds are kept)"))

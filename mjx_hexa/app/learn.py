@@ -21,17 +21,18 @@ import numpy as np
 
 from gp_jax import bo
 
-from ..learning import driver, runlog
+from ..learning import driver, runlock, runlog
 from ..learning.objective import GainObjective, Observation
 from ..learning.runlog import device_info
 from ..sim.failure import FAILURE_NAMES
 from ..sim.gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
+from ..sim.model import HexaParams
 from ..sim.rollout import RolloutOptions
 from ..sim.scene import make_scene
 from ..sim.task import SHAPES, EpisodeSpec, Task, broadcast_task, make_task
-from ..sim.trajectories import spec_for
+from ..sim.trajectories import TRACE_TOLERANCE, spec_for
 from . import config as cfgm
-from . import progress
+from . import interrupts, outdir, progress
 
 LOG_NAME = "log.jsonl"
 # Keys of a log record that legitimately differ between two runs of the same config.
@@ -54,11 +55,18 @@ def build_spec(cfg: dict, task: Task, record_every: int = 0) -> EpisodeSpec:
     e = cfg["episode"]
     over = {k: v for k, v in e.items() if k not in ("phases", "trace_s") and v is not None}
     try:
-        spec = spec_for(task, phases=e["phases"], record_every=record_every, **over)
-        if e["trace_s"] is not None:
-            spec = dataclasses.replace(spec, trace_s=float(e["trace_s"]))
+        phases = e["phases"] if e["phases"] is not None else cfg["task"]["preset"]
+        spec = spec_for(task, phases=phases, record_every=record_every, **over)
     except ValueError as err:
         raise cfgm.ConfigError(f"episode: {err}") from None
+    if e["trace_s"] is not None:
+        need = spec.trace_s  # spec_for's window: the task's path
+        if float(e["trace_s"]) < need * (1 - TRACE_TOLERANCE):
+            raise cfgm.ConfigError(
+                f"episode.trace_s: {e['trace_s']} s is shorter than the task's path ({need:.6g} s); "
+                f"the trace window must cover the whole path: leave it unset (default: the path's "
+                f"length) or set it >= {need:.6g}")
+        spec = dataclasses.replace(spec, trace_s=float(e["trace_s"]))
     return spec
 
 
@@ -88,6 +96,17 @@ def build_bo_config(cfg: dict, dims: int) -> bo.BOConfig:
 
 def build_objective(cfg: dict, space: SearchSpace, spec: EpisodeSpec) -> GainObjective:
     return GainObjective(space, spec, RolloutOptions(), chunk_size=cfg["evaluate"]["chunk_size"])
+
+
+def airframe_record(scene=None, options: RolloutOptions = RolloutOptions()) -> dict:
+    """JSON-ready physical description of a run's robot: the simulated airframe (`HexaParams`) and
+    what the controller assumed (mass, inertia, gain parameterisation); the gains export reads it."""
+    params = HexaParams() if scene is None else scene.params
+    mass = params.total_mass_kg if scene is None else scene.controller_mass_kg
+    inertia = params.airframe_inertia_kgm2 if scene is None else scene.controller_inertia_kgm2
+    return dict(airframe=dict(dataclasses.asdict(params), total_mass_kg=params.total_mass_kg),
+                controller=dict(mass_kg=float(mass), inertia_kgm2=[float(v) for v in inertia],
+                                parameterisation=options.parameterisation))
 
 
 def task_record(cfg: dict, task: Task) -> dict:
@@ -163,26 +182,15 @@ def _replay(logged: list[dict], config: bo.BOConfig) -> list:
 
 
 def _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo):
-    """(RunLog, logged evaluation records, whether the log was written on this backend): a new log,
-    or the checked log of a run to resume."""
+    """(RunLog, logged evaluation records, whether the replay must be checked against the log): a
+    new log (created exclusively), or the checked log of a run to resume."""
     if not resume:
-        os.makedirs(out_dir, exist_ok=True)
-        if os.path.exists(log_path):
-            raise FileExistsError(f"out: {log_path} exists; pass --resume to continue it or choose "
-                                  "another run.out")
-        return runlog.create(log_path, header), [], True
-    try:
-        old_header, logged = runlog.read(log_path)
-    except runlog.TruncatedLogError as err:
-        if not repair_log:
-            raise
-        tail = runlog.repair_truncated_tail(err)
-        if echo:
-            echo(f"warning: {err.path} line {err.line_no} was truncated; moved it to {tail} "
-                 f"(original kept as {err.path}.bak)")
-        old_header, logged = runlog.read(log_path)
-    except FileNotFoundError:
-        raise cfgm.ConfigError(f"--resume: no log at {log_path}") from None
+        try:
+            return runlog.create(log_path, header), [], True
+        except FileExistsError:
+            raise FileExistsError(f"run.out: {log_path} exists; pass --resume to continue it or "
+                                  "choose another run.out") from None
+    old_header, logged, deduplicated = _read_for_resume(log_path, repair_log, echo)
     changed = cfgm.diff(old_header["config"], cfg, sections=("task", "episode", "gains", "learn"))
     if old_header["config"]["run"]["seed"] != cfg["run"]["seed"]:
         changed.append(f"run.seed: {old_header['config']['run']['seed']} != {cfg['run']['seed']}")
@@ -192,11 +200,42 @@ def _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo):
     if not same_backend and echo:
         echo(f"warning: log written on {old_header['device']['platform']}, resuming on "
              f"{header['device']['platform']}: later rounds will not match an uninterrupted run")
-    return runlog.RunLog(log_path), logged, same_backend
+    # After duplicates were cut, every kept point must equal its replay, whatever the backend.
+    return runlog.RunLog(log_path), logged, same_backend or deduplicated
+
+
+def _read_for_resume(log_path, repair_log, echo):
+    """(header, records, deduplicated) of a log to resume. With repair_log a truncated last line is
+    moved aside and evaluations logged twice are cut to their first copy (each repair announced on
+    echo); deduplicated says whether the latter happened."""
+    deduplicated = False
+    for _ in range(2):
+        try:
+            return (*runlog.read(log_path), deduplicated)
+        except runlog.TruncatedLogError as err:
+            if not repair_log:
+                raise
+            tail = runlog.repair_truncated_tail(err)
+            if echo:
+                echo(f"warning: {err.path} line {err.line_no} was truncated; moved it to {tail} "
+                     f"(original kept as {err.path}.bak)")
+        except runlog.DuplicateEvaluationsError as err:
+            if not repair_log:
+                raise
+            dup_path, differing = runlog.repair_duplicates(err)
+            deduplicated = True
+            if echo:
+                echo(f"warning: {err.path}: {len(err.duplicates)} evaluations were logged twice; kept "
+                     f"the first copy of each, moved the later copies to {dup_path} ({differing} of "
+                     f"them differ from the kept copy beyond timing; original kept as "
+                     f"{err.path}{runlog.DEDUP_BACKUP}); every kept point is checked against "
+                     "its replay")
+    return (*runlog.read(log_path), deduplicated)
 
 
 def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_log: bool = False,
-          show_progress: str = "auto", objective=None, scene=None, echo=print) -> LearnResult:
+          show_progress: str = "auto", objective=None, scene=None, echo=print,
+          on_progress=None) -> LearnResult:
     """Run (or resume) one learning run described by a resolved config (see `config.load`).
 
     Args:
@@ -204,15 +243,24 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
         are used.
       out_dir: folder of the log and results (default cfg["run"]["out"]).
       resume: continue from out_dir/log.jsonl; the log's config must equal cfg.
-      repair_log: on resume, move a truncated last line aside instead of refusing.
+      repair_log: on resume, move a truncated last line aside and cut evaluations logged twice
+        to their first copy (the kept points are checked against the replay) instead of refusing.
       show_progress: "auto" | "always" | "never" (bar with rate/ETA and a line per round).
       objective: stand-in for the simulator objective (bounds, failure_value and
         `__call__(scene, x (1, k, d), tasks) -> Observation`); used by tests.
       echo: where warnings go (None: nowhere).
+      on_progress: optional callback `on_progress(out_dir, finished)`, called once the log exists,
+        after every logged round (finished=False) and once result.json is written (finished=True);
+        the CLI refreshes report.html with it.
+    The run folder is created and checked writable first, then locked for the whole run
+    (`runlock`): a second process on the same folder, resuming or not, is refused. Inside
+    `interrupts.stop_at_safe_points` a Ctrl-C stops the run once the round in flight is logged
+    (raising `interrupts.Interrupted`); `resume=True` continues it.
     Returns:
       LearnResult.
     Raises:
-      ConfigError, runlog.CorruptLogError, FileExistsError (a log exists and resume is False).
+      ConfigError, outdir.OutDirError, runlock.RunLockedError, runlog.CorruptLogError,
+      FileExistsError (a log exists and resume is False), interrupts.Interrupted.
     """
     out_dir = cfg["run"]["out"] if out_dir is None else out_dir
     task = build_task(cfg)
@@ -221,11 +269,26 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
     config = build_bo_config(cfg, space.dim)
     objective = build_objective(cfg, space, spec) if objective is None else objective
     log_path = os.path.join(out_dir, LOG_NAME)
+    if resume and not os.path.exists(log_path):
+        raise cfgm.ConfigError(f"--resume: no log at {log_path}")
+    outdir.prepare(out_dir)
+    with runlock.hold(out_dir):
+        return _run(cfg, out_dir, log_path, task, space, config, objective, resume, repair_log,
+                    show_progress, scene, echo, on_progress)
+
+
+def _run(cfg, out_dir, log_path, task, space, config, objective, resume, repair_log, show_progress,
+         scene, echo, on_progress) -> LearnResult:
+    """`learn` once its inputs are checked and the run folder is locked."""
+    scene = make_scene() if scene is None else scene
+    robot = airframe_record(scene)
     header = dict(config=cfg, device=device_info(), space=space.name, dims=space.dim,
-                  gain_names_learned=list(space.names))
-    log, logged, same_backend = _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo)
+                  gain_names_learned=list(space.names), **robot)
+    log, logged, check_replay = _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo)
     atomic_write(os.path.join(out_dir, "config.toml"), cfgm.to_toml(cfg))
     atomic_write(os.path.join(out_dir, "config.json"), json.dumps(cfg, indent=1))
+    if on_progress is not None:  # the report exists from the start (0 evaluations, compiling)
+        on_progress(out_dir, False)
 
     first = None
     if cfg["learn"]["first_point_default"]:
@@ -256,6 +319,7 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
                     f"{log_path}: evaluation {r['index']}: logged point {r['x']} != replayed "
                     f"{xs[j].tolist()} (log written by another backend or program version)")
         if rnd.replayed:
+            interrupts.check()  # a safe point: every finished evaluation is in the log
             return
         start = rnd.first_row[0]
         new = observation_records(obs, k)
@@ -274,14 +338,16 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
         say(f"round {rnd.index:3d}: {k} eval{'s' if k != 1 else ''}, reward "
             f"{max(float(v) for v in obs.y[:k]):9.4f}, best so far {best:9.4f}, "
             f"failures {nf}/{int(state.count[0])}")
+        if on_progress is not None:
+            on_progress(out_dir, False)
+        interrupts.check()  # a safe point: the round in flight is logged
 
-    scene = make_scene() if scene is None else scene
     tasks = broadcast_task(task, 1)
     keys = jax.random.PRNGKey(cfg["run"]["seed"])[None]
     t0 = time.perf_counter()
     try:
         result = driver.run([method], scene, tasks, keys, on_round=on_round,
-                            replay=_replay(logged, config), check_replay=same_backend)
+                            replay=_replay(logged, config), check_replay=check_replay)
     finally:
         pbar.close()
         log.close()
@@ -297,8 +363,10 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
         best_so_far=[float(v) for v in np.maximum.accumulate(with_y)],
         y=[float(v) for v in state.y], resumed_from=len(logged),
         best_tracking_error_m=records[ib]["metrics"]["tracking_error_m"],
-        wall_s=time.perf_counter() - t0, device=device_info())
+        wall_s=time.perf_counter() - t0, device=device_info(), **robot)
     atomic_write(os.path.join(out_dir, "result.json"), json.dumps(summary, indent=1))
+    if on_progress is not None:
+        on_progress(out_dir, True)
     return LearnResult(state=state, records=records, summary=summary)
 
 

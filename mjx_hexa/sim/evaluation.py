@@ -14,6 +14,7 @@ from .gains import GAIN_BOUNDS, NUM_GAINS
 from .rollout import Metrics, RolloutOptions, batch_rollout
 from .scene import Scene
 from .task import EpisodeSpec, Task, broadcast_task, validate_task
+from .trajectories import check_trace_window
 
 
 def validate_gains(gains, bounds=GAIN_BOUNDS) -> np.ndarray:
@@ -77,6 +78,7 @@ def evaluate(scene: Scene, gains, tasks: Task, spec: EpisodeSpec,
     batch = g.shape[0]
     tasks = broadcast_task(tasks, batch)
     validate_task(tasks, num_paths=len(options.paths))
+    check_trace_window(tasks, spec, options.paths)
     if chunk_size is not None and int(chunk_size) < 1:
         raise ValueError(f"chunk_size: must be >= 1 or None, got {chunk_size}")
     ndev = jax.device_count() if num_devices is None else int(num_devices)
@@ -138,6 +140,7 @@ def evaluate_in_chunks(scene: Scene, gains, tasks: Task, spec: EpisodeSpec,
     batch = g.shape[0]
     tasks = broadcast_task(tasks, batch)
     validate_task(tasks, num_paths=len(options.paths))
+    check_trace_window(tasks, spec, options.paths)
     plan = chunk_plan(batch, chunk_size)
     outs = []
     for start, stop in plan:

@@ -30,13 +30,18 @@ from .trajectories import DEFAULT_PATHS, Path, command
 class Metrics:
     """Per-episode results; each leaf has the batch shape in front.
 
-    reward: total reward (fixed failure reward if failed); terms: the named reward terms;
-    tracking_error_m: E_t, sum over axes of the RMS position error during the trace;
-    rotation_error_rad: sum over axes of the RMS rotation error; failed / failure_reason /
-    failure_time_s: the earliest failure (reason codes in `failure.FAILURE_NAMES`);
-    peak_contact_force_n, mean_contact_force_n: normal force on the wall while tracing;
+    reward: total reward (fixed failure reward if failed); terms: the named reward terms (of a
+    failed episode: over the steps before its failure, not scored);
+    tracking_error_m: E_t, sum over axes of the RMS position error during the trace; NaN (not
+    defined) for a failed episode, whose trace is incomplete;
+    rotation_error_rad: sum over axes of the RMS rotation error (NaN if failed); failed /
+    failure_reason / failure_time_s: the earliest failure (reason codes in `failure.FAILURE_NAMES`);
+    peak_contact_force_n, mean_contact_force_n: the solver's normal force on the wall while tracing
+    (unfiltered, unless `EpisodeSpec.force_filter_s` > 0);
     contact_fraction, saturation_fraction: share of trace (resp. all) control steps in contact
-    (resp. with a clipped rotor); trace: None, or a dict of time series sampled every
+    (resp. with a clipped rotor); max_gap_m: the largest distance of the tip from the wall while
+    tracing (0 when it never left; shows lift that the contact margin would hide);
+    trace: None, or a dict of time series sampled every
     `spec.record_every` control steps (time_s, tool_pos, surface_pos, contact_force_n, tracing, and
     qpos, the free-joint pose that `app.render` draws).
     """
@@ -52,6 +57,7 @@ class Metrics:
     mean_contact_force_n: Any
     contact_fraction: Any
     saturation_fraction: Any
+    max_gap_m: Any = None
     trace: Any = None
 
 
@@ -68,6 +74,15 @@ def _contact_normal_force(d: mjx.Data):
     # The scene's only constraint rows belong to the tip/wall pair; with the pyramidal cone the normal
     # force is the sum of the pyramid edge forces.
     return jnp.sum(d._impl.efc_force)
+
+
+def start_qpos(scene: Scene, cmd, spec: EpisodeSpec):
+    """Initial free-joint pose (7,): the tool tip `standoff_m` in front of the path's start point on
+    the wall, level. `cmd` is the episode's command, t -> (cmd_pos, cmd_vel, surface_pos, tracing)."""
+    dtype = scene.dtype
+    _, _, start, _ = cmd(jnp.asarray(0.0, dtype))
+    body0 = start - jnp.array([spec.standoff_m + scene.params.tool_length_m, 0.0, 0.0], dtype)
+    return jnp.concatenate([body0, jnp.array([1.0, 0.0, 0.0, 0.0], dtype)])
 
 
 def rollout(scene: Scene, gains, task: Task, spec: EpisodeSpec,
@@ -99,30 +114,24 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         jax.tree_util.tree_map(lambda x: x.astype(dtype), task),
         shape_id=jnp.asarray(task.shape_id, jnp.int32))
     learned_mask = jnp.ones(NUM_GAINS, dtype) if learned_mask is None else jnp.asarray(learned_mask, dtype)
-    kt, kr, kw, kv = to_physical(gains, p.total_mass_kg, p.airframe_inertia_kgm2, options.parameterisation)
+    kt, kr, kw, kv = to_physical(gains, scene.controller_mass_kg, scene.controller_inertia_kgm2,
+                                 options.parameterisation)
     model = with_friction(scene.model, task.friction)
     tool_offset = jnp.array([p.tool_length_m, 0.0, 0.0], dtype)
     dt_ctrl = p.timestep_s * spec.control_decimation
     cmd = functools.partial(command, task=task, paths=options.paths, wall_x_m=p.wall_x_m,
                             settle_s=spec.settle_s, ramp_s=spec.ramp_s, hold_s=spec.hold_s)
 
-    # Start: tool tip `standoff_m` in front of the path's start point, level, rotors at hover thrust.
-    _, _, start, _ = cmd(jnp.asarray(0.0, dtype))
-    body0 = start - jnp.array([spec.standoff_m, 0.0, 0.0], dtype) - tool_offset
-    d0 = scene.data0.replace(
-        qpos=jnp.concatenate([body0, jnp.array([1.0, 0.0, 0.0, 0.0], dtype)]),
-        qvel=jnp.zeros(6, dtype), act=scene.hover_thrust, ctrl=scene.hover_thrust)
-
-    n_no_contact = max(1, int(round(spec.max_no_contact_s / dt_ctrl)))
-    n_saturation = max(1, int(round(spec.max_saturation_s / dt_ctrl)))
-    force_alpha = 1.0 - math.exp(-dt_ctrl / max(spec.force_filter_s, 1e-9))
+    d0 = scene.data0.replace(qpos=start_qpos(scene, cmd, spec), qvel=jnp.zeros(6, dtype),
+                             act=scene.hover_thrust, ctrl=scene.hover_thrust)
+    force_alpha = 1.0 if spec.force_filter_s <= 0 else 1.0 - math.exp(-dt_ctrl / spec.force_filter_s)
     i32 = jnp.int32
 
     acc0 = dict(
         sq_pos=jnp.zeros(3, dtype), sq_rot=jnp.zeros(3, dtype), n_trace=jnp.zeros((), dtype),
         peak_force=jnp.zeros((), dtype), sum_force=jnp.zeros((), dtype),
         n_contact=jnp.zeros((), dtype), n_sat=jnp.zeros((), dtype), n_steps=jnp.zeros((), dtype),
-        sat_run=jnp.zeros((), i32), no_contact_run=jnp.zeros((), i32), force_lp=jnp.zeros((), dtype),
+        max_gap=jnp.zeros((), dtype), sat_run=jnp.zeros((), i32), no_contact_run=jnp.zeros((), i32), force_lp=jnp.zeros((), dtype),
         failed=jnp.zeros((), bool), reason=jnp.zeros((), i32), fail_time=jnp.full((), -1.0, dtype),
     )
 
@@ -143,9 +152,9 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         tip = body_pos + body_rot @ tool_offset
         e_pos = surface - tip
         e_rot = vee(0.5 * (body_rot - body_rot.T))  # R_C = I
-        # Sliding contact in MuJoCo's convex model hops on the micrometre scale (single-step impulses
-        # with free flight in between; see docs/simulation.md), so the raw normal force is low-passed
-        # (time constant spec.force_filter_s) and contact means the tip within contact_margin_m.
+        # The solver's normal force, optionally low-passed (spec.force_filter_s; 0 = raw). At the
+        # converged solver setting the sliding contact stays closed to within the soft-contact width;
+        # at one Newton iteration the tip bounces (docs/simulation.md), which the raw metrics show.
         f_raw = _contact_normal_force(d_new)
         f_n = acc["force_lp"] + force_alpha * (f_raw - acc["force_lp"])
 
@@ -154,11 +163,10 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         rot_new = quat_to_mat(q[3:7])
         tip_new = q[:3] + rot_new @ tool_offset
         in_contact = (tip_new[0] >= p.wall_x_m - spec.contact_margin_m) | (f_raw > 0.0)
-        no_contact_run = jnp.where(tracing & ~in_contact, acc["no_contact_run"] + 1, 0)
-        sat_run = jnp.where(saturated, acc["sat_run"] + 1, 0)
+        (no_contact_run, sat_run), lost, sat_long = failure.run_lengths(
+            spec, p, (acc["no_contact_run"], acc["sat_run"]), tracing, in_contact, saturated)
         reason_now = failure.failure_reason(spec, p, q, v, rot_new, tip_new, cmd_pos,
-                                            lost_contact=no_contact_run >= n_no_contact,
-                                            saturated_long=sat_run >= n_saturation)
+                                            lost_contact=lost, saturated_long=sat_long)
         fail_now = (reason_now != failure.OK) & ~acc["failed"]
         alive = ~acc["failed"]
         score = (tracing & alive).astype(dtype)
@@ -169,6 +177,7 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
             peak_force=jnp.maximum(acc["peak_force"], score * f_n),
             sum_force=acc["sum_force"] + score * f_n,
             n_contact=acc["n_contact"] + score * in_contact,
+            max_gap=jnp.maximum(acc["max_gap"], score * jnp.maximum(p.wall_x_m - tip_new[0], 0.0)),
             n_sat=acc["n_sat"] + alive * saturated,
             n_steps=acc["n_steps"] + alive,
             sat_run=sat_run, no_contact_run=no_contact_run, force_lp=f_n,
@@ -203,11 +212,12 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
     reason = jnp.where(acc["failed"], acc["reason"], jnp.where(acc["n_trace"] == 0,
                                                                 failure.DIVERGED, failure.OK))
     reward, terms = rewards.episode_reward(rms_pos, rms_rot, gains, learned_mask, failed, options.weights)
+    undefined = jnp.asarray(jnp.nan, dtype)  # a failed episode has no complete trace to score
     return Metrics(
         reward=reward,
         terms=terms,
-        tracking_error_m=jnp.sum(rms_pos),
-        rotation_error_rad=jnp.sum(rms_rot),
+        tracking_error_m=jnp.where(failed, undefined, jnp.sum(rms_pos)),
+        rotation_error_rad=jnp.where(failed, undefined, jnp.sum(rms_rot)),
         failed=failed,
         failure_reason=reason.astype(jnp.int32),
         failure_time_s=acc["fail_time"],
@@ -215,6 +225,7 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         mean_contact_force_n=acc["sum_force"] / n,
         contact_fraction=acc["n_contact"] / n,
         saturation_fraction=acc["n_sat"] / jnp.maximum(acc["n_steps"], 1.0),
+        max_gap_m=acc["max_gap"],
         trace=trace,
     )
 

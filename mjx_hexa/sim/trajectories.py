@@ -105,6 +105,34 @@ def _switch_paths(shape_id, paths, fn):
     return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs)[shape_id], *outs)
 
 
+def longest_path_s(tasks: Task, paths=None) -> float:
+    """Duration (s) of the longest path among `tasks` (host-side; paths default to DEFAULT_PATHS)."""
+    paths = DEFAULT_PATHS if paths is None else paths
+    flat = jax.tree_util.tree_map(lambda x: np.atleast_1d(np.asarray(x)), tasks)
+    sid = flat.shape_id.astype(np.int64)
+    with jax.enable_x64(True):  # the path durations are host arithmetic: keep it in float64
+        durations = np.stack([np.broadcast_to(np.asarray(p.duration(flat), np.float64), sid.shape)
+                              for p in paths])  # (num_paths, B)
+    return float(np.max(np.take_along_axis(durations, sid[None], axis=0)))
+
+
+# Relative slack of the trace-window check: task values stored in float32 round the path's length.
+TRACE_TOLERANCE = 1e-6
+
+
+def check_trace_window(tasks: Task, spec: EpisodeSpec, paths=None) -> None:
+    """Raise ValueError naming EpisodeSpec.trace_s if its window is shorter than the longest path of
+    `tasks` (the reward would then score only the start of the path), unless spec.partial_trace."""
+    if spec.partial_trace:
+        return
+    need = longest_path_s(tasks, paths)
+    if spec.trace_s < need * (1 - TRACE_TOLERANCE):
+        raise ValueError(
+            f"EpisodeSpec.trace_s: the trace window ({spec.trace_s:.6g} s) is shorter than the "
+            f"longest path of the tasks ({need:.6g} s); it must be >= {need:.6g} s to score the "
+            "whole path (spec_for computes it; set partial_trace=True to score only its start)")
+
+
 def spec_for(tasks: Task, paths=None, phases: str = "reference", **overrides) -> EpisodeSpec:
     """An EpisodeSpec whose trace window covers the longest path of `tasks` (host-side).
 
@@ -112,11 +140,4 @@ def spec_for(tasks: Task, paths=None, phases: str = "reference", **overrides) ->
     if phases not in PHASES:
         raise ValueError(f"phases: must be one of {sorted(PHASES)}, got {phases!r}")
     overrides = {**PHASES[phases], **overrides}
-    paths = DEFAULT_PATHS if paths is None else paths
-    flat = jax.tree_util.tree_map(lambda x: np.atleast_1d(np.asarray(x)), tasks)
-    sid = flat.shape_id.astype(np.int64)
-    with jax.enable_x64(True):  # the path durations are host arithmetic: keep it in float64
-        durations = np.stack([np.broadcast_to(np.asarray(p.duration(flat), np.float64), sid.shape)
-                              for p in paths])  # (num_paths, B)
-    longest = float(np.max(np.take_along_axis(durations, sid[None], axis=0)))
-    return EpisodeSpec(trace_s=longest, **overrides)
+    return EpisodeSpec(trace_s=longest_path_s(tasks, paths), **overrides)

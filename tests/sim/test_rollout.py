@@ -28,15 +28,20 @@ def fast_batch(scene):
 def test_metrics_are_complete_and_finite(fast_batch):
     _, gains, spec, m = fast_batch
     b = gains.shape[0]
+    failed = np.asarray(m.failed)
+    undefined_when_failed = {id(m.tracking_error_m), id(m.rotation_error_rad)}
     for leaf in jax.tree_util.tree_leaves(m):
         assert leaf.shape[0] == b
-        assert np.all(np.isfinite(np.asarray(leaf, float)))
+        ok_rows = ~failed if id(leaf) in undefined_when_failed else np.ones(b, bool)
+        assert np.all(np.isfinite(np.asarray(leaf, float)[ok_rows]))
+    # A failed episode's E_t is not defined (its trace stopped at the failure).
+    assert failed.any() and np.all(np.isnan(np.asarray(m.tracking_error_m)[failed]))
     assert set(m.terms) == {"position", "rotation", "gains"}
     ok = ~np.asarray(m.failed)
     total = sum(np.asarray(v) for v in m.terms.values())
     np.testing.assert_allclose(np.asarray(m.reward)[ok], total[ok], rtol=1e-5)
-    np.testing.assert_allclose(np.asarray(m.terms["position"]), -100 * np.asarray(m.tracking_error_m),
-                               rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(m.terms["position"])[ok],
+                               -100 * np.asarray(m.tracking_error_m)[ok], rtol=1e-5)
     np.testing.assert_allclose(np.asarray(m.terms["gains"]), -0.15 * gains.mean(axis=1), rtol=1e-5)
     assert m.reward.dtype == jnp.float32  # MJX side stays float32 under x64
     k = spec.num_control_steps(0.002) // spec.record_every
@@ -91,7 +96,8 @@ def test_steady_pressing_force_is_stiffness_times_depth(scene, kt_x):
     gains = mh.DEFAULT_GAINS.copy()
     gains[0] = kt_x
     task = mh.make_task("circle", "aluminum", preset="fast")
-    spec = mh.EpisodeSpec(trace_s=0.1, settle_s=0.5, ramp_s=0.5, hold_s=4.0, record_every=5)
+    spec = mh.EpisodeSpec(trace_s=0.1, settle_s=0.5, ramp_s=0.5, hold_s=4.0, record_every=5,
+                          partial_trace=True)  # the pressing phase is what is measured
     m = mh.evaluate(scene, np.stack([gains, gains]), task, spec)
     tr = jax.tree_util.tree_map(lambda x: np.asarray(x[0]), m.trace)
     window = (tr["time_s"] > spec.trace_start_s - 0.5) & (tr["time_s"] < spec.trace_start_s)
@@ -117,7 +123,7 @@ def test_reference_task_orderings(reference_results):
 
 def test_chunked_equals_unchunked(scene):
     tasks = mh.stack_tasks([mh.make_task("circle", s, preset="fast") for s in mh.FRICTION_PRESETS][:3])
-    spec = mh.EpisodeSpec(trace_s=0.3, settle_s=0.1, ramp_s=0.1, hold_s=0.05)
+    spec = mh.EpisodeSpec(trace_s=0.3, settle_s=0.1, ramp_s=0.1, hold_s=0.05, partial_trace=True)
     g = np.stack([mh.DEFAULT_GAINS, mh.EXPERT_GAINS, mh.DEFAULT_GAINS * 1.1])
     a = mh.evaluate(scene, g, tasks, spec, chunk_size=None)
     b = mh.evaluate(scene, g, tasks, spec, chunk_size=2)
