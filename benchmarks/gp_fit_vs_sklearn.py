@@ -23,9 +23,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
-import gp_jax as gj
-from gp_jax import fit
-from gp_jax import test_functions as tf
+jax.config.update("jax_enable_x64", True)  # a gp_jax-only program: float64 throughout
+
+import gp_jax as gj  # noqa: E402
+from gp_jax import fit  # noqa: E402
+from gp_jax import test_functions as tf  # noqa: E402
 
 BOUNDS = (1e-5, 1e5)
 RESTARTS = 8

@@ -5,6 +5,7 @@ import argparse, dataclasses, math  # noqa: E401
 import jax, jax.numpy as jnp, numpy as np  # noqa: E401
 import gp_jax as gj
 import mjx_hexa as mh
+from mjx_hexa import learning
 
 ap = argparse.ArgumentParser()
 for flag, default in (("--budget", 16), ("--n-init", 6), ("--seed", 0)):
@@ -25,26 +26,18 @@ def eight(t, task, wall_x_m):  # figure-eight of half width r at about speed v: 
 path = mh.Path("figure8", eight, lambda task: 2 * jnp.pi * task.radius_m / task.speed_mps)
 task = mh.make_task("figure8", "graphite", preset="fast", radius_m=0.08, speed_mps=0.4, shapes=("figure8",))
 spec = mh.spec_for(task, paths=(path,), phases="fast", settle_s=0.3, ramp_s=0.3, hold_s=0.2)
-opts, space = mh.RolloutOptions(paths=(path,)), mh.search_space("4d")
-def objective(x):  # (k, 4) learned values -> reward (k,), failed (k,), E_t (k,; NaN if failed), reason (k,)
-    m = mh.evaluate(scene, np.asarray(space.expand(x)), task, spec, opts, space.learned_mask())
-    return (np.asarray(m.reward, np.float64), np.asarray(m.failed), np.asarray(m.tracking_error_m),
-            [mh.FAILURE_NAMES[int(r)] for r in m.failure_reason])
-
+space = dataclasses.replace(mh.search_space("4d"), bounds=(0.5, 50.0))
+objective = learning.GainObjective(space, spec, mh.RolloutOptions(paths=(path,)))  # x -> reward, failed, ...
 config = gj.BOConfig(dims=4, budget=args.budget, n_init=args.n_init, fit_restarts=2, fit_steps=30,
                      num_samples_per_box=64, num_restarts_per_box=1, num_steps=10)
-ask, tell = jax.jit(lambda s, k: gj.ask(config, s, k)), jax.jit(lambda s, x, y, f: gj.tell(config, s, x, y, f))
-state = gj.init(config, np.stack([np.full(4, 0.5), np.full(4, 50.0)]), jax.random.PRNGKey(args.seed),
-                space.project(mh.DEFAULT_GAINS)[None])
-x = np.asarray(gj.initial_points(config, state))
-state = tell(state, x, *objective(x)[:2])
-while int(state.count) < config.budget:
-    key, sub = jax.random.split(state.key)
-    state = dataclasses.replace(state, key=key)
-    x = np.asarray(ask(state, sub))
-    state = tell(state, x, *objective(x)[:2])
-xb, yb = gj.best_observation(state)
-(_, _, e0, r0), (_, _, eb, rb) = (objective(np.asarray(v)[None]) for v in (state.X[0], xb))
-say = lambda e, r: f"{100 * e[0]:.2f} cm" if r[0] == "ok" else f"failed ({r[0]})"  # noqa: E731
-print(f"E_t default {say(e0, r0)}, learned {say(eb, rb)} (reward {float(state.y[0]):.3f} -> "
-      f"{float(yb):.3f}) at " + ", ".join(f"{n} = {v:.2f}" for n, v in zip(space.names, np.asarray(xb))))
+default = tuple(map(tuple, space.project(mh.DEFAULT_GAINS)[None]))  # the first initial point
+method = learning.Method("4d", config, objective, initial_points=default)
+result = learning.run([method], scene, mh.broadcast_task(task, 1), jax.random.PRNGKey(args.seed)[None])
+X, y, seen = (np.asarray(a[0]) for a in (result.states[0].X, result.states[0].y, result.states[0].mask))
+xb, yb = X[np.argmax(np.where(seen, y, -np.inf))], np.max(np.where(seen, y, -np.inf))
+def measure(x):  # E_t (m; NaN if failed) and the failure reason of the gains x, simulated again
+    m = mh.evaluate(scene, np.asarray(space.expand(x))[None], task, spec, objective.options, space.learned_mask())
+    return float(m.tracking_error_m[0]), mh.FAILURE_NAMES[int(m.failure_reason[0])]
+say = lambda e, r: f"{100 * e:.2f} cm" if r == "ok" else f"failed ({r})"  # noqa: E731
+print(f"E_t default {say(*measure(X[0]))}, learned {say(*measure(xb))} (reward {float(y[0]):.3f} -> "
+      f"{float(yb):.3f}) at " + ", ".join(f"{n} = {v:.2f}" for n, v in zip(space.names, xb)))

@@ -31,6 +31,7 @@ import gp_jax
 import mjx_hexa as mh
 from experiments.hexarotor.config import StudyConfig, load_config
 from mjx_hexa.app import interrupts, outdir
+from mjx_hexa.app.cli import load_mujoco
 from mjx_hexa.learning import driver, runlog
 from mjx_hexa.learning.objective import GainObjective, Robust
 from mjx_hexa.learning.runlog import device_info
@@ -416,6 +417,7 @@ def main(argv=None):
             if p not in PHASES:
                 raise ValueError(f"--phases: unknown phase {p!r}; allowed: {list(PHASES)}")
         cfg = load_config(args.config, overrides)
+        load_mujoco()  # a bad MUJOCO_GL: one line, before the folder is touched
         out = outdir.prepare(args.out or os.path.join(cfg.out_dir, cfg.name), field="--out")
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)

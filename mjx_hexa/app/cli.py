@@ -231,9 +231,9 @@ def cmd_learn(args) -> int:
     if not args.no_report:
         if not args.report_every_s >= 0:
             raise UsageError(f"--report-every-s: must be >= 0, got {args.report_every_s}")
-        from .app.best_trace import record_best_trace
-        from .app.report import LiveReport
-        from .rollout import make_scene
+        from .best_trace import record_best_trace
+        from .report import LiveReport
+        from ..sim.scene import make_scene
 
         scene = make_scene()
         live = LiveReport(min_interval_s=args.report_every_s, echo=warn)
@@ -260,7 +260,7 @@ def cmd_learn(args) -> int:
 
 
 def cmd_report(args) -> int:
-    from .app.report import write_report
+    from .report import write_report
 
     if args.refresh_s < 1:
         raise UsageError(f"--refresh-s: must be >= 1, got {args.refresh_s}")
@@ -269,7 +269,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from .app.export import export_gains
+    from .export import export_gains
 
     path = export_gains(args.run_dir, args.format, args.out, args.node_name)
     if args.out == "-":
@@ -440,10 +440,11 @@ def _resume_hint(args) -> str:
     return ""
 
 
-def _load_mujoco(args) -> None:
+def load_mujoco(for_render: bool = False) -> None:
     """Import mujoco, which reads MUJOCO_GL and loads its OpenGL backend at import: a bad value or a
-    missing library is a one-line usage error here, not a traceback in the middle of a command."""
-    if args.command == "render" and "mujoco" not in sys.modules:
+    missing library is a one-line UsageError here, not a traceback in the middle of a command.
+    for_render: pick EGL when MUJOCO_GL is unset (rendering needs an OpenGL backend)."""
+    if for_render and "mujoco" not in sys.modules:
         os.environ.setdefault("MUJOCO_GL", "egl")
         if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):
             os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
@@ -478,7 +479,7 @@ def main(argv=None) -> int:
     prog = f"mjx-hexa {args.command}"
     message, safe_points = _ON_INTERRUPT[args.command]
     try:
-        _load_mujoco(args)
+        load_mujoco(args.command == "render")
         # Interrupted: the hint is printed and the process ends with os._exit(130) (see interrupts).
         return interrupts.run(lambda: handler[args.command](args), hint=lambda: _resume_hint(args),
                               message=f"{prog}: {message}", safe_points=safe_points, prog=prog)

@@ -16,11 +16,16 @@ from .gains import (
     search_space,
     to_physical,
 )
-from .gradients import finite_difference_gradient, reward_and_grad, smoothed_gradient
-from .model import FRICTION_PRESETS, HexaParams, build_mjcf, build_model, friction_of, put_model
+from .gradients import (
+    finite_difference_gradient,
+    reverse_mode_scene,
+    reward_and_grad,
+    smoothed_gradient,
+)
+from .model import DIFFERENTIABLE_ITERATIONS, FRICTION_PRESETS, HexaParams, build_mjcf, build_model, friction_of, put_model
 from .rewards import FAILURE_REWARD, RewardWeights, episode_reward
 from .rollout import Metrics, RolloutOptions, batch_rollout, rollout
-from .scene import Scene, control_law, make_scene
+from .scene import ControllerModel, Scene, control_law, make_scene
 from .task import EpisodeSpec, Task, broadcast_task, make_task, stack_tasks, validate_task
 from .trajectories import (
     CIRCLE,

@@ -46,3 +46,17 @@ def failure_reason(spec, params, qpos, qvel, rot, tip, cmd_pos, lost_contact, sa
     return jnp.select([nonfinite, diverged, crash, lost_contact, saturated_long],
                       [NONFINITE, DIVERGED, CRASH_OR_FLIP, LOST_CONTACT, SATURATION],
                       OK).astype(jnp.int32)
+
+
+def run_lengths(spec, params, runs, tracing, in_contact, saturated):
+    """Update the run-length counters of one control step.
+
+    runs: (steps out of contact while tracing, steps with a clipped rotor), int32 scalars.
+    Returns (new runs, lost_contact, saturated_long): the booleans that `failure_reason` takes.
+    """
+    dt_ctrl = params.timestep_s * spec.control_decimation
+    n_no_contact = max(1, int(round(spec.max_no_contact_s / dt_ctrl)))
+    n_saturation = max(1, int(round(spec.max_saturation_s / dt_ctrl)))
+    no_contact_run = jnp.where(tracing & ~in_contact, runs[0] + 1, 0).astype(jnp.int32)
+    sat_run = jnp.where(saturated, runs[1] + 1, 0).astype(jnp.int32)
+    return (no_contact_run, sat_run), no_contact_run >= n_no_contact, sat_run >= n_saturation

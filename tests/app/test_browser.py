@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from mjx_hexa.app import learn
+from mjx_hexa.learning import runlog
 from mjx_hexa.app import LiveReport, write_report
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -107,7 +108,13 @@ def test_live_view_follows_a_running_learn(chromium, tmp_path, fake_objective, m
                                            monkeypatch):
     out = str(tmp_path / "live")
     page = os.path.join(out, "report.html")
-    monkeypatch.setenv(learn._DELAY_ENV, "0.8")  # seconds per evaluation: a run of ~10 s
+    append = runlog.RunLog.append
+
+    def slow_append(self, record):  # 0.8 s per logged evaluation: a run of ~10 s
+        append(self, record)
+        time.sleep(0.8)
+
+    monkeypatch.setattr(runlog.RunLog, "append", slow_append)
     cfg = make_fake_config(out)
     budget = cfg["learn"]["budget"]
     errors = []

@@ -106,7 +106,7 @@ def test_without_safe_points_the_first_interrupt_exits_at_once():
 @pytest.fixture()
 def study_cmd(tmp_path):
     out = str(tmp_path / "study")
-    return [sys.executable, "-m", "mjx_hexa", "study", "hexarotor", "--config", TINY_STUDY,
+    return [sys.executable, "-m", "experiments.hexarotor.run", "--config", TINY_STUDY,
             "--phases", "batch", "--out", out], out
 
 
@@ -124,8 +124,8 @@ def test_sigint_stops_a_study_after_its_round_and_a_rerun_completes(study_cmd):
     assert rc == 130, text[-2000:]
     assert took < 10, f"{took:.1f} s from SIGINT to exit"
     assert "stopping after the round in flight" in text
-    assert ("finished phases are kept; run the same command again to resume: mjx-hexa study "
-            f"hexarotor --config {TINY_STUDY} --phases batch --out {out}") in text
+    assert ("finished phases and rounds are kept; run the same command again to resume: python -m "
+            f"experiments.hexarotor.run --config {TINY_STUDY} --phases batch --out {out}") in text
     assert "--resume" not in text  # learn's hint is wrong for a study
     assert "round 30/30" not in text and not os.path.exists(os.path.join(out, "batch.json"))
 

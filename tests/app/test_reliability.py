@@ -262,10 +262,10 @@ def test_each_subcommand_has_its_own_default_folder():
 
 def test_bad_mujoco_gl_is_one_line_for_every_subcommand(tmp_path):
     env = dict(os.environ, MUJOCO_GL="bogus", PYTHONPATH=ROOT, JAX_PLATFORMS="cpu")
-    for sub in (["evaluate"], ["render"], ["study", "hexarotor", "--config", SMALL_STUDY]):
-        p = subprocess.run([sys.executable, "-m", "mjx_hexa", *sub, "-q"] if sub[0] != "study"
-                           else [sys.executable, "-m", "mjx_hexa", *sub], env=env, cwd=str(tmp_path),
-                           capture_output=True, text=True, timeout=300)
+    for cmd in ([sys.executable, "-m", "mjx_hexa", "evaluate", "-q"],
+                [sys.executable, "-m", "mjx_hexa", "render", "-q"],
+                [sys.executable, "-m", "experiments.hexarotor.run", "--config", SMALL_STUDY]):
+        p = subprocess.run(cmd, env=env, cwd=str(tmp_path), capture_output=True, text=True, timeout=300)
         assert p.returncode == 2, p.stderr[-2000:]
         assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1
         assert "MUJOCO_GL='bogus'" in p.stderr and "egl" in p.stderr
@@ -274,12 +274,13 @@ def test_bad_mujoco_gl_is_one_line_for_every_subcommand(tmp_path):
 
 def test_study_arguments_are_checked_before_anything_is_written(tmp_path, capsys):
     out = tmp_path / "study"
-    rc = cli.main(["study", "hexarotor", "--config", SMALL_STUDY, "--phases", "baselines,bogus",
-                   "--out", str(out)])
+    from experiments.hexarotor import run as study
+
+    rc = study.main(["--config", SMALL_STUDY, "--phases", "baselines,bogus", "--out", str(out)])
     assert rc == 2 and "--phases: unknown phase 'bogus'" in capsys.readouterr().err
-    rc = cli.main(["study", "hexarotor", "--config", SMALL_STUDY, "--set", "seeds=[1", "--out", str(out)])
+    rc = study.main(["--config", SMALL_STUDY, "--set", "seeds=[1", "--out", str(out)])
     err = capsys.readouterr().err
     assert rc == 2 and "--set seeds: malformed TOML value '[1'" in err
-    rc = cli.main(["study", "hexarotor", "--config", SMALL_STUDY, "--set", "seeds", "--out", str(out)])
+    rc = study.main(["--config", SMALL_STUDY, "--set", "seeds", "--out", str(out)])
     assert rc == 2 and "expected KEY=VALUE" in capsys.readouterr().err
     assert not out.exists()

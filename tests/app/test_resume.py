@@ -94,8 +94,8 @@ def test_sigint_stops_after_the_evaluation_in_flight_and_resume_completes(refere
     command, and the resumed history equals an uninterrupted run's."""
     out = str(tmp_path / "sigint")
     log_path = os.path.join(out, learn.LOG_NAME)
-    proc = subprocess.Popen(_cmd("--out", out), env=_env(**{learn._DELAY_ENV: "0.7"}), cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen([sys.executable, "-c", SLOW_CLI, "learn", "-c", TINY, "-q", "--out", out],
+                            env=_env(), cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     t0 = time.time()
     while _lines(log_path) < 1 + 4 and proc.poll() is None and time.time() - t0 < 240:
         time.sleep(0.05)
