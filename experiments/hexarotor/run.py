@@ -22,20 +22,28 @@ import shutil
 import sys
 import time
 
-import jax
-import jax.numpy as jnp
-import numpy as np
-import optax
+from mjx_hexa.app.cli import UsageError, load_mujoco  # imports nothing of MuJoCo
 
-import gp_jax
-import mjx_hexa as mh
-from experiments.hexarotor.config import StudyConfig, load_config
-from mjx_hexa.app import interrupts, outdir
-from mjx_hexa.app.cli import load_mujoco
-from mjx_hexa.learning import driver, runlog
-from mjx_hexa.learning.objective import GainObjective, Robust
-from mjx_hexa.learning.runlog import device_info
-from mjx_hexa.sim.gains import DEFAULT_GAINS, EXPERT_GAINS, GAIN_BOUNDS, search_space
+if __name__ == "__main__":  # a bad MUJOCO_GL: one line (mujoco reads it when first imported, below)
+    try:
+        load_mujoco()
+    except UsageError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+import optax  # noqa: E402
+
+import gp_jax  # noqa: E402
+import mjx_hexa as mh  # noqa: E402
+from experiments.hexarotor.config import StudyConfig, load_config  # noqa: E402
+from mjx_hexa.app import interrupts, outdir  # noqa: E402
+from mjx_hexa.learning import driver, runlog  # noqa: E402
+from mjx_hexa.learning.objective import GainObjective, Robust  # noqa: E402
+from mjx_hexa.learning.runlog import device_info  # noqa: E402
+from mjx_hexa.sim.gains import DEFAULT_GAINS, EXPERT_GAINS, GAIN_BOUNDS, search_space  # noqa: E402
 
 F64 = jnp.float64
 
@@ -417,7 +425,6 @@ def main(argv=None):
             if p not in PHASES:
                 raise ValueError(f"--phases: unknown phase {p!r}; allowed: {list(PHASES)}")
         cfg = load_config(args.config, overrides)
-        load_mujoco()  # a bad MUJOCO_GL: one line, before the folder is touched
         out = outdir.prepare(args.out or os.path.join(cfg.out_dir, cfg.name), field="--out")
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)

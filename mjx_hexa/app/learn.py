@@ -348,6 +348,8 @@ def _run(cfg, out_dir, log_path, task, space, config, objective, resume, repair_
     try:
         result = driver.run([method], scene, tasks, keys, on_round=on_round,
                             replay=_replay(logged, config), check_replay=check_replay)
+    except driver.ReplayMismatch as err:  # a logged point this run would not have asked
+        raise runlog.CorruptLogError(f"{log_path}: {err}") from None
     finally:
         pbar.close()
         log.close()

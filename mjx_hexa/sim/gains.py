@@ -34,15 +34,17 @@ def to_physical(gains: jnp.ndarray, mass_kg: float, inertia_kgm2, parameterisati
     "source": translational values are divided by the controller's mass (N/m, N s/m), rotational ones
     by the inertia diagonal (N m/rad, N m s/rad), as the thesis's controller did. "si": taken as is.
 
+    A numpy array is mapped with numpy (in its own precision), anything else with jax.numpy.
     Returns:
       (kt, kr, kw, kv), each (..., 3).
     """
     if parameterisation not in PARAMETERISATIONS:
         raise ValueError(f"parameterisation: must be one of {PARAMETERISATIONS}, got {parameterisation!r}")
-    g = jnp.asarray(gains)
+    xp = np if isinstance(gains, np.ndarray) else jnp  # host arrays stay numpy (float64 exports)
+    g = xp.asarray(gains)
     kt, kr, kw, kv = g[..., 0:3], g[..., 3:6], g[..., 6:9], g[..., 9:12]
     if parameterisation == "source":
-        j = jnp.asarray(inertia_kgm2, g.dtype)
+        j = xp.asarray(inertia_kgm2, g.dtype)
         kt, kr, kw, kv = kt / mass_kg, kr / j, kw / j, kv / mass_kg
     return kt, kr, kw, kv
 

@@ -57,7 +57,8 @@ def _hold_lock_in_subprocess(folder):
             "print('locked', flush=True); time.sleep(600)")
     p = subprocess.Popen([sys.executable, "-c", code, folder], stdout=subprocess.PIPE, text=True,
                          env=dict(os.environ, PYTHONPATH=ROOT), cwd=ROOT)
-    assert p.stdout.readline().strip() == "locked"
+    # (MJX may print a notice about its optional Warp backend first.)
+    assert any(line.strip() == "locked" for line in iter(p.stdout.readline, ""))
     return p
 
 
@@ -167,7 +168,7 @@ def test_interleaved_duplicates_keep_the_first_copy_and_are_checked_by_the_repla
     log2 = os.path.join(out2, learn.LOG_NAME)
     with open(log2, "w", encoding="utf-8") as f:
         f.writelines(lines[:1 + 4] + [json.dumps(bad) + "\n"] + lines[1 + 4:])
-    with pytest.raises(runlog.CorruptLogError, match="evaluation 4: logged point"):
+    with pytest.raises(runlog.CorruptLogError, match=r"log.jsonl: round 2, learn, run 0: logged candidate"):
         learn.learn(_cfg(out2), resume=True, repair_log=True, objective=log_peak_for(_cfg(out2)),
                     show_progress="never", echo=None)
 
