@@ -44,7 +44,9 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "learn": dict(space="4d", bounds=None, first_point_default=True,
                   **{k: list(v) if isinstance(v, tuple) else v
                      for k, v in bo.settings(exclude=BO_NOT_IN_CONFIG).items()}),
-    "evaluate": dict(chunk_size=1024, max_batch=1_000_000, figure=True),
+    # cpu_max_batch: rounds of at most this many episodes run on the CPU backend when the default
+    # backend is an accelerator (sim.placement; 0: never).
+    "evaluate": dict(chunk_size=1024, max_batch=1_000_000, figure=True, cpu_max_batch=16),
     "render": dict(width=480, height=360, fps=20, frames=True, gif=True, max_frames=400,
                    azimuth=-30.0, elevation=-12.0, distance=None),
 }
@@ -60,6 +62,7 @@ _CHOICES = {
 # (lowest allowed, highest allowed) of numeric keys; None = unbounded on that side.
 _RANGES = {
     "run.seed": (0, 2**31 - 1), "episode.control_decimation": (1, 1000), "evaluate.chunk_size": (1, 10_000_000),
+    "evaluate.cpu_max_batch": (0, 1_000_000),
     "evaluate.max_batch": (1, 1_000_000_000), "render.width": (16, 4096),
     "render.height": (16, 4096), "render.fps": (1, 240), "render.max_frames": (1, 100_000),
     "render.elevation": (-90.0, 90.0), "render.distance": (0.1, 100.0),

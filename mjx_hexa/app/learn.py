@@ -27,6 +27,7 @@ from ..learning.runlog import device_info
 from ..sim.failure import FAILURE_NAMES
 from ..sim.gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
 from ..sim.model import HexaParams
+from ..sim.placement import Placement
 from ..sim.rollout import RolloutOptions
 from ..sim.scene import make_scene
 from ..sim.task import SHAPES, EpisodeSpec, Task, broadcast_task, make_task
@@ -346,7 +347,9 @@ def _run(cfg, out_dir, log_path, task, space, config, objective, resume, repair_
     keys = jax.random.PRNGKey(cfg["run"]["seed"])[None]
     t0 = time.perf_counter()
     try:
-        result = driver.run([method], scene, tasks, keys, on_round=on_round,
+        # A round of few episodes runs where a step has the least latency (the CPU, on a GPU host).
+        device = Placement(cfg["evaluate"]["cpu_max_batch"]).device_for(max(config.n_init, config.q))
+        result = driver.run([method], scene, tasks, keys, on_round=on_round, device=device,
                             replay=_replay(logged, config), check_replay=check_replay)
     except driver.ReplayMismatch as err:  # a logged point this run would not have asked
         raise runlog.CorruptLogError(f"{log_path}: {err}") from None

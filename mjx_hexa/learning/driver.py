@@ -16,6 +16,7 @@ backend asks for other last bits; `check_replay=False` then tells the log as it 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import time
@@ -142,7 +143,7 @@ def _bo_round(methods, data, states, logged, use_logged):
 # ----------------------------------------------------------------------------- the host loop
 def run(methods: Sequence[Method], scene, tasks, keys, *,
         on_round: Callable[[Round], None] | None = None, replay: Sequence = (),
-        check_replay: bool = True) -> Run:
+        check_replay: bool = True, device=None) -> Run:
     """All methods on all runs in lock-step rounds (see the module docstring).
 
     Args:
@@ -157,6 +158,9 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
       check_replay: raise ReplayMismatch when a replayed round asks for other candidates than the
         logged ones (a log of another seed or program); False tells the log regardless (a log of
         another backend, whose arithmetic differs in the last bits).
+      device: the jax device every round runs on (the scene, tasks and states are put there);
+        None: JAX's default. `sim.placement.Placement.device_for` picks the CPU for rounds of few
+        episodes on an accelerator host, where the CPU's step has less latency.
     """
     methods = tuple(methods)
     if len({(m.config.num_rounds, m.config.q) for m in methods}) != 1:
@@ -165,7 +169,9 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
     n = methods[0].config.num_rounds
     if len(replay) > n + 1:
         raise ValueError(f"replay: {len(replay)} rounds given, the run has {n + 1}")
-    with gp_jax.float64():
+    with gp_jax.float64(), (contextlib.nullcontext() if device is None else jax.default_device(device)):
+        if device is not None:
+            scene, tasks, keys = jax.device_put((scene, tasks, jnp.asarray(keys)), device)
         data = (scene, tasks)
         states = tuple(jax.vmap(lambda k, m=m: bo.init(
             m.config, jnp.asarray(m.objective.bounds, F64), k,

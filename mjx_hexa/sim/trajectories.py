@@ -46,7 +46,9 @@ def square_path(t, task: Task, wall_x_m: float):
     r, v = task.radius_m, task.speed_mps
     s = jnp.clip(v * t, 0.0, 8.0 * r)  # arc length travelled
     y0, z0 = task.center_y_m, task.center_z_m
-    seg = jnp.searchsorted(jnp.stack([r, 3 * r, 5 * r, 7 * r]), s, side="right")
+    # compare_all: 4 comparisons, not the default method's loop (a while loop in every step)
+    seg = jnp.searchsorted(jnp.stack([r, 3 * r, 5 * r, 7 * r]), s, side="right",
+                           method="compare_all")
     ys = jnp.stack([y0 + r, y0 + 2 * r - s, y0 - r, y0 - 6 * r + s, y0 + r])
     zs = jnp.stack([z0 + s, z0 + r, z0 + 4 * r - s, z0 - r, z0 - 8 * r + s])
     vys = jnp.stack([0.0 * v, -v, 0.0 * v, v, 0.0 * v])

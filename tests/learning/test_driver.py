@@ -128,3 +128,15 @@ def test_methods_must_share_rounds_and_q():
         driver.run([a, b], None, TASKS, KEYS)
     with pytest.raises(ValueError, match="dims"):
         Method("c", bo.BOConfig(dims=3, **SMALL), Bowl())
+
+
+def test_rounds_placed_on_the_cpu_device_are_the_same_rounds(lockstep):
+    """The CPU twin of running a learn's rounds on the CPU backend of a GPU host (`device=`): the
+    same program on the named device gives the same states bit for bit."""
+    methods, result, _ = lockstep
+    placed = driver.run(methods, None, TASKS, KEYS, device=jax.devices("cpu")[0])
+    for a, b in zip(jax.tree_util.tree_leaves(placed.states), jax.tree_util.tree_leaves(result.states)):
+        np.testing.assert_array_equal(a, b)
+    from mjx_hexa.sim.placement import Placement
+
+    assert Placement().device_for(1) is None  # a CPU-only host: nothing to move
