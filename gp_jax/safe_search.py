@@ -1,0 +1,359 @@
+"""Safe acquisition step: maximise the usual acquisition only where P(safe) >= 1 - delta, inside
+boxes around the best safe observations (a region that grows with every safe observation), and
+fall back to the most probably safe candidate when none passes.
+
+Model space (unit-cube inputs, standardised rewards) in `maximize_safe` / `propose_safe_batch`;
+`propose_safe` and `run_safe_bo` are thin adaptors to `bo.BOConfig` / `bo.BOState`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import acquisition as acqm
+from . import batch as batchm
+from . import bo
+from . import gp as gpm
+from . import kernels as kern
+from . import fit as fitm
+from . import optimize as opt
+from . import safety as safem
+from . import validation
+
+_F64 = jnp.float64
+SAFETY_HYPERPARAMETERS = ("fixed", "fit")
+
+
+@dataclasses.dataclass(frozen=True)
+class SafeSearchConfig:
+    """Static settings of the safe step (delta and box_frac are only the defaults of data arguments).
+
+    delta: allowed probability that a proposal is unsafe (P(safe) >= 1 - delta), in (0, 0.5).
+    box_frac: side of each search box as a fraction of the unit cube, (0, 1]; boxes are centred on
+      the max_centres best safe observations (by reward), so the region grows as safe points are
+      observed near its edge (SafeOpt's expansion, with boxes in place of a Lipschitz bound).
+    num_samples_per_box, num_restarts_per_box, num_steps, learning_rate: the search in each box
+      (random samples, the best feasible ones refined by projected Adam that keeps its best
+      feasible iterate).
+    safety_hyperparameters: "fixed" (default): the safety GP keeps safety_lengthscale (unit-cube
+      units, every dimension), safety_variance (of margin / RMS margin) and safety_noise, as SafeOpt
+      assumes a known kernel: an ML-II fit to a handful of mostly safe points tends to long
+      lengthscales, i.e. over-confidence, and costs a fit per round. "fit": ML-II
+      (`safety.fit_safety_model`, safety_fit_* settings) with restart 0 at those values.
+    nonfinite_margin: the margin stored for a NaN/inf margin (the row is flagged failed); margins
+      are best normalised to about [-1, 1].
+    """
+
+    delta: float = 0.05
+    box_frac: float = 0.2
+    max_centres: int = 16
+    num_samples_per_box: int = 256
+    num_restarts_per_box: int = 2
+    num_steps: int = 30
+    learning_rate: float = 0.05
+    safety_kernel: str = "matern52"
+    safety_hyperparameters: str = "fixed"
+    safety_lengthscale: float = 0.2
+    safety_variance: float = 1.0
+    safety_noise: float = 1e-4
+    safety_fit_restarts: int = 4
+    safety_fit_steps: int = 100
+    safety_fit_optimizer: str = "lbfgs"
+    safety_lengthscale_bounds: tuple = safem.LENGTHSCALE_BOUNDS
+    safety_variance_bounds: tuple = safem.VARIANCE_BOUNDS
+    nonfinite_margin: float = -1.0
+
+    def __post_init__(self):
+        safem.check_delta(self.delta, "SafeSearchConfig.delta")
+        _check_box_frac(self.box_frac, "SafeSearchConfig.box_frac")
+        for name in ("max_centres", "num_samples_per_box", "num_restarts_per_box", "safety_fit_restarts"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"SafeSearchConfig.{name} must be >= 1, got {getattr(self, name)}")
+        if self.num_steps < 0 or self.safety_fit_steps < 0:
+            raise ValueError("SafeSearchConfig.num_steps and safety_fit_steps must be >= 0, "
+                             f"got {self.num_steps}, {self.safety_fit_steps}")
+        validation.check_choice(self.safety_kernel, "SafeSearchConfig.safety_kernel", kern.KERNELS)
+        validation.check_choice(self.safety_hyperparameters, "SafeSearchConfig.safety_hyperparameters",
+                                SAFETY_HYPERPARAMETERS)
+        for name in ("safety_lengthscale", "safety_variance", "safety_noise"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"SafeSearchConfig.{name} must be finite and > 0, got {v}")
+        if self.safety_noise <= gpm.NOISE_FLOOR:
+            raise ValueError(f"SafeSearchConfig.safety_noise must exceed the noise floor {gpm.NOISE_FLOOR}, "
+                             f"got {self.safety_noise}")
+        validation.check_choice(self.safety_fit_optimizer, "SafeSearchConfig.safety_fit_optimizer",
+                                fitm.OPTIMIZERS)
+        if not np.isfinite(self.nonfinite_margin) or self.nonfinite_margin >= 0:
+            raise ValueError(f"SafeSearchConfig.nonfinite_margin must be finite and < 0, got {self.nonfinite_margin}")
+
+
+def _check_box_frac(box_frac, name="box_frac"):
+    if validation.is_traced(box_frac):
+        return
+    b = np.asarray(box_frac, np.float64)
+    if b.shape != () or not 0.0 < float(b) <= 1.0:
+        raise ValueError(f"{name} must be a scalar in (0, 1], got {box_frac!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class SafeStepInfo:
+    """What a safe step did. p_safe: (q,) P(safe) of the proposals under the safety GP;
+    feasible: (q,) bool, p_safe >= 1 - delta (False: the fallback, the most probably safe candidate,
+    was taken); num_centres: () boxes in the search region; safety_fit: the safety fit's FitInfo."""
+
+    p_safe: jax.Array
+    feasible: jax.Array
+    num_centres: jax.Array
+    safety_fit: fitm.FitInfo
+
+
+jax.tree_util.register_dataclass(
+    SafeStepInfo, data_fields=["p_safe", "feasible", "num_centres", "safety_fit"], meta_fields=[]
+)
+
+
+def region_centres(X, score, safe, margin, mask, max_centres: int):
+    """Centres of the search boxes: the max_centres safe rows of X: (n, d) with the highest score: (n,).
+
+    With no safe row, the observed rows with the highest margin (the least unsafe) stand in, so the
+    step still returns the most probably safe point it can find. Returns (C (k, d), valid (k,) bool),
+    k = min(max_centres, n).
+    """
+    safe = jnp.asarray(safe, bool)
+    mask = jnp.asarray(mask, bool)
+    rank = jnp.where(jnp.any(safe), jnp.where(safe, score, -jnp.inf), jnp.where(mask, margin, -jnp.inf))
+    rank = jnp.where(jnp.isnan(rank), -jnp.inf, rank)
+    k = min(int(max_centres), X.shape[0])
+    v, idx = jax.lax.top_k(rank, k)
+    return jnp.asarray(X, _F64)[idx], v > -jnp.inf
+
+
+def maximize_safe(
+    key,
+    acq_fn,
+    safety: safem.SafetyModel,
+    delta,
+    centres,
+    centres_valid,
+    box_frac,
+    num_samples_per_box: int = 256,
+    num_restarts_per_box: int = 2,
+    num_steps: int = 30,
+    learning_rate=0.05,
+):
+    """max acq_fn(x) subject to P(safe | x) >= 1 - delta, x in the boxes around `centres`.
+
+    Args: acq_fn: x (d,) -> scalar (unit cube); centres: (k, d) unit cube, centres_valid: (k,) bool;
+      delta, box_frac, learning_rate: data. Each valid centre is itself a candidate.
+    Returns (x (d,), value): value is the acquisition at x, or -inf when no candidate passed and x
+    is the fallback, the candidate with the highest P(safe).
+    """
+    safem.check_delta(delta)
+    _check_box_frac(box_frac)
+    centres = jnp.asarray(centres, _F64)
+    valid = jnp.asarray(centres_valid, bool)
+    k, d = centres.shape
+    unit = jnp.stack([jnp.zeros(d, _F64), jnp.ones(d, _F64)])
+    lo, hi = opt.local_boxes(centres, unit, box_frac)
+    s = num_samples_per_box
+    U = jax.random.uniform(key, (k, s, d), _F64)
+    P = (lo[:, None, :] + U * (hi - lo)[:, None, :]).at[:, 0, :].set(centres)
+    flat = P.reshape(-1, d)
+    threshold = jnp.log1p(-jnp.asarray(delta, _F64))
+    log_p = safem.log_probability_safe(safety, flat)
+    in_region = jnp.repeat(valid, s)
+    ok = (log_p >= threshold) & in_region
+    vals = jnp.where(ok, opt.evaluate_batch(acq_fn, flat), -jnp.inf).reshape(k, s)
+    r = min(num_restarts_per_box, s)
+    _, idx = jax.lax.top_k(vals, r)
+    starts = jnp.take_along_axis(P, idx[..., None], axis=1)  # (k, r, d)
+
+    def constrained(x):
+        feasible = safem.log_probability_safe(safety, x[None, :])[0] >= threshold
+        return jnp.where(feasible, acq_fn(x), -jnp.inf)
+
+    def refine_box(starts_b, lo_b, hi_b):
+        return jax.vmap(lambda x0: opt.projected_ascent(constrained, x0, lo_b, hi_b, num_steps, learning_rate))(
+            starts_b)
+
+    xb, vb = jax.vmap(refine_box)(starts, lo, hi)  # (k, r, d), (k, r)
+    vb = jnp.where(valid[:, None], vb, -jnp.inf).reshape(-1)
+    best = jnp.argmax(vb)
+    b = best // r
+    x_best = jnp.clip(xb.reshape(-1, d)[best], lo[b], hi[b])
+    found = vb[best] > -jnp.inf
+    x_safest = flat[jnp.argmax(jnp.where(in_region, log_p, -jnp.inf))]
+    return jnp.where(found, x_best, x_safest), jnp.where(found, vb[best], -jnp.inf)
+
+
+def propose_safe_batch(
+    key,
+    params: gpm.GPParams,
+    X,
+    y,
+    reward_mask,
+    safety: safem.SafetyModel,
+    delta,
+    centres,
+    centres_valid,
+    q: int,
+    acquisition: str = "logei",
+    acq_param=0.0,
+    box_frac=0.2,
+    num_samples_per_box: int = 256,
+    num_restarts_per_box: int = 2,
+    num_steps: int = 30,
+    learning_rate=0.05,
+):
+    """q safe proposals in the unit cube: (U (q, d), p_safe (q,)).
+
+    Reward GP: params on X: (n, d), y: (n,) standardised, reward_mask: (n,) (the rows it is fitted
+    to; failed rows are best left out, the safety GP carries them). The acquisition
+    (`make_acquisition(acquisition, ...)`, incumbent = best y on reward_mask) is maximised by
+    `maximize_safe`; q > 1 is the Kriging believer (`batch.propose_batch_greedy`): each pick is
+    fantasised at the reward mean, the safety GP and the region stay as observed (no fantasy
+    vouches for safety).
+    """
+    safem.check_delta(delta)
+    validation.check_choice(acquisition, "acquisition", acqm.ACQUISITIONS)
+    X = jnp.asarray(X, _F64)
+    y = jnp.asarray(y, _F64)
+    reward_mask = jnp.asarray(reward_mask, bool)
+
+    def maximize(k, acq, Xb, mb):
+        return maximize_safe(k, acq, safety, delta, centres, centres_valid, box_frac, num_samples_per_box,
+                             num_restarts_per_box, num_steps, learning_rate)
+
+    if q == 1:
+        post = gpm.posterior(params, X, y, reward_mask)
+        y_best = jnp.max(jnp.where(reward_mask, y, -jnp.inf))
+        acq = acqm.make_acquisition(acquisition, post, jnp.where(jnp.isfinite(y_best), y_best, 0.0), acq_param)
+        U = maximize(key, acq, X, reward_mask)[0][None, :]
+    else:
+        U = batchm.propose_batch_greedy(key, params, X, y, reward_mask, q, maximize, acquisition, acq_param,
+                                        "believer")
+    return U, safem.probability_safe(safety, U)
+
+
+# --------------------------------------------------------------------------- BOConfig / BOState adaptors
+def fit_safety(safe: SafeSearchConfig, key, X_unit, margin, mask):
+    """The safety GP of `safe`'s settings on a buffer X_unit: (n, d), margin: (n,), mask: (n,):
+    (SafetyModel, FitInfo) (`FitInfo.empty()` for fixed hyperparameters)."""
+    d = jnp.shape(X_unit)[1]
+    start = safem.default_params(d, safe.safety_kernel, safe.safety_lengthscale, safe.safety_variance,
+                                 safe.safety_noise)
+    if safe.safety_hyperparameters == "fixed":
+        return safem.condition_safety_model(start, X_unit, margin, mask), fitm.FitInfo.empty()
+    return safem.fit_safety_model(
+        key, X_unit, margin, mask, kernel_kind=safe.safety_kernel, num_restarts=safe.safety_fit_restarts,
+        num_steps=safe.safety_fit_steps, optimizer=safe.safety_fit_optimizer,
+        lengthscale_bounds=safe.safety_lengthscale_bounds, variance_bounds=safe.safety_variance_bounds,
+        init_params=start, return_info=True,
+    )
+
+
+def propose_safe(config: bo.BOConfig, safe: SafeSearchConfig, state: bo.BOState, margin, key, delta=None,
+                 box_frac=None):
+    """The safe counterpart of `bo.propose`: (x (q, d) original units, state with the reward fit, SafeStepInfo).
+
+    margin: (budget,) the safety margin of each row of the state's buffers (> 0 safe), aligned with
+    state.X. The reward GP is fitted (config's settings) to the observed rows that did not fail;
+    the safety GP to every observed row. delta, box_frac: data, defaults from `safe`.
+    config.optimizer, batch_method and num_* settings are not used: the safe search replaces them.
+    """
+    if not validation.is_traced(state.count) and int(state.count) < 1:
+        raise ValueError("state has no observations: tell the initial design before propose_safe")
+    if not validation.is_traced(margin) and np.shape(margin) != (config.budget,):
+        raise ValueError(f"margin must have shape ({config.budget},) = (budget,), got {np.shape(margin)}")
+    delta = safe.delta if delta is None else delta
+    box_frac = safe.box_frac if box_frac is None else box_frac
+    safem.check_delta(delta)
+    _check_box_frac(box_frac)
+    kf, ks, ka = jax.random.split(key, 3)
+    reward_state = dataclasses.replace(state, mask=state.mask & ~state.failed)
+    params, info, Xu, ys, scaling = bo.fit_model_with_info(config, reward_state, kf)
+    gm = bo.model_mask(state)
+    margin = jnp.asarray(margin, _F64)
+    margin = jnp.where(gm & jnp.isfinite(margin), margin, jnp.where(gm, safe.nonfinite_margin, 0.0))
+    safety, safety_info = fit_safety(safe, ks, Xu, margin, gm)
+    reward_mask = bo.model_mask(reward_state)
+    safe_rows = safem.safe_observations(margin, gm, state.failed)
+    centres, valid = region_centres(Xu, ys, safe_rows, margin, gm, safe.max_centres)
+    U, p = propose_safe_batch(
+        ka, params, Xu, ys, reward_mask, safety, delta, centres, valid, config.q, config.acquisition,
+        state.acq_param, box_frac, safe.num_samples_per_box, safe.num_restarts_per_box, safe.num_steps,
+        safe.learning_rate,
+    )
+    x = jnp.clip(scaling.from_unit(U), state.bounds[0], state.bounds[1])
+    new_state = dataclasses.replace(state, gp_params=params, fit_info=info,
+                                    num_fit_failures=state.num_fit_failures + (~info.ok).astype(jnp.int32))
+    step = SafeStepInfo(p, p >= 1.0 - jnp.asarray(delta, _F64), jnp.sum(valid).astype(jnp.int32), safety_info)
+    return x, new_state, step
+
+
+def store_margin(config: bo.BOConfig, safe: SafeSearchConfig, state: bo.BOState, margin_buf, margin):
+    """Write margin: (k,) into margin_buf: (budget,) at the rows the next `bo.tell` fills (call it with
+    the state before that tell). NaN/inf become safe.nonfinite_margin. Returns the new buffer."""
+    m = jnp.asarray(margin).astype(_F64)
+    m = jnp.where(jnp.isfinite(m), m, safe.nonfinite_margin)
+    idx = state.count + jnp.arange(m.shape[0])
+    return jnp.asarray(margin_buf, _F64).at[idx].set(m, mode="drop")
+
+
+def evaluate_safe(objective, x):
+    """objective(x) -> (y, margin) or (y, margin, failed); returns (y, margin, failed) with failed
+    = the given flag, or margin <= 0 / non-finite when none is given."""
+    out = objective(x)
+    if len(out) == 3:
+        y, m, failed = out
+        failed = jnp.asarray(failed, bool)
+    else:
+        y, m = out
+        failed = None
+    y = jnp.asarray(y).astype(_F64)
+    m = jnp.asarray(m).astype(_F64)
+    unsafe = ~(m > 0.0)
+    return y, m, unsafe if failed is None else failed | ~jnp.isfinite(m)
+
+
+def run_safe_bo(config: bo.BOConfig, safe: SafeSearchConfig, objective, bounds, key, initial_points=None,
+                delta=None, box_frac=None, acq_param=None):
+    """A whole safe BO run (the reference loop): initial design, then config.num_rounds safe rounds.
+
+    objective: batched x (k, d) -> (y (k,), margin (k,)) or (y, margin, failed). Start from known
+    safe points: initial_points (k, d) with k == config.n_init (otherwise the rest of the initial
+    design is space-filling and may be unsafe). Failed rows score config.failure_value in y (as in
+    `bo.tell`); the reward GP leaves them out. Pure and jittable; vmap over key, delta, box_frac.
+    Returns (BOState, margin (budget,), SafeStepInfo stacked over rounds: leaves (num_rounds, ...)).
+    """
+    validation.check_bounds(bounds, config.dims)
+    state = bo.init(config, bounds, key, initial_points, acq_param)
+    margin_buf = jnp.zeros((config.budget,), _F64)
+    X0 = bo.initial_points(config, state)
+    y0, m0, f0 = evaluate_safe(objective, X0)
+    margin_buf = store_margin(config, safe, state, margin_buf, m0)
+    state = bo.tell(config, state, X0, y0, f0)
+
+    def round_(carry, _):
+        state, margin_buf = carry
+        k, sub = jax.random.split(state.key)
+        state = dataclasses.replace(state, key=k)
+        x, state, step = propose_safe(config, safe, state, margin_buf, sub, delta, box_frac)
+        y, m, f = evaluate_safe(objective, x)
+        margin_buf = store_margin(config, safe, state, margin_buf, m)
+        return (bo.tell(config, state, x, y, f), margin_buf), step
+
+    (state, margin_buf), steps = jax.lax.scan(round_, (state, margin_buf), None, length=config.num_rounds)
+    return state, margin_buf, steps
+
+
+def best_safe(state: bo.BOState):
+    """(x (d,), y) of the best observed row that did not fail (y = -inf when every row failed)."""
+    ok = state.mask & ~state.failed
+    i = jnp.argmax(jnp.where(ok, state.y, -jnp.inf))
+    return state.X[i], jnp.where(jnp.any(ok), state.y[i], -jnp.inf)

@@ -1,0 +1,183 @@
+"""Safety model (closed form), safe acquisition step (constraint, fallback, batch), log coordinates,
+and safe BO against plain BO on synthetic problems with a known unsafe region and optimum."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.stats import norm
+
+from gp_jax import bo, coordinates, safe_search, safety
+from gp_jax import safe_test_functions as stf
+from gp_jax import make_acquisition, make_kernel, posterior, GPParams
+
+
+@pytest.fixture(autouse=True)
+def x64():
+    # The GP algebra asks for float64 by dtype; this makes sure the process can give it.
+    with jax.enable_x64(True):
+        yield
+
+
+def np_rbf(A, B, ls, var):
+    return var * np.exp(-0.5 * np.sum(((A[:, None, :] - B[None, :, :]) / ls) ** 2, -1))
+
+
+# --------------------------------------------------------------------------- log coordinates
+def test_log_coordinates_round_trip_and_fixed_points():
+    lo, hi = np.full(12, 0.01), np.full(12, 50.0)
+    bounds = np.stack([lo, hi])
+    rng = np.random.default_rng(0)
+    gains = np.exp(rng.uniform(np.log(lo), np.log(hi), size=(64, 12)))
+    u = np.asarray(coordinates.log_to_unit(gains, bounds))
+    assert u.dtype == np.float64 and np.all((u >= 0) & (u <= 1))
+    np.testing.assert_allclose(coordinates.log_from_unit(u, bounds), gains, rtol=1e-13)
+    U = rng.uniform(size=(16, 12))
+    np.testing.assert_allclose(coordinates.log_to_unit(coordinates.log_from_unit(U, bounds), bounds), U,
+                               atol=1e-13)
+    # Ends and the geometric midpoint: equal ratios are equal steps.
+    np.testing.assert_array_equal(coordinates.log_from_unit(np.zeros(12), bounds), lo)
+    np.testing.assert_allclose(coordinates.log_from_unit(np.ones(12), bounds), hi, rtol=1e-14)
+    np.testing.assert_allclose(coordinates.log_to_unit(np.sqrt(lo * hi), bounds), 0.5, atol=1e-14)
+    wrapped = coordinates.in_log_coordinates(lambda G: jnp.sum(G, axis=1), bounds)
+    np.testing.assert_allclose(wrapped(u), gains.sum(axis=1), rtol=1e-12)
+
+
+def test_log_coordinates_reject_non_positive_lower():
+    with pytest.raises(ValueError, match="lower > 0; dimension 1"):
+        coordinates.log_to_unit(np.ones((1, 2)), np.array([[0.1, 0.0], [1.0, 1.0]]))
+    with pytest.raises(ValueError, match="lower must be < upper"):
+        coordinates.log_from_unit(np.ones((1, 2)), np.array([[0.1, 2.0], [1.0, 1.0]]))
+
+
+# --------------------------------------------------------------------------- safety model
+def test_probability_safe_matches_closed_form():
+    X = np.array([[0.2], [0.55]])
+    margin = np.array([0.8, -0.4])
+    ls, var, noise = 0.2, 1.5, 1e-3
+    params = GPParams.create(make_kernel("rbf", np.array([ls]), var), noise, 0.0, "zero")
+    model = safety.condition_safety_model(params, X, margin, np.ones(2, bool))
+    s = np.sqrt(np.mean(margin**2))
+    Xq = np.array([[0.0], [0.3], [0.45], [0.9]])
+    K = np_rbf(X, X, ls, var) + noise * np.eye(2)
+    Ks = np_rbf(Xq, X, ls, var)
+    mu = Ks @ np.linalg.solve(K, margin / s)
+    sd = np.sqrt(var - np.sum(Ks * np.linalg.solve(K, Ks.T).T, axis=1))
+    np.testing.assert_allclose(model.scale, s, rtol=1e-14)
+    np.testing.assert_allclose(safety.probability_safe(model, Xq), norm.cdf(mu / sd), rtol=1e-9)
+    np.testing.assert_allclose(safety.log_probability_safe(model, Xq), norm.logcdf(mu / sd), rtol=1e-9)
+    m_mu, m_sd = safety.margin_moments(model, Xq)
+    np.testing.assert_allclose(m_mu, s * mu, rtol=1e-9)
+    np.testing.assert_allclose(m_sd, s * sd, rtol=1e-9)
+    # Far from the data the zero-mean prior sits on the boundary: P(safe) = 1/2.
+    np.testing.assert_allclose(safety.probability_safe(model, np.array([[40.0]])), 0.5, atol=1e-12)
+
+
+def test_binary_margin_model_ranks_safe_above_failed():
+    X = np.linspace(0.05, 0.95, 10)[:, None]
+    failed = X[:, 0] > 0.6
+    m = safety.binary_margin(failed)
+    np.testing.assert_array_equal(m, np.where(failed, -1.0, 1.0))
+    model = safety.fit_safety_model(jax.random.PRNGKey(0), X, m, np.ones(10, bool), num_restarts=2, num_steps=30)
+    p = np.asarray(safety.probability_safe(model, np.array([[0.25], [0.85]])))
+    assert p[0] > 0.9 and p[1] < 0.1
+
+
+def test_margin_helpers():
+    np.testing.assert_allclose(safety.normalised_margin(np.array([0.0, 0.4, 0.8, 1.6]), 0.8), [1, 0.5, 0, -1])
+    np.testing.assert_allclose(safety.combined_margin(np.array([[0.3, -0.1, 0.5], [0.2, 0.4, 0.9]])), [-0.1, 0.2])
+    m = safety.time_to_failure_margin(np.array([True, True, False]), np.array([1.0, 3.0, 0.0]), 4.0,
+                                      np.array([0.1, 0.1, 0.3]))
+    np.testing.assert_allclose(m, [-0.75, -0.25, 0.3])
+
+
+# --------------------------------------------------------------------------- safe acquisition step
+def _one_d_safety():
+    """Safe observations at 0.3..0.5 (margin 1 - 4 |x - 0.4|... > 0), unsafe at 0.9."""
+    X = np.array([[0.3], [0.4], [0.5], [0.9]])
+    margin = np.array([0.6, 1.0, 0.6, -1.0])
+    params = safety.default_params(1, "matern52", 0.15, 1.0, 1e-4)
+    return X, margin, safety.condition_safety_model(params, X, margin, np.ones(4, bool))
+
+
+def test_maximize_safe_stays_probably_safe_and_beats_its_centre():
+    X, margin, model = _one_d_safety()
+    acq = lambda x: x[0]  # noqa: E731  (wants to go right, into the unsafe region)
+    C, valid = safe_search.region_centres(X, X[:, 0], margin > 0, margin, np.ones(4, bool), 4)
+    np.testing.assert_array_equal(valid, [True, True, True, False])
+    np.testing.assert_allclose(C[0], [0.5])  # best safe point first
+    for delta in (0.05, 0.2):
+        x, v = safe_search.maximize_safe(jax.random.PRNGKey(1), acq, model, delta, C, valid, 0.4)
+        p = float(safety.probability_safe(model, x[None])[0])
+        assert p >= 1 - delta - 1e-12
+        assert 0.5 < float(x[0]) <= 0.7 + 1e-12 and float(v) == pytest.approx(float(x[0]))
+    # A larger delta accepts points further out.
+    x05 = safe_search.maximize_safe(jax.random.PRNGKey(1), acq, model, 0.05, C, valid, 0.4)[0]
+    x20 = safe_search.maximize_safe(jax.random.PRNGKey(1), acq, model, 0.2, C, valid, 0.4)[0]
+    assert float(x20[0]) > float(x05[0])
+
+
+def test_maximize_safe_falls_back_to_most_probably_safe_point():
+    X = np.array([[0.2], [0.8]])
+    margin = np.array([-0.5, -0.1])  # nothing safe observed
+    model = safety.condition_safety_model(safety.default_params(1, "matern52", 0.1, 1.0, 1e-4), X, margin,
+                                          np.ones(2, bool))
+    C, valid = safe_search.region_centres(X, np.zeros(2), np.zeros(2, bool), margin, np.ones(2, bool), 2)
+    np.testing.assert_allclose(C[0], [0.8])  # least unsafe first
+    x, v = safe_search.maximize_safe(jax.random.PRNGKey(0), lambda x: -x[0], model, 0.05, C, valid, 0.5)
+    assert float(v) == -np.inf
+    grid = np.linspace(0.55, 1.0, 200)[:, None]  # the boxes around 0.8 and 0.2 cover [0, 0.45] and [0.55, 1]
+    p_x = float(safety.probability_safe(model, x[None])[0])
+    assert p_x < 0.95 and p_x >= float(jnp.max(safety.probability_safe(model, grid))) - 0.02
+
+
+def test_batch_proposals_are_distinct_and_probably_safe():
+    X, margin, model = _one_d_safety()
+    y = -((X[:, 0] - 0.6) ** 2)
+    rmask = margin > 0
+    params = GPParams.create(make_kernel("matern52", np.array([0.2]), 1.0), 1e-4)
+    C, valid = safe_search.region_centres(X, y, rmask, margin, np.ones(4, bool), 4)
+    U, p = safe_search.propose_safe_batch(jax.random.PRNGKey(0), params, X, (y - y.mean()) / y.std(), rmask,
+                                          model, 0.05, C, valid, 3, "ucb", 2.0, 0.4)
+    assert U.shape == (3, 1)
+    assert np.all(np.asarray(p) >= 0.95 - 1e-12)
+    assert len(np.unique(np.round(np.asarray(U[:, 0]), 9))) == 3
+
+
+def test_delta_and_box_frac_are_data_no_recompile():
+    X, margin, model = _one_d_safety()
+    C, valid = safe_search.region_centres(X, X[:, 0], margin > 0, margin, np.ones(4, bool), 4)
+    f = jax.jit(lambda d, b: safe_search.maximize_safe(jax.random.PRNGKey(1), lambda x: x[0], model, d, C, valid, b))
+    a = f(0.05, 0.4)[0]
+    b = f(0.2, 0.3)[0]
+    assert f._cache_size() == 1 and float(a[0]) != float(b[0])
+
+
+def test_errors_name_the_field():
+    X, margin, model = _one_d_safety()
+    C, valid = safe_search.region_centres(X, X[:, 0], margin > 0, margin, np.ones(4, bool), 4)
+    for bad in (0.0, 0.5, 1.2, -0.1, np.nan, np.array([0.1, 0.2])):
+        with pytest.raises(ValueError, match=r"delta must be a scalar in the open interval \(0, 0.5\)"):
+            safe_search.maximize_safe(jax.random.PRNGKey(0), lambda x: x[0], model, bad, C, valid, 0.4)
+    with pytest.raises(ValueError, match=r"box_frac must be a scalar in \(0, 1\]"):
+        safe_search.maximize_safe(jax.random.PRNGKey(0), lambda x: x[0], model, 0.05, C, valid, 1.5)
+    with pytest.raises(ValueError, match="SafeSearchConfig.delta"):
+        safe_search.SafeSearchConfig(delta=0.7)
+    with pytest.raises(ValueError, match="SafeSearchConfig.safety_lengthscale"):
+        safe_search.SafeSearchConfig(safety_lengthscale=0.0)
+    with pytest.raises(ValueError, match="safety_hyperparameters"):
+        safe_search.SafeSearchConfig(safety_hyperparameters="learned")
+    params = safety.default_params(1)
+    with pytest.raises(ValueError, match=r"margin must have length 4"):
+        safety.condition_safety_model(params, X, margin[:3], np.ones(4, bool))
+    with pytest.raises(ValueError, match=r"margin must be finite where observed"):
+        safety.condition_safety_model(params, X, np.array([0.1, np.nan, 0.2, 0.3]), np.ones(4, bool))
+    with pytest.raises(ValueError, match=r"mask must have shape \(4,\)"):
+        safety.condition_safety_model(params, X, margin, np.ones(3, bool))
+    cfg = bo.BOConfig(dims=1, budget=6, n_init=1)
+    state = bo.tell(cfg, bo.init(cfg, np.array([[0.0], [1.0]]), jax.random.PRNGKey(0)), X[:1], np.zeros(1))
+    with pytest.raises(ValueError, match=r"margin must have shape \(6,\) = \(budget,\)"):
+        safe_search.propose_safe(cfg, safe_search.SafeSearchConfig(), state, np.zeros(4), jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="delta must be"):
+        safe_search.propose_safe(cfg, safe_search.SafeSearchConfig(), state, np.zeros(6), jax.random.PRNGKey(0),
+                                 delta=0.9)
