@@ -19,6 +19,22 @@ def x64():
         yield
 
 
+# One jit boundary per entry point (eager dispatch of the scans and while loops is slow).
+condition = jax.jit(safety.condition_safety_model)
+prob_safe = jax.jit(safety.probability_safe)
+maximize = jax.jit(safe_search.maximize_safe, static_argnums=(1,))
+fit_binary = jax.jit(lambda k, X, m, mask: safety.fit_safety_model(k, X, m, mask, num_restarts=2, num_steps=30))
+batch = jax.jit(safe_search.propose_safe_batch, static_argnums=(9, 10))
+
+
+def right(x):
+    return x[0]
+
+
+def left(x):
+    return -x[0]
+
+
 def np_rbf(A, B, ls, var):
     return var * np.exp(-0.5 * np.sum(((A[:, None, :] - B[None, :, :]) / ls) ** 2, -1))
 
@@ -56,7 +72,7 @@ def test_probability_safe_matches_closed_form():
     margin = np.array([0.8, -0.4])
     ls, var, noise = 0.2, 1.5, 1e-3
     params = GPParams.create(make_kernel("rbf", np.array([ls]), var), noise, 0.0, "zero")
-    model = safety.condition_safety_model(params, X, margin, np.ones(2, bool))
+    model = condition(params, X, margin, np.ones(2, bool))
     s = np.sqrt(np.mean(margin**2))
     Xq = np.array([[0.0], [0.3], [0.45], [0.9]])
     K = np_rbf(X, X, ls, var) + noise * np.eye(2)
@@ -78,8 +94,8 @@ def test_binary_margin_model_ranks_safe_above_failed():
     failed = X[:, 0] > 0.6
     m = safety.binary_margin(failed)
     np.testing.assert_array_equal(m, np.where(failed, -1.0, 1.0))
-    model = safety.fit_safety_model(jax.random.PRNGKey(0), X, m, np.ones(10, bool), num_restarts=2, num_steps=30)
-    p = np.asarray(safety.probability_safe(model, np.array([[0.25], [0.85]])))
+    model = fit_binary(jax.random.PRNGKey(0), X, m, np.ones(10, bool))
+    p = np.asarray(prob_safe(model, np.array([[0.25], [0.85]])))
     assert p[0] > 0.9 and p[1] < 0.1
 
 
@@ -97,38 +113,37 @@ def _one_d_safety():
     X = np.array([[0.3], [0.4], [0.5], [0.9]])
     margin = np.array([0.6, 1.0, 0.6, -1.0])
     params = safety.default_params(1, "matern52", 0.15, 1.0, 1e-4)
-    return X, margin, safety.condition_safety_model(params, X, margin, np.ones(4, bool))
+    return X, margin, condition(params, X, margin, np.ones(4, bool))
 
 
 def test_maximize_safe_stays_probably_safe_and_beats_its_centre():
     X, margin, model = _one_d_safety()
-    acq = lambda x: x[0]  # noqa: E731  (wants to go right, into the unsafe region)
     C, valid = safe_search.region_centres(X, X[:, 0], margin > 0, margin, np.ones(4, bool), 4)
     np.testing.assert_array_equal(valid, [True, True, True, False])
     np.testing.assert_allclose(C[0], [0.5])  # best safe point first
     for delta in (0.05, 0.2):
-        x, v = safe_search.maximize_safe(jax.random.PRNGKey(1), acq, model, delta, C, valid, 0.4)
-        p = float(safety.probability_safe(model, x[None])[0])
+        # `right` wants to go right, into the unsafe region.
+        x, v = maximize(jax.random.PRNGKey(1), right, model, delta, C, valid, 0.4)
+        p = float(prob_safe(model, x[None])[0])
         assert p >= 1 - delta - 1e-12
         assert 0.5 < float(x[0]) <= 0.7 + 1e-12 and float(v) == pytest.approx(float(x[0]))
     # A larger delta accepts points further out.
-    x05 = safe_search.maximize_safe(jax.random.PRNGKey(1), acq, model, 0.05, C, valid, 0.4)[0]
-    x20 = safe_search.maximize_safe(jax.random.PRNGKey(1), acq, model, 0.2, C, valid, 0.4)[0]
+    x05 = maximize(jax.random.PRNGKey(1), right, model, 0.05, C, valid, 0.4)[0]
+    x20 = maximize(jax.random.PRNGKey(1), right, model, 0.2, C, valid, 0.4)[0]
     assert float(x20[0]) > float(x05[0])
 
 
 def test_maximize_safe_falls_back_to_most_probably_safe_point():
     X = np.array([[0.2], [0.8]])
     margin = np.array([-0.5, -0.1])  # nothing safe observed
-    model = safety.condition_safety_model(safety.default_params(1, "matern52", 0.1, 1.0, 1e-4), X, margin,
-                                          np.ones(2, bool))
+    model = condition(safety.default_params(1, "matern52", 0.1, 1.0, 1e-4), X, margin, np.ones(2, bool))
     C, valid = safe_search.region_centres(X, np.zeros(2), np.zeros(2, bool), margin, np.ones(2, bool), 2)
     np.testing.assert_allclose(C[0], [0.8])  # least unsafe first
-    x, v = safe_search.maximize_safe(jax.random.PRNGKey(0), lambda x: -x[0], model, 0.05, C, valid, 0.5)
+    x, v = maximize(jax.random.PRNGKey(0), left, model, 0.05, C, valid, 0.5)
     assert float(v) == -np.inf
     grid = np.linspace(0.55, 1.0, 200)[:, None]  # the boxes around 0.8 and 0.2 cover [0, 0.45] and [0.55, 1]
-    p_x = float(safety.probability_safe(model, x[None])[0])
-    assert p_x < 0.95 and p_x >= float(jnp.max(safety.probability_safe(model, grid))) - 0.02
+    p_x = float(prob_safe(model, x[None])[0])
+    assert p_x < 0.95 and p_x >= float(jnp.max(prob_safe(model, grid))) - 0.02
 
 
 def test_batch_proposals_are_distinct_and_probably_safe():
@@ -137,8 +152,8 @@ def test_batch_proposals_are_distinct_and_probably_safe():
     rmask = margin > 0
     params = GPParams.create(make_kernel("matern52", np.array([0.2]), 1.0), 1e-4)
     C, valid = safe_search.region_centres(X, y, rmask, margin, np.ones(4, bool), 4)
-    U, p = safe_search.propose_safe_batch(jax.random.PRNGKey(0), params, X, (y - y.mean()) / y.std(), rmask,
-                                          model, 0.05, C, valid, 3, "ucb", 2.0, 0.4)
+    U, p = batch(jax.random.PRNGKey(0), params, X, (y - y.mean()) / y.std(), rmask, model, 0.05, C, valid, 3,
+                 "ucb", 2.0, 0.4)
     assert U.shape == (3, 1)
     assert np.all(np.asarray(p) >= 0.95 - 1e-12)
     assert len(np.unique(np.round(np.asarray(U[:, 0]), 9))) == 3
@@ -147,10 +162,10 @@ def test_batch_proposals_are_distinct_and_probably_safe():
 def test_delta_and_box_frac_are_data_no_recompile():
     X, margin, model = _one_d_safety()
     C, valid = safe_search.region_centres(X, X[:, 0], margin > 0, margin, np.ones(4, bool), 4)
-    f = jax.jit(lambda d, b: safe_search.maximize_safe(jax.random.PRNGKey(1), lambda x: x[0], model, d, C, valid, b))
-    a = f(0.05, 0.4)[0]
-    b = f(0.2, 0.3)[0]
-    assert f._cache_size() == 1 and float(a[0]) != float(b[0])
+    a = maximize(jax.random.PRNGKey(1), right, model, 0.05, C, valid, 0.4)[0]
+    n = maximize._cache_size()  # jit wrappers of one function share a cache: count from here
+    b = maximize(jax.random.PRNGKey(1), right, model, 0.2, C, valid, 0.3)[0]
+    assert maximize._cache_size() == n and float(a[0]) != float(b[0])
 
 
 def test_errors_name_the_field():
@@ -158,9 +173,9 @@ def test_errors_name_the_field():
     C, valid = safe_search.region_centres(X, X[:, 0], margin > 0, margin, np.ones(4, bool), 4)
     for bad in (0.0, 0.5, 1.2, -0.1, np.nan, np.array([0.1, 0.2])):
         with pytest.raises(ValueError, match=r"delta must be a scalar in the open interval \(0, 0.5\)"):
-            safe_search.maximize_safe(jax.random.PRNGKey(0), lambda x: x[0], model, bad, C, valid, 0.4)
+            safe_search.maximize_safe(jax.random.PRNGKey(0), right, model, bad, C, valid, 0.4)
     with pytest.raises(ValueError, match=r"box_frac must be a scalar in \(0, 1\]"):
-        safe_search.maximize_safe(jax.random.PRNGKey(0), lambda x: x[0], model, 0.05, C, valid, 1.5)
+        safe_search.maximize_safe(jax.random.PRNGKey(0), right, model, 0.05, C, valid, 1.5)
     with pytest.raises(ValueError, match="SafeSearchConfig.delta"):
         safe_search.SafeSearchConfig(delta=0.7)
     with pytest.raises(ValueError, match="SafeSearchConfig.safety_lengthscale"):
@@ -181,3 +196,51 @@ def test_errors_name_the_field():
     with pytest.raises(ValueError, match="delta must be"):
         safe_search.propose_safe(cfg, safe_search.SafeSearchConfig(), state, np.zeros(6), jax.random.PRNGKey(0),
                                  delta=0.9)
+
+
+# --------------------------------------------------------------------------- safe BO against plain BO
+def _reward_config(dims, budget):
+    # Shared by safe and plain BO: only the acquisition search differs.
+    return bo.BOConfig(dims=dims, budget=budget, n_init=1, acquisition="logei", acq_param=0.0, optimizer="local",
+                       fit_optimizer="lbfgs", fit_restarts=2, fit_steps=30, box_frac=0.2, num_samples_per_box=128,
+                       num_restarts_per_box=2, num_steps=20)
+
+
+def _compare(problem, budget, seeds):
+    cfg = _reward_config(problem.dims, budget)
+    safe = safe_search.SafeSearchConfig(num_samples_per_box=128, num_steps=20)
+    x0 = jnp.asarray(problem.safe_seed)[None]
+    keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+    safe_runs, margins, steps = jax.jit(jax.vmap(
+        lambda k: safe_search.run_safe_bo(cfg, safe, problem, problem.bounds, k, x0)))(keys)
+    plain_runs = jax.jit(jax.vmap(lambda k: bo.run_bo(cfg, problem.with_failures(), problem.bounds, k, x0)))(keys)
+    out = {}
+    for name, runs in (("safe", safe_runs), ("plain", plain_runs)):
+        unsafe = np.asarray(jax.vmap(bo.num_failures)(runs))
+        regret = problem.optimum_value - np.asarray(jax.vmap(safe_search.best_safe)(runs)[1])
+        out[name] = (unsafe, regret)
+    # The stored margins are the problem's, and a row is failed exactly when its margin is not > 0.
+    np.testing.assert_allclose(margins, problem.margin(safe_runs.X.reshape(-1, problem.dims)).reshape(seeds, -1))
+    np.testing.assert_array_equal(np.asarray(safe_runs.failed), np.asarray(margins) <= 0)
+    print(problem.name, {k: (v[0].tolist(), np.round(v[1], 4).tolist()) for k, v in out.items()})
+    return out, steps
+
+
+def test_safe_bo_2d_reaches_the_boundary_optimum_without_failures():
+    problem = stf.safe_disk_bowl()  # 72 % of the square unsafe; optimum on the disk's edge
+    out, steps = _compare(problem, budget=20, seeds=2)
+    (safe_unsafe, safe_regret), (plain_unsafe, _) = out["safe"], out["plain"]
+    assert np.all(safe_unsafe <= 1)
+    assert np.all(safe_regret <= 5e-3)  # the value range over the safe disk is 0.36
+    assert np.all(plain_unsafe >= safe_unsafe + 3)
+    assert np.asarray(steps.feasible).mean() >= 0.9
+
+
+def test_safe_bo_6d_few_failures_and_near_optimum():
+    problem = stf.safe_ellipsoid_linear()  # 0.9 % of the cube safe
+    out, _ = _compare(problem, budget=30, seeds=1)
+    (safe_unsafe, safe_regret), (plain_unsafe, _) = out["safe"], out["plain"]
+    assert np.all(safe_unsafe <= 2)
+    # The seed is 0.49 below the optimum (value 1.93).
+    assert np.all(safe_regret <= 0.1)
+    assert np.all(plain_unsafe >= safe_unsafe + 5)
