@@ -30,27 +30,36 @@ PROBLEMS = {"disk2": (stf.safe_disk_bowl, 20), "ellipsoid6": (stf.safe_ellipsoid
 def reward_config(dims: int, budget: int, optimizer: str) -> bo.BOConfig:
     """The reward-GP settings every method shares (only the acquisition search differs)."""
     return bo.BOConfig(dims=dims, budget=budget, n_init=1, acquisition="logei", acq_param=0.0,
-                       optimizer=optimizer, fit_optimizer="lbfgs", fit_restarts=4, fit_steps=50,
+                       optimizer=optimizer, fit_optimizer="lbfgs", fit_restarts=2, fit_steps=30,
                        box_frac=0.2, num_samples_per_box=256, num_restarts_per_box=2, num_steps=30,
                        num_raw_samples=1024, num_restarts=8)
 
 
 def run_method(method: str, problem, budget: int, keys, safe: safe_search.SafeSearchConfig):
     seed = jnp.asarray(problem.safe_seed)[None]
-    if method == "safe":
+    if method.startswith("safe"):
         cfg = reward_config(problem.dims, budget, "local")
-        fn = lambda k: safe_search.run_safe_bo(cfg, safe, problem, problem.bounds, k, seed)[0]  # noqa: E731
+        if method == "safe_fitted":  # ML-II safety hyperparameters instead of fixed ones
+            safe = dataclasses.replace(safe, safety_hyperparameters="fit")
+
+        def fn(k):
+            state, _, steps = safe_search.run_safe_bo(cfg, safe, problem, problem.bounds, k, seed)
+            return state, jnp.sum(~steps.feasible)
     else:
         cfg = reward_config(problem.dims, budget, method.split("_")[1])
-        fn = lambda k: bo.run_bo(cfg, problem.with_failures(), problem.bounds, k, seed)  # noqa: E731
+
+        def fn(k):
+            return bo.run_bo(cfg, problem.with_failures(), problem.bounds, k, seed), jnp.zeros((), jnp.int32)
     t0 = time.perf_counter()
-    states = jax.block_until_ready(jax.jit(jax.vmap(fn))(keys))
+    states, fallbacks = jax.block_until_ready(jax.jit(jax.vmap(fn))(keys))
     seconds = time.perf_counter() - t0
     unsafe = np.asarray(jax.vmap(bo.num_failures)(states))
     best = np.asarray(jax.vmap(safe_search.best_safe)(states)[1])
     regret = problem.optimum_value - best
-    return dict(method=method, config=dataclasses.asdict(cfg), seconds_incl_compile=seconds,
-                unsafe_evaluations=unsafe.tolist(), regret=regret.tolist(),
+    is_safe = method.startswith("safe")
+    return dict(method=method, config=dataclasses.asdict(cfg), safe_config=dataclasses.asdict(safe) if is_safe else None,
+                seconds_incl_compile=seconds, unsafe_evaluations=unsafe.tolist(), regret=regret.tolist(),
+                fallback_steps=np.asarray(fallbacks).tolist() if is_safe else None,
                 mean_unsafe=float(unsafe.mean()), max_unsafe=int(unsafe.max()),
                 mean_regret=float(regret.mean()), max_regret=float(regret.max()))
 
@@ -59,7 +68,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--problems", default="disk2,ellipsoid6")
-    ap.add_argument("--methods", default="safe,plain_local,plain_global")
+    ap.add_argument("--methods", default="safe,safe_fitted,plain_local,plain_global",
+                    help="safe: fixed safety hyperparameters; safe_fitted: ML-II safety fit; plain_*: bo.run_bo")
     ap.add_argument("--delta", type=float, default=0.05)
     ap.add_argument("--out", default="results/bench/safe_bo.json")
     args = ap.parse_args(argv)
@@ -79,7 +89,7 @@ def main(argv=None):
     out = dict(
         description="safe BO (gp_jax.safe_search) vs plain BO (gp_jax.bo.run_bo), same budget, seeds, reward GP",
         command="python benchmarks/bench_safe_bo.py " + " ".join(argv if argv is not None else os.sys.argv[1:]),
-        seeds=args.seeds, safe_config=dataclasses.asdict(safe), results=results,
+        seeds=args.seeds, results=results,
         device=str(jax.devices()[0]), cpu_count=os.cpu_count(), jax_version=jax.__version__,
         python=platform.python_version(), load_average=os.getloadavg(),
     )

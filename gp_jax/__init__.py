@@ -87,3 +87,8 @@ from .optimize import (  # noqa: E402
     projected_ascent,
 )
 from .test_functions import TestFunction, ackley, branin, hartmann6, rosenbrock  # noqa: E402
+# Safe BO (issue 13): the safety model, the safe acquisition step, log coordinates, safe test problems.
+from . import coordinates, safe_search, safe_test_functions, safety  # noqa: E402
+from .coordinates import in_log_coordinates, log_from_unit, log_to_unit  # noqa: E402
+from .safe_search import SafeSearchConfig, SafeStepInfo, maximize_safe, propose_safe, run_safe_bo  # noqa: E402
+from .safety import SafetyModel, fit_safety_model, log_probability_safe, probability_safe  # noqa: E402

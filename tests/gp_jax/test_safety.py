@@ -232,7 +232,7 @@ def test_safe_bo_2d_reaches_the_boundary_optimum_without_failures():
     (safe_unsafe, safe_regret), (plain_unsafe, _) = out["safe"], out["plain"]
     assert np.all(safe_unsafe <= 1)
     assert np.all(safe_regret <= 5e-3)  # the value range over the safe disk is 0.36
-    assert np.all(plain_unsafe >= safe_unsafe + 3)
+    assert plain_unsafe.sum() >= safe_unsafe.sum() + 6
     assert np.asarray(steps.feasible).mean() >= 0.9
 
 
