@@ -8,7 +8,8 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from . import lbfgs, test_functions  # noqa: E402
+# coordinates, safe_search, safe_test_functions, safety: safe BO (issue 13).
+from . import coordinates, lbfgs, safe_search, safe_test_functions, safety, test_functions  # noqa: E402
 from .acquisition import (  # noqa: E402
     ACQUISITIONS,
     acquisition_from_moments,
@@ -45,6 +46,7 @@ from .bo import (  # noqa: E402
     tell,
     worst_seen,
 )
+from .coordinates import in_log_coordinates, log_from_unit, log_to_unit  # noqa: E402
 from .design import initial_design, latin_hypercube, sobol, uniform  # noqa: E402
 from .fit import FitInfo, data_finite, fit_gp, lengthscale_log_prior, log_posterior_objective  # noqa: E402
 from .gp import (  # noqa: E402
@@ -86,9 +88,6 @@ from .optimize import (  # noqa: E402
     optimize_local,
     projected_ascent,
 )
-from .test_functions import TestFunction, ackley, branin, hartmann6, rosenbrock  # noqa: E402
-# Safe BO (issue 13): the safety model, the safe acquisition step, log coordinates, safe test problems.
-from . import coordinates, safe_search, safe_test_functions, safety  # noqa: E402
-from .coordinates import in_log_coordinates, log_from_unit, log_to_unit  # noqa: E402
 from .safe_search import SafeSearchConfig, SafeStepInfo, maximize_safe, propose_safe, run_safe_bo  # noqa: E402
 from .safety import SafetyModel, fit_safety_model, log_probability_safe, probability_safe  # noqa: E402
+from .test_functions import TestFunction, ackley, branin, hartmann6, rosenbrock  # noqa: E402

@@ -16,13 +16,12 @@ import numpy as np
 
 from . import acquisition as acqm
 from . import batch as batchm
-from . import bo
+from . import bo, validation
+from . import fit as fitm
 from . import gp as gpm
 from . import kernels as kern
-from . import fit as fitm
 from . import optimize as opt
 from . import safety as safem
-from . import validation
 
 _F64 = jnp.float64
 SAFETY_HYPERPARAMETERS = ("fixed", "fit")

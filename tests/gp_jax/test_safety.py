@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from gp_jax import bo, coordinates, safe_search, safety
+from gp_jax import GPParams, bo, coordinates, make_kernel, safe_search, safety
 from gp_jax import safe_test_functions as stf
-from gp_jax import make_acquisition, make_kernel, posterior, GPParams
 
 
 @pytest.fixture(autouse=True)
@@ -237,7 +236,7 @@ def test_safe_bo_2d_reaches_the_boundary_optimum_without_failures():
 
 
 def test_safe_bo_6d_few_failures_and_near_optimum():
-    problem = stf.safe_ellipsoid_linear()  # 0.9 % of the cube safe
+    problem = stf.safe_ellipsoid_linear()  # 0.2 % of the cube safe
     out, _ = _compare(problem, budget=30, seeds=1)
     (safe_unsafe, safe_regret), (plain_unsafe, _) = out["safe"], out["plain"]
     assert np.all(safe_unsafe <= 2)
