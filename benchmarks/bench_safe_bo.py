@@ -27,9 +27,9 @@ from gp_jax import safe_test_functions as stf
 PROBLEMS = {"disk2": (stf.safe_disk_bowl, 20), "ellipsoid6": (stf.safe_ellipsoid_linear, 40)}
 
 
-def reward_config(dims: int, budget: int, optimizer: str) -> bo.BOConfig:
+def reward_config(dims: int, budget: int, optimizer: str, q: int = 1) -> bo.BOConfig:
     """The reward-GP settings every method shares (only the acquisition search differs)."""
-    return bo.BOConfig(dims=dims, budget=budget, n_init=1, acquisition="logei", acq_param=0.0,
+    return bo.BOConfig(dims=dims, budget=budget, n_init=1, q=q, acquisition="logei", acq_param=0.0,
                        optimizer=optimizer, fit_optimizer="lbfgs", fit_restarts=2, fit_steps=30,
                        box_frac=0.2, num_samples_per_box=256, num_restarts_per_box=2, num_steps=30,
                        num_raw_samples=1024, num_restarts=8)
@@ -38,7 +38,8 @@ def reward_config(dims: int, budget: int, optimizer: str) -> bo.BOConfig:
 def run_method(method: str, problem, budget: int, keys, safe: safe_search.SafeSearchConfig):
     seed = jnp.asarray(problem.safe_seed)[None]
     if method.startswith("safe"):
-        cfg = reward_config(problem.dims, budget, "local")
+        q = int(method[len("safe_q"):]) if method.startswith("safe_q") else 1
+        cfg = reward_config(problem.dims, budget, "local", q)
         if method == "safe_fitted":  # ML-II safety hyperparameters instead of fixed ones
             safe = dataclasses.replace(safe, safety_hyperparameters="fit")
 
@@ -68,8 +69,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--problems", default="disk2,ellipsoid6")
-    ap.add_argument("--methods", default="safe,safe_fitted,plain_local,plain_global",
-                    help="safe: fixed safety hyperparameters; safe_fitted: ML-II safety fit; plain_*: bo.run_bo")
+    ap.add_argument("--methods", default="safe,safe_fitted,safe_q4,plain_local,plain_global",
+                    help="safe: fixed safety hyperparameters; safe_fitted: ML-II safety fit; safe_q<N>: "
+                         "batches of N (Kriging believer), same budget; plain_*: bo.run_bo")
     ap.add_argument("--delta", type=float, default=0.05)
     ap.add_argument("--out", default="results/bench/safe_bo.json")
     args = ap.parse_args(argv)
