@@ -295,7 +295,7 @@ def propose_safe(config: bo.BOConfig, safe: SafeSearchConfig, state: bo.BOState,
     return x, new_state, step
 
 
-def store_margin(config: bo.BOConfig, safe: SafeSearchConfig, state: bo.BOState, margin_buf, margin):
+def store_margin(safe: SafeSearchConfig, state: bo.BOState, margin_buf, margin):
     """Write margin: (k,) into margin_buf: (budget,) at the rows the next `bo.tell` fills (call it with
     the state before that tell). NaN/inf become safe.nonfinite_margin. Returns the new buffer."""
     m = jnp.asarray(margin).astype(_F64)
@@ -335,7 +335,7 @@ def run_safe_bo(config: bo.BOConfig, safe: SafeSearchConfig, objective, bounds, 
     margin_buf = jnp.zeros((config.budget,), _F64)
     X0 = bo.initial_points(config, state)
     y0, m0, f0 = evaluate_safe(objective, X0)
-    margin_buf = store_margin(config, safe, state, margin_buf, m0)
+    margin_buf = store_margin(safe, state, margin_buf, m0)
     state = bo.tell(config, state, X0, y0, f0)
 
     def round_(carry, _):
@@ -344,7 +344,7 @@ def run_safe_bo(config: bo.BOConfig, safe: SafeSearchConfig, objective, bounds, 
         state = dataclasses.replace(state, key=k)
         x, state, step = propose_safe(config, safe, state, margin_buf, sub, delta, box_frac)
         y, m, f = evaluate_safe(objective, x)
-        margin_buf = store_margin(config, safe, state, margin_buf, m)
+        margin_buf = store_margin(safe, state, margin_buf, m)
         return (bo.tell(config, state, x, y, f), margin_buf), step
 
     (state, margin_buf), steps = jax.lax.scan(round_, (state, margin_buf), None, length=config.num_rounds)
