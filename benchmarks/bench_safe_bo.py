@@ -21,6 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+jax.config.update("jax_enable_x64", True)  # a gp_jax-only program: float64 throughout
+
 from gp_jax import bo, safe_search
 from gp_jax import safe_test_functions as stf
 
