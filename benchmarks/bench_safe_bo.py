@@ -23,8 +23,8 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)  # a gp_jax-only program: float64 throughout
 
-from gp_jax import bo, safe_search
-from gp_jax import safe_test_functions as stf
+from gp_jax import bo, safe_search  # noqa: E402
+from gp_jax import safe_test_functions as stf  # noqa: E402
 
 PROBLEMS = {"disk2": (stf.safe_disk_bowl, 20), "ellipsoid6": (stf.safe_ellipsoid_linear, 40)}
 
