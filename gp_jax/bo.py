@@ -42,15 +42,15 @@ class BOConfig:
     "kriging_believer" | "constant_liar" (liar = min observed) | "thompson".
     conditioning: "none" | "logistic" (S = 1 / (1 + exp(-l (r - r0))), r0 the best
     initial reward). Non-finite or flagged-failed observations get failure_value.
-    GP fit: fit_restarts starts of fit_optimizer. "adam" (the default, kept so that earlier
-    studies reproduce): fit_steps Adam steps at fit_learning_rate on the softplus-raw leaves.
-    "lbfgs": bounded L-BFGS on the log hyperparameters (`fit.fit_gp`), at most fit_steps + 1
+    GP fit: fit_restarts starts of fit_optimizer. "lbfgs" (the default): bounded L-BFGS on the log hyperparameters (`fit.fit_gp`), at most fit_steps + 1
     objective evaluations (Adam's cost), stopping earlier at fit_gtol / fit_ftol, inside
     fit_lengthscale_bounds, fit_variance_bounds and fit_noise_bounds (noise above
     noise_floor); it reaches the ML-II optimum (docs/gp_jax.md). fit_warm_start: restart 0
     starts from the hyperparameters of the previous round's fit (state.gp_params, kept by
     `propose` / `run_bo`) instead of the fixed default, so a few steps per round suffice; the
-    other restarts are random.
+    other restarts are random. "adam" (the default before 2026-12-15, which the shipped study and
+    CLI configs keep so that their committed results reproduce): fit_steps Adam steps at
+    fit_learning_rate on the softplus-raw leaves; it can stop short of the optimum.
     """
 
     dims: int
@@ -71,7 +71,7 @@ class BOConfig:
     fit_restarts: int = 8
     fit_steps: int = 100
     fit_learning_rate: float = 0.05
-    fit_optimizer: str = "adam"
+    fit_optimizer: str = "lbfgs"
     fit_warm_start: bool = False
     fit_gtol: float = 1e-5
     fit_ftol: float = 2.2e-9
