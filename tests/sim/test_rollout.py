@@ -167,4 +167,5 @@ class TestBadInput:
         with pytest.raises(ValueError, match="control_decimation"):
             mh.EpisodeSpec(trace_s=1.0, control_decimation=0)
         with pytest.raises(ValueError, match="num_devices"):
-            mh.evaluate(scene, mh.DEFAULT_GAINS, mh.make_task(), self.spec, num_devices=99)
+            mh.evaluate(scene, mh.DEFAULT_GAINS, mh.make_task(), mh.EpisodeSpec(trace_s=0.1, partial_trace=True),
+                        num_devices=99)
