@@ -14,6 +14,7 @@ MODULES = [
     ("mjx_hexa.sim.rewards", ["episode_reward", "RewardWeights"]),
     ("mjx_hexa.sim.failure", ["failure_reason"]),
     ("mjx_hexa.sim.reference", ["c_mujoco_episode", "circle_tracking_error_estimate_m"]),
+    ("mjx_hexa.sim.placement", ["Placement", "evaluate_placed"]),
     ("mjx_hexa.learning.objective", ["GainObjective", "Robust", "Observation", "evaluate_jointly",
                                      "observation"]),
     ("mjx_hexa.learning.driver", ["run", "Method", "Round", "Run", "ReplayMismatch"]),
@@ -33,6 +34,9 @@ MODULES = [
                 "model_mask", "FieldError"]),
     ("gp_jax.bo", ["settings", "check_settings"]),
     ("gp_jax.fit", ["fit_gp", "FitInfo"]),
+    ("gp_jax.safety", ["fit_safety_model", "probability_safe", "SafetyModel"]),
+    ("gp_jax.safe_search", ["SafeSearchConfig", "propose_safe", "run_safe_bo"]),
+    ("gp_jax.coordinates", ["log_to_unit", "log_from_unit", "in_log_coordinates"]),
 ]
 
 
