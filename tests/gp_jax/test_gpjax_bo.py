@@ -17,7 +17,11 @@ SMALL = dict(fit_restarts=3, fit_steps=50, num_raw_samples=512, num_restarts=4, 
 
 def test_vmapped_runs_equal_one_by_one():
     f = gj.branin()
-    cfg = bo.BOConfig(dims=2, budget=16, n_init=6, acquisition="ei", acq_param=0.0, **SMALL)
+    # Adam's fixed steps: vmapped and single runs agree to 1e-8. (With the default L-BFGS fit the
+    # last-bit differences of batched and single linear algebra change line-search decisions, and
+    # later points differ by 1e-7..1e-6 relative: equal in distribution, not to the bit.)
+    cfg = bo.BOConfig(dims=2, budget=16, n_init=6, acquisition="ei", acq_param=0.0, fit_optimizer="adam",
+                      **SMALL)
     keys = jax.random.split(jax.random.PRNGKey(0), 3)
     many = jax.jit(jax.vmap(lambda k: bo.run_bo(cfg, f, f.bounds, k)))(keys)
     one = jax.jit(lambda k: bo.run_bo(cfg, f, f.bounds, k))
