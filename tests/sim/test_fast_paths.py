@@ -20,16 +20,16 @@ TIP_TOLERANCE_M = 1e-4
 
 
 def _check_gains():
-    """8 gain vectors: 5 finish the fast silver circle, 3 fail (lost_contact, saturation,
-    crash_or_flip; asserted below, so that the set keeps covering failures)."""
-    d = mh.DEFAULT_GAINS
-    rows = [d, mh.EXPERT_GAINS]
-    for idx, val in (([0], 0.01), ([3, 4, 5], 0.05), ([6, 7, 8], 0.01), ([0, 9], (50, 0.5)),
-                     ([1, 2, 10, 11], 50.0), ([3, 4, 5, 6, 7, 8], (50, 50, 50, .01, .01, .01))):
-        g = d.copy()
-        g[idx] = val
-        rows.append(g)
-    return np.stack(rows)
+    """The benchmark's physics-check set (benchmarks/profile_step.py `check_gains`): 5 gain vectors
+    that finish the fast silver circle, 3 that fail (lost_contact, saturation, crash_or_flip;
+    asserted below, so that the set keeps covering failures)."""
+    import os
+    import sys
+
+    sys.path.insert(0, os.path.join(os.path.dirname(__file__), "..", "..", "benchmarks"))
+    from profile_step import check_gains
+
+    return check_gains()
 
 
 @pytest.fixture(scope="session")
