@@ -2,6 +2,7 @@
 
 import importlib
 import inspect
+import re
 import os
 import sys
 
@@ -22,6 +23,7 @@ MODULES = [
                                   "RoundLog", "CorruptLogError", "TruncatedLogError",
                                   "DuplicateEvaluationsError"]),
     ("mjx_hexa.learning.runlock", ["hold", "RunLockedError"]),
+    ("mjx_hexa.learning.evolution", ["run", "CMAESConfig", "ESRound", "ESRun"]),
     ("mjx_hexa.app.learn", ["learn", "LearnResult", "history", "read_history", "build_task", "build_spec",
                             "build_space", "build_bo_config", "build_objective", "airframe_record"]),
     ("mjx_hexa.app.config", ["load", "validate", "parse_override", "to_toml", "diff", "ConfigError"]),
@@ -42,7 +44,8 @@ MODULES = [
 
 def _sig(obj):
     try:
-        return str(inspect.signature(obj))
+        # without the memory addresses of function defaults, so that the page is reproducible
+        return re.sub(r" at 0x[0-9a-f]+>", ">", str(inspect.signature(obj)))
     except (TypeError, ValueError):
         return ""
 
