@@ -51,6 +51,11 @@ class StudyConfig:
     gradient_pairs: int = 2
     gradient_sigma: float = 0.1
     gradient_lr: float = 0.08
+    # CMA-ES baseline (phase "cmaes", pycma): one variant per (popsize, rounds) pair, in each space.
+    cmaes_spaces: tuple[str, ...] = ("4d", "12d")
+    cmaes_popsize: tuple[int, ...] = (10, 16)
+    cmaes_rounds: tuple[int, ...] = (5, 41)
+    cmaes_sigma0: float = 0.25
     out_dir: str = "results/hexarotor"
     # BO settings (BOConfig fields but BO_SET_BY_STUDY), every one filled in; see `load_config`.
     bo: dict = dataclasses.field(default_factory=lambda: bo.check_settings({}, BO_SET_BY_STUDY))
@@ -81,6 +86,16 @@ class StudyConfig:
             bad("batch_rounds", "one entry per batch_q", self.batch_rounds)
         if any(q < 1 for q in self.batch_q) or any(r < 1 for r in self.batch_rounds):
             bad("batch_q/batch_rounds", "q >= 1 and rounds >= 1", (self.batch_q, self.batch_rounds))
+        for s in self.cmaes_spaces:
+            if s not in SEARCH_SPACES:
+                bad("cmaes_spaces", sorted(SEARCH_SPACES), s)
+        if len(self.cmaes_popsize) != len(self.cmaes_rounds):
+            bad("cmaes_rounds", "one entry per cmaes_popsize", self.cmaes_rounds)
+        if any(p < 2 for p in self.cmaes_popsize) or any(r < 1 for r in self.cmaes_rounds):
+            bad("cmaes_popsize/cmaes_rounds", "popsize >= 2 and rounds >= 1",
+                (self.cmaes_popsize, self.cmaes_rounds))
+        if not 0.0 < self.cmaes_sigma0 <= 1.0:
+            bad("cmaes_sigma0", "(0, 1] (a fraction of each bound's width)", self.cmaes_sigma0)
         if self.unseen_friction < 0:
             bad("unseen_friction", ">= 0", self.unseen_friction)
 

@@ -300,6 +300,46 @@ def gradient_plot(res_grad, res_prot, npz_prot, figdir):
     return p
 
 
+def cmaes_plot(res_es, npz_es, res_prot, npz_prot, figdir):
+    """Best reward so far against episodes and against rounds: each CMA-ES variant beside the
+    protocol's BO methods of the same space (when the protocol ran on the same runs)."""
+    plt = _plt()
+    spaces = list(dict.fromkeys(v["space"] for v in res_es["variants"]))  # the config's order
+    fig, axes = plt.subplots(2, len(spaces), figsize=(5.4 * len(spaces), 7.6), squeeze=False)
+    for col, sp in enumerate(spaces):
+        curves = [(v["name"].split(":")[1], best_so_far(npz_es[f"{v['name']}/y"]), v["popsize"])
+                  for v in res_es["variants"] if v["space"] == sp]
+        if res_prot is not None:
+            curves += [(m.split(":")[1] + " (BO)", best_so_far(npz_prot[f"{m}/y"]), None)
+                       for m in res_prot["methods"] if m.startswith(sp + ":") and not m.endswith("random")]
+        for label, curve, popsize in curves:
+            mu, ci = mean_ci(curve)
+            n = np.arange(1, mu.size + 1)
+            ax = axes[0, col]
+            ax.plot(n, mu, label=label)
+            ax.fill_between(n, mu - ci, mu + ci, alpha=0.12)
+            # rounds: CMA-ES evaluates popsize episodes a round; the protocol's BO its initial
+            # design in round 0, then one episode a round
+            n_init = res_prot.get("n_init", 10) if res_prot else 10
+            ends = (np.arange(popsize, mu.size + 1, popsize) if popsize else
+                    np.concatenate([[n_init], np.arange(n_init + 1, mu.size + 1)]))
+            rounds = np.arange(1, ends.size + 1) if popsize else np.arange(ends.size)
+            axes[1, col].plot(rounds, mu[ends - 1], label=label)
+        for row, xlabel in enumerate(("episodes n", "rounds")):
+            ax = axes[row, col]
+            ax.set_title(f"{sp} search space")
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("best reward so far (mean, 95% CI)")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+    fig.suptitle("CMA-ES baseline against BO (all task variants and seeds)")
+    fig.tight_layout()
+    p = os.path.join(figdir, "cmaes.png")
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    return p
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--results", required=True)
@@ -344,6 +384,13 @@ def main(argv=None):
     if grad:
         summary["figures"].append(gradient_plot(grad, prot, npz, figdir))
         summary["gradient_final"] = grad["final"]
+    es = _load(os.path.join(d, "cmaes.json"))
+    if es:
+        summary["figures"].append(cmaes_plot(es, np.load(os.path.join(d, "cmaes.npz")), prot, npz, figdir))
+        summary["cmaes"] = {v["name"]: dict(
+            episodes=v["episodes"], rounds=v["rounds"],
+            best_tracking_error_m=list(map(float, mean_ci(np.asarray(v["best_tracking_error_m"], float)))),
+            failures_per_run=list(map(float, mean_ci(v["failures"])))) for v in es["variants"]}
     with open(os.path.join(d, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1)
     for p in summary["figures"]:

@@ -47,7 +47,7 @@ from mjx_hexa.sim.gains import DEFAULT_GAINS, EXPERT_GAINS, GAIN_BOUNDS, search_
 
 F64 = jnp.float64
 
-PHASES = ("baselines", "protocol", "batch", "robust", "gradient")
+PHASES = ("baselines", "protocol", "batch", "robust", "gradient", "cmaes")
 
 
 def log(msg):
@@ -396,6 +396,52 @@ def phase_gradient(cfg, scene, out, protocol_summary):
         mm = evaluate_gains(scene, spec, g, mh.stack_tasks(tasks), learned_mask=space.learned_mask())
         finals[name] = dict(reward=mm.reward.tolist(), tracking_error_m=mm.tracking_error_m.tolist())
     res["final"] = finals
+    return res
+
+
+def phase_cmaes(cfg, scene, out):
+    """CMA-ES baseline (pycma, `mjx_hexa.learning.evolution`) on the protocol's runs (cells x seeds,
+    the same keys), started at the default gains, one variant per (space, popsize, rounds): e.g.
+    10 x 5 = the protocol's 50 episodes, 16 x 41 = its 41 rounds. A phase cut short starts again."""
+    from mjx_hexa.learning import evolution
+
+    cells, tasks = task_grid(cfg)
+    spec = episode_spec(cfg)
+    cell_idx, seed_idx, run_tasks = runs_for(cells, tasks, cfg.seeds)
+    keys = np.asarray(run_keys(cfg, cells, cell_idx, seed_idx))
+    res = dict(cells=cells, sigma0=cfg.cmaes_sigma0, variants=[])
+    arrays = dict(cell_idx=cell_idx, seed_idx=seed_idx)
+    for sp in cfg.cmaes_spaces:
+        space = search_space(sp)
+        objective = GainObjective(space, spec, mh.RolloutOptions(), cfg.episode_chunk_size)
+        x0 = np.clip(space.project(DEFAULT_GAINS), *objective.bounds)
+        for popsize, rounds in zip(cfg.cmaes_popsize, cfg.cmaes_rounds):
+            name = f"{sp}:cmaes-p{popsize}x{rounds}"
+            log(f"cmaes: {name}, {len(cell_idx)} runs x {popsize * rounds} episodes")
+
+            def on_round(rnd):
+                if rnd.index in (1, rnd.num_rounds) or rnd.index % 5 == 0:
+                    log(f"  round {rnd.index}/{rnd.num_rounds} ({rnd.seconds:.1f} s)")
+                for live in _LIVE:
+                    live.round(rnd.index, rnd.num_rounds, rnd.seconds)
+                interrupts.check()
+
+            es = evolution.run(evolution.CMAESConfig(popsize, rounds, cfg.cmaes_sigma0), objective, scene,
+                               run_tasks, keys, x0, on_round=on_round)
+            et = np.asarray(es.history.aux["tracking_error_m"])
+            failed = np.asarray(es.history.failed)
+            best = np.argmax(np.where(failed, -np.inf, es.history.y), 1)
+            r = np.arange(len(best))
+            res["variants"].append(dict(
+                name=name, space=sp, popsize=popsize, rounds=rounds, episodes=popsize * rounds,
+                compile_s=es.compile_s, run_s=es.run_s, best_reward=es.best_y.tolist(),
+                best_x=es.best_x.tolist(),
+                best_tracking_error_m=np.where(failed[r, best], np.nan, et[r, best]).tolist(),
+                failures=failed.sum(1).tolist()))
+            arrays[f"{name}/y"] = np.asarray(es.history.y, np.float32)
+            arrays[f"{name}/failed"] = failed
+            arrays[f"{name}/tracking_error_m"] = et.astype(np.float32)
+    np.savez_compressed(os.path.join(out, "cmaes.npz"), **arrays)
     return res
 
 

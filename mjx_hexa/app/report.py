@@ -444,7 +444,7 @@ def render_report(run_dir: str, refresh_s: int = DEFAULT_REFRESH_S) -> str:
     if isinstance(run, LearnRun):
         title = f"mjx-hexa learn: {run.config['run']['name']} ({os.path.basename(os.path.abspath(run_dir))})"
         return _page(title, not run.finished, refresh_s, _learn_body(run))
-    title = f"mjx-hexa study hexarotor: {run.config['name']} ({os.path.basename(os.path.abspath(run_dir))})"
+    title = f"hexarotor study: {run.config['name']} ({os.path.basename(os.path.abspath(run_dir))})"
     return _page(title, not run.finished, refresh_s, _study_body(run))
 
 

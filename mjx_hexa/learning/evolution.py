@@ -52,7 +52,8 @@ class CMAESConfig:
 
 @dataclasses.dataclass(frozen=True)
 class ESRound:
-    """What `on_round` receives: index 1..num_rounds, x (R, popsize, d) and obs (numpy)."""
+    """What `on_round` receives: index 1..num_rounds, x (R, popsize, d) and obs (numpy); seconds:
+    the round's wall time without the compile of the first simulated round."""
 
     index: int
     num_rounds: int
@@ -112,7 +113,7 @@ def run(config: CMAESConfig, objective, scene, tasks, keys, x0, *,
     t_run = time.perf_counter()
     with gp_jax.float64():  # observations in float64, as the driver tells them
         for i in range(config.num_rounds):
-            t1 = time.perf_counter()
+            t1, compiled_s = time.perf_counter(), 0.0
             unit = np.stack([np.asarray(es.ask(), np.float64) for es in strategies])  # (R, popsize, d)
             x = lower + unit * width
             replayed = i < len(replay)
@@ -127,7 +128,7 @@ def run(config: CMAESConfig, objective, scene, tasks, keys, x0, *,
                 if program is None:  # the first simulated round compiles the batch's program
                     t0 = time.perf_counter()
                     program = evaluate.lower(scene, x, tasks).compile()
-                    compile_s = time.perf_counter() - t0
+                    compile_s = compiled_s = time.perf_counter() - t0
                 obs = jax.tree_util.tree_map(np.asarray, program(scene, x, tasks))
             y = np.where(np.asarray(obs.failed), objective.failure_value, np.asarray(obs.y, np.float64))
             for es, u, yi in zip(strategies, unit, y):
@@ -135,7 +136,8 @@ def run(config: CMAESConfig, objective, scene, tasks, keys, x0, *,
             xs.append(x)
             obs_all.append(obs)
             if on_round is not None:
-                on_round(ESRound(i + 1, config.num_rounds, x, obs, time.perf_counter() - t1, replayed))
+                seconds = time.perf_counter() - t1 - compiled_s  # the compile is not the round's
+                on_round(ESRound(i + 1, config.num_rounds, x, obs, seconds, replayed))
     run_s = time.perf_counter() - t_run - compile_s
     x_all = np.concatenate(xs, 1)
     hist = _concatenate(obs_all)

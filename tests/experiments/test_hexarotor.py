@@ -25,7 +25,11 @@ def test_bo_settings_come_from_boconfig(tmp_path):
     for text, field in (("fit_steps = -1\n", "config.fit_steps: must be >= 0"),
                         ("budgte = 3\n", "unknown field 'budgte'"),
                         ("optimizer = 'local'\n", "set per method by the study"),
-                        ("n_init = 60\n", r"config.n_init: must be in \[1, budget=50\]")):
+                        ("n_init = 60\n", r"config.n_init: must be in \[1, budget=50\]"),
+                        ("cmaes_rounds = [5]\n", "cmaes_rounds: allowed one entry per cmaes_popsize"),
+                        ("cmaes_popsize = [1, 16]\n", "cmaes_popsize/cmaes_rounds: allowed popsize >= 2"),
+                        ("cmaes_sigma0 = 0.0\n", r"cmaes_sigma0: allowed \(0, 1\]"),
+                        ("cmaes_spaces = ['5d']\n", "cmaes_spaces: allowed")):
         p = tmp_path / "c.toml"
         p.write_text(text)
         with pytest.raises(ValueError, match=field):
@@ -74,3 +78,23 @@ def test_a_phase_cut_short_resumes_at_its_last_round(tmp_path, monkeypatch):
     ja, jb = (json.load(open(tmp_path / d / "batch.json")) for d in ("full", "cut"))
     assert ja["variants"][0]["best_reward"] == jb["variants"][0]["best_reward"]
     assert ja["variants"][0]["best_x"] == jb["variants"][0]["best_x"]
+
+
+@pytest.mark.slow
+def test_cmaes_phase_on_the_study_runs(tmp_path):
+    """The CMA-ES phase on the protocol's runs: every variant's budget is popsize x rounds, the
+    default gains start it, and its results feed the plot's summary."""
+    from experiments.hexarotor import plot
+
+    out = tmp_path / "es"
+    args = ["--config", "experiments/hexarotor/small.toml", "--phases", "cmaes", "--out", str(out),
+            "--set", "shapes=['circle']", "--set", "surfaces=['glass']", "--set", "seeds=2",
+            "--set", "cmaes_popsize=[3]", "--set", "cmaes_rounds=[2]", "--set", "cmaes_spaces=['4d']"]
+    assert runm.main(args) == 0
+    res = json.load(open(out / "cmaes.json"))
+    (v,) = res["variants"]
+    assert (v["name"], v["episodes"], len(v["failures"])) == ("4d:cmaes-p3x2", 6, 2)
+    assert np.asarray(np.load(out / "cmaes.npz")["4d:cmaes-p3x2/y"]).shape == (2, 6)
+    plot.main(["--results", str(out)])
+    summary = json.load(open(out / "summary.json"))
+    assert summary["cmaes"]["4d:cmaes-p3x2"]["episodes"] == 6
