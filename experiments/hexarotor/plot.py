@@ -11,7 +11,7 @@ import os
 
 import numpy as np
 
-from mjx_hexa.app.plots import plot_contact_forces, plot_drawn_shapes, surface_label
+from mjx_hexa.app.plots import add_footer, physics_label, plot_contact_forces, plot_drawn_shapes, surface_label
 from mjx_hexa.sim.failure import FAILURE_NAMES
 from mjx_hexa.sim.gains import search_space
 from mjx_hexa.sim.model import FRICTION_PRESETS
@@ -391,6 +391,9 @@ def main(argv=None):
             episodes=v["episodes"], rounds=v["rounds"],
             best_tracking_error_m=list(map(float, mean_ci(np.asarray(v["best_tracking_error_m"], float)))),
             failures_per_run=list(map(float, mean_ci(v["failures"])))) for v in es["variants"]}
+    summary["physics"] = physics_label(_load(os.path.join(d, "config.json")))
+    for p in summary["figures"]:  # every figure says which physics made it
+        add_footer(p, summary["physics"])
     with open(os.path.join(d, "summary.json"), "w") as f:
         json.dump(summary, f, indent=1)
     for p in summary["figures"]:

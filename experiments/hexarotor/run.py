@@ -44,6 +44,7 @@ from mjx_hexa.learning import driver, runlog  # noqa: E402
 from mjx_hexa.learning.objective import GainObjective, Robust  # noqa: E402
 from mjx_hexa.learning.runlog import device_info  # noqa: E402
 from mjx_hexa.sim.gains import DEFAULT_GAINS, EXPERT_GAINS, GAIN_BOUNDS, search_space  # noqa: E402
+from mjx_hexa.sim.model import HexaParams  # noqa: E402
 
 F64 = jnp.float64
 
@@ -476,7 +477,10 @@ def main(argv=None):
         print(f"error: {e}", file=sys.stderr)
         return 2
     with open(os.path.join(out, "config.json"), "w") as f:
-        json.dump(dict(cfg.to_dict(), device=device_info()), f, indent=1)
+        params = HexaParams()  # the studies' scenes are make_scene()'s: the default physics
+        physics = dict(solver_iterations=params.solver_iterations, motor_dyntype=params.motor_dyntype,
+                       solver_ls_iterations=params.solver_ls_iterations)
+        json.dump(dict(cfg.to_dict(), device=device_info(), physics=physics), f, indent=1)
     with gp_jax.float64():  # BO and the float64 gradient scene; the MJX episodes stay float32
         return _run_phases(cfg, phases, out, args.force)
 

@@ -18,6 +18,36 @@ def _mpl():
     return plt
 
 
+def add_footer(path: str, text: str) -> None:
+    """Append a footer (e.g. the physics setting a figure was made with) below a PNG, wrapped to
+    its width; the figure's pixels are unchanged."""
+    import textwrap
+
+    plt = _mpl()
+    img = plt.imread(path)
+    h, w = img.shape[:2]
+    lines = textwrap.wrap(text, max(20, int(w / 6.6)))  # 9 pt at 100 dpi: about 6 px a character
+    band = 10 + 15 * len(lines)
+    dpi = 100
+    fig = plt.figure(figsize=(w / dpi, (h + band) / dpi), dpi=dpi)
+    ax = fig.add_axes((0, band / (h + band), 1, h / (h + band)))
+    ax.imshow(img, interpolation="none", aspect="auto")
+    ax.axis("off")
+    fig.text(0.01, 0.5 * band / (h + band), "\n".join(lines), fontsize=9, va="center", color="0.3")
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+
+
+def physics_label(record: dict | None) -> str:
+    """The physics setting of a study's results, from its config.json's "physics" record."""
+    p = (record or {}).get("physics")
+    if not p:
+        return ("physics: not recorded (results of before 2026-12-15: 1-iteration Newton solver, "
+                "Euler motor filter, a bouncing contact)")
+    return (f"physics: MuJoCo Newton solver, {p['solver_iterations']} iterations "
+            f"({p['solver_ls_iterations']} line search), motor lag {p['motor_dyntype']}")
+
+
 def surface_label(mu: float) -> str:
     for name, value in FRICTION_PRESETS.items():
         if abs(value - mu) < 1e-6:
