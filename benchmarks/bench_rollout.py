@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import time
 
 import jax
@@ -23,26 +22,13 @@ import numpy as np
 from mujoco import rollout as mj_rollout
 
 import mjx_hexa as mh
+from mjx_hexa.learning.runlog import device_info
 from mjx_hexa.sim.evaluation import _compiled_evaluate
 from mjx_hexa.sim.scene import control_law
 
 
 def _now():
     return time.perf_counter()
-
-
-def device_info():
-    d = jax.devices()[0]
-    info = dict(platform=d.platform, device_kind=getattr(d, "device_kind", str(d)),
-                device_count=jax.device_count(), host_cpus=os.cpu_count(),
-                python=platform.python_version(), jax=jax.__version__, mujoco=mujoco.__version__)
-    try:
-        import importlib.metadata as md
-
-        info["mujoco_mjx"] = md.version("mujoco-mjx")
-    except Exception:  # noqa: BLE001
-        pass
-    return info
 
 
 def peak_memory_bytes():

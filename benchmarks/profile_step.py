@@ -29,20 +29,19 @@ import dataclasses
 import functools
 import json
 import os
-import platform
 import re
 import sys
 import time
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 from mujoco import mjx
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import mjx_hexa as mh  # noqa: E402
+from mjx_hexa.learning.runlog import device_info  # noqa: E402  (also bench_small_batch's)
 from mjx_hexa.sim.step_options import PHYSICS_NEUTRAL_FLAGS, StepOptions, with_step_options  # noqa: E402
 
 control_law = mh.control_law
@@ -253,21 +252,6 @@ def hlo_counts(text: str) -> dict:
                 gpu_kernels_estimate=nontrivial,
                 computations=len(comps), fused_computations=len(fused),
                 top_ops=dict(sorted(counts.items(), key=lambda kv: -kv[1])[:12]))
-
-
-def device_info():
-    d = jax.devices()[0]
-    info = dict(platform=d.platform, device_kind=getattr(d, "device_kind", str(d)),
-                device_count=jax.device_count(), host_cpus=os.cpu_count(),
-                python=platform.python_version(), jax=jax.__version__, mujoco=mujoco.__version__)
-    try:
-        import importlib.metadata as md
-
-        info["mujoco_mjx"] = md.version("mujoco-mjx")
-        info["jaxlib"] = md.version("jaxlib")
-    except Exception:  # noqa: BLE001
-        pass
-    return info
 
 
 def git_state() -> dict:

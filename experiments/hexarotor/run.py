@@ -42,7 +42,6 @@ from experiments.hexarotor.config import StudyConfig, load_config  # noqa: E402
 from mjx_hexa.app import interrupts, outdir  # noqa: E402
 from mjx_hexa.learning import driver, runlog  # noqa: E402
 from mjx_hexa.learning.objective import GainObjective, Robust  # noqa: E402
-from mjx_hexa.learning.runlog import device_info  # noqa: E402
 from mjx_hexa.sim.gains import DEFAULT_GAINS, EXPERT_GAINS, GAIN_BOUNDS, search_space  # noqa: E402
 
 F64 = jnp.float64
@@ -430,15 +429,15 @@ def main(argv=None):
         print(f"error: {e}", file=sys.stderr)
         return 2
     with open(os.path.join(out, "config.json"), "w") as f:
-        json.dump(dict(cfg.to_dict(), device=device_info()), f, indent=1)
+        json.dump(dict(cfg.to_dict(), device=runlog.device_info()), f, indent=1)
     with gp_jax.float64():  # BO and the float64 gradient scene; the MJX episodes stay float32
         return _run_phases(cfg, phases, out, args.force)
 
 
 def _run_phases(cfg, phases, out, force):
     scene = mh.make_scene()
-    log(f"study {cfg.name!r}, phases {','.join(phases)}, on {device_info()['device_kind']}, results "
-        f"in {out} (live view: {os.path.join(out, 'report.html')})")
+    log(f"study {cfg.name!r}, phases {','.join(phases)}, on {runlog.device_info()['device_kind']}, "
+        f"results in {out} (live view: {os.path.join(out, 'report.html')})")
     from mjx_hexa.app.report import StudyProgress
 
     _LIVE[:] = [StudyProgress(out, phases, echo=log)]
@@ -461,12 +460,7 @@ def _run_phases(cfg, phases, out, force):
         else:
             res = globals()[f"phase_{p}"](cfg, scene, out)
         res["phase_wall_s"] = time.perf_counter() - t0
-        tmp = path + ".tmp"
-        with open(tmp, "w") as f:
-            json.dump(res, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        runlog.atomic_write(path, json.dumps(res))
         log(f"{p}: {res['phase_wall_s']:.1f} s")
     interrupts.check()  # a Ctrl-C during the last phase still ends in exit status 130
     _LIVE.pop().finish()

@@ -23,7 +23,7 @@ from gp_jax import bo
 
 from ..learning import driver, runlock, runlog
 from ..learning.objective import GainObjective, Observation
-from ..learning.runlog import device_info
+from ..learning.runlog import atomic_write, device_info
 from ..sim.failure import FAILURE_NAMES
 from ..sim.gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
 from ..sim.model import HexaParams
@@ -149,15 +149,6 @@ class LearnResult:
     state: bo.BOState
     records: list
     summary: dict
-
-
-def atomic_write(path, text):
-    tmp = path + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def _key_list(key) -> list[int]:

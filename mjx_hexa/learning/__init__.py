@@ -5,21 +5,9 @@ run log and the run folder's lock.
 The names below are loaded on first use: `from mjx_hexa.learning import runlock` (the CLI's first
 import) does not import MJX."""
 
-import importlib
+from mjx_hexa.lazy import exports
 
-_NAMES = dict(
+__getattr__, __dir__, __all__ = exports(__name__, dict(
     driver=("Method", "ReplayMismatch", "Round", "Run", "run"),
     objective=("GainObjective", "Observation", "Robust", "evaluate_jointly", "observation"),
-)
-_WHERE = {name: module for module, names in _NAMES.items() for name in names}
-__all__ = sorted(_WHERE)
-
-
-def __getattr__(name):
-    if name in _WHERE:
-        return getattr(importlib.import_module(f"{__name__}.{_WHERE[name]}"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+))

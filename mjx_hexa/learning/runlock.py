@@ -8,7 +8,6 @@ server (Linux NFS clients emulate them with POSIX locks).
 
 from __future__ import annotations
 
-import contextlib
 import datetime
 import fcntl
 import json
@@ -90,14 +89,10 @@ def acquire(folder: str, field: str = "run.out") -> RunLock:
     return RunLock(path, fd)
 
 
-@contextlib.contextmanager
-def hold(folder: str, field: str = "run.out"):
-    """`with hold(folder):` the lock of `folder` for the block (see `acquire`)."""
-    lock = acquire(folder, field)
-    try:
-        yield lock
-    finally:
-        lock.release()
+def hold(folder: str, field: str = "run.out") -> RunLock:
+    """`with hold(folder):` the lock of `folder` for the block (see `acquire`; a RunLock is its own
+    context manager)."""
+    return acquire(folder, field)
 
 
 __all__ = ["LOCK_NAME", "RunLock", "RunLockedError", "acquire", "hold", "holder"]

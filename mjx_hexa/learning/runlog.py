@@ -14,6 +14,7 @@ first copy of each (`repair_duplicates`).
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -28,16 +29,22 @@ DEDUP_BACKUP = ".dup.bak"  # suffix of the copy `repair_duplicates` keeps of the
 
 
 def device_info() -> dict:
-    """The backend a log or result was written on (a resume on another one cannot be bit-exact)."""
+    """The backend a log, result or benchmark was written on (a resume on another one cannot be
+    bit-exact), and the versions of what computed it."""
+    import importlib.metadata
     import platform
 
     import jax
 
     d = jax.devices()[0]
-    return dict(platform=d.platform, backend=jax.default_backend(),
+    info = dict(platform=d.platform, backend=jax.default_backend(),
                 device_kind=getattr(d, "device_kind", str(d)), device_count=jax.device_count(),
-                devices=[str(x) for x in jax.devices()], jax=jax.__version__,
+                devices=[str(x) for x in jax.devices()], host_cpus=os.cpu_count(), jax=jax.__version__,
                 python=platform.python_version(), host=platform.node())
+    for package in ("jaxlib", "mujoco", "mujoco-mjx"):
+        with contextlib.suppress(importlib.metadata.PackageNotFoundError):
+            info[package.replace("-", "_")] = importlib.metadata.version(package)
+    return info
 
 
 class CorruptLogError(ValueError):
@@ -61,16 +68,24 @@ class TruncatedLogError(CorruptLogError):
 
 
 def _fsync_dir(path):
-    try:
+    with contextlib.suppress(OSError):  # not every file system lets a folder be opened or synced
         fd = os.open(os.path.dirname(os.path.abspath(path)), os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def atomic_write(path: str, data: str | bytes) -> None:
+    """Write a whole file so that a reader sees the old or the new content, never a part (a
+    temporary file, fsynced, renamed over `path`)."""
+    tmp = path + ".tmp"
+    with open(tmp, "wb") as f:
+        f.write(data.encode() if isinstance(data, str) else data)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+    _fsync_dir(path)
 
 
 class RunLog:
@@ -162,16 +177,18 @@ def read(path: str) -> tuple[dict, list[dict]]:
     return header, evals
 
 
-def _first_copies(evals):
-    """(first record of each index, in log order; the later copies) of eval records."""
+def _first_copies(items, record=lambda item: item):
+    """(first item of each evaluation index, in log order; the later copies) of log items, whose
+    record is `record(item)`; records that are not evaluations count as first copies."""
     seen, first, dups = set(), [], []
-    for rec in evals:
+    for item in items:
+        rec = record(item)
         i = rec.get("index") if rec.get("type") == "eval" else None
         if i is not None and i in seen:
-            dups.append(rec)
+            dups.append(item)
         else:
             seen.add(i)
-            first.append(rec)
+            first.append(item)
     return first, dups
 
 
@@ -200,31 +217,14 @@ def repair_duplicates(err: DuplicateEvaluationsError) -> tuple[str, int]:
     replays them and checks every point and PRNG key."""
     shutil.copyfile(err.path, err.path + DEDUP_BACKUP)
     with open(err.path, "rb") as f:
-        raw = f.read().split(b"\n")
-    kept, dropped, seen, by_index = [], [], set(), {}
-    for line in raw:
-        if not line:
-            continue
-        rec = json.loads(line.decode("utf-8"))
-        i = rec.get("index") if rec.get("type") == "eval" else None
-        if i is not None and i in seen:
-            dropped.append((line, rec))
-            continue
-        if i is not None:
-            seen.add(i)
-            by_index[i] = rec
-        kept.append(line)
+        lines = [(line, json.loads(line.decode("utf-8"))) for line in f.read().split(b"\n") if line]
+    kept, dropped = _first_copies(lines, record=lambda line: line[1])
+    by_index = {rec.get("index"): rec for _, rec in kept if rec.get("type") == "eval"}
     differing = sum(_history_key(rec) != _history_key(by_index[rec["index"]]) for _, rec in dropped)
     dup_path = err.path + ".duplicates"
     with open(dup_path, "wb") as f:
         f.write(b"".join(line + b"\n" for line, _ in dropped))
-    tmp = err.path + ".tmp"
-    with open(tmp, "wb") as f:
-        f.write(b"".join(line + b"\n" for line in kept))
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, err.path)
-    _fsync_dir(err.path)
+    atomic_write(err.path, b"".join(line + b"\n" for line, _ in kept))
     return dup_path, differing
 
 
@@ -258,7 +258,7 @@ class RoundLog:
         os.makedirs(folder, exist_ok=True)
         path, text = os.path.join(folder, "meta.json"), json.dumps(meta, indent=1, sort_keys=True)
         if not os.path.exists(path):
-            _atomic_write_bytes(path, text.encode())
+            atomic_write(path, text.encode())
             return
         with open(path, encoding="utf-8") as f:
             if f.read() != text:
@@ -274,7 +274,7 @@ class RoundLog:
                       for k, v in _flat(dict(x=x, y=o.y, failed=o.failed, aux=o.aux)).items()}
             buf = io.BytesIO()
             np.savez(buf, **arrays)
-            _atomic_write_bytes(self._path(rnd.index), buf.getvalue())
+            atomic_write(self._path(rnd.index), buf.getvalue())
 
     def replay(self) -> list:
         """[(per method: (x, Observation)), ...] of the rounds on disk, 0, 1, ... without gaps."""
@@ -303,13 +303,3 @@ def _unflat(flat):
             node = node.setdefault(p, {})
         node[leaf] = v
     return out
-
-
-def _atomic_write_bytes(path, data: bytes):
-    tmp = path + ".tmp"
-    with open(tmp, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-    _fsync_dir(path)
