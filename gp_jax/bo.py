@@ -95,7 +95,7 @@ class BOConfig:
         types first (ints stay ints, numbers become floats, lists become tuples), then values.
         Raises validation.FieldError naming the field."""
         for f in dataclasses.fields(self):
-            object.__setattr__(self, f.name, _check_type(f.name, getattr(self, f.name), f.type))
+            object.__setattr__(self, f.name, check_type(f.name, getattr(self, f.name), f.type))
         for name, allowed in _CHOICES.items():
             validation.check_choice(getattr(self, name), name, allowed)
         for name, lo in _AT_LEAST.items():
@@ -133,16 +133,17 @@ _AT_LEAST = {name: lo for lo, names in (
     (0, ("fit_steps", "num_steps", "acq_param", "fit_gtol", "fit_ftol"))) for name in names}
 
 
-def _check_type(name, v, kind):
+def check_type(name, v, kind: str):
     """v as the annotated type `kind` of BOConfig field `name` (numbers, str, bool, tuple of
-    numbers, or any of them "| None"), or FieldError."""
+    numbers, or any of them "| None"), or FieldError. The one type check of config values: the
+    CLI config's own keys use it too."""
     if v is None and kind.endswith(" | None"):
         return v
     kind = kind.removesuffix(" | None")
     if kind.startswith("tuple"):
         if not isinstance(v, (tuple, list)):
             raise validation.FieldError(name, f"must be a list, got {v!r}")
-        return tuple(_check_type(f"{name}[{i}]", x, "float") for i, x in enumerate(v))
+        return tuple(check_type(f"{name}[{i}]", x, "float") for i, x in enumerate(v))
     if kind in ("bool", "str"):
         if not isinstance(v, (bool, np.bool_) if kind == "bool" else str):
             raise validation.FieldError(name, f"must be {'true or false' if kind == 'bool' else 'a string'}, "

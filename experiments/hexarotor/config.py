@@ -61,18 +61,13 @@ class StudyConfig:
 
         if self.preset not in ("reference", "fast"):
             bad("preset", "'reference' or 'fast'", self.preset)
-        for s in self.shapes:
-            if s not in SHAPES:
-                bad("shapes", list(SHAPES), s)
-        for s in tuple(self.surfaces) + tuple(self.batch_surfaces):
-            if s not in FRICTION_PRESETS:
-                bad("surfaces", sorted(FRICTION_PRESETS), s)
-        for s in self.spaces:
-            if s not in SEARCH_SPACES:
-                bad("spaces", sorted(SEARCH_SPACES), s)
-        for a in self.ablations:
-            if a not in ABLATIONS:
-                bad("ablations", sorted(ABLATIONS), a)
+        choices = (("shapes", self.shapes, list(SHAPES)),
+                   ("surfaces", (*self.surfaces, *self.batch_surfaces), sorted(FRICTION_PRESETS)),
+                   ("spaces", self.spaces, sorted(SEARCH_SPACES)), ("ablations", self.ablations, sorted(ABLATIONS)))
+        for field, values, allowed in choices:
+            for v in values:
+                if v not in allowed:
+                    bad(field, allowed, v)
         if self.seeds < 1:
             bad("seeds", ">= 1", self.seeds)
         if not self.n_init < self.budget:

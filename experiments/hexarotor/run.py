@@ -83,10 +83,6 @@ def runs_for(cells, tasks, seeds):
     return cell_idx, seed_idx, jax.tree_util.tree_map(jnp.asarray, batch)
 
 
-def _to_np(tree):
-    return jax.tree_util.tree_map(np.asarray, tree)
-
-
 def save_methods(path, methods, result, extra=None):
     """Compact NPZ: per method the history (X, y, failed, E_t, reason, obs_round)."""
     arrays = {}
@@ -116,7 +112,22 @@ def best_of(state, hist):
 def evaluate_gains(scene, spec, gains, tasks, record_every=0, learned_mask=None):
     """Re-simulate gains (B, 12); learned_mask makes the reward's gains term match the study's score."""
     s = dataclasses.replace(spec, record_every=record_every)
-    return _to_np(mh.evaluate(scene, np.clip(gains, *GAIN_BOUNDS), tasks, s, learned_mask=learned_mask))
+    metrics = mh.evaluate(scene, np.clip(gains, *GAIN_BOUNDS), tasks, s, learned_mask=learned_mask)
+    return jax.tree_util.tree_map(np.asarray, metrics)
+
+
+def scores(m, rows=slice(None)):
+    """JSON-ready reward, E_t and failure flags of `evaluate_gains` metrics (of the given rows)."""
+    return dict(reward=m.reward[rows].tolist(), tracking_error_m=m.tracking_error_m[rows].tolist(),
+                failed=m.failed[rows].tolist())
+
+
+def traces(m):
+    """The recorded traces of `evaluate_gains` metrics, as the figures read them."""
+    t = m.trace
+    return dict(tool_pos=t["tool_pos"].astype(np.float32), surface_pos=t["surface_pos"].astype(np.float32),
+                tracing=t["tracing"], time_s=t["time_s"][0].astype(np.float32),
+                contact_force_n=t["contact_force_n"].astype(np.float32))
 
 
 def method(cfg, name, space, spec, config, kind="bo", robust_frictions=None):
@@ -132,22 +143,13 @@ def method(cfg, name, space, spec, config, kind="bo", robust_frictions=None):
 # ----------------------------------------------------------------------------- phases
 def phase_baselines(cfg, scene, out):
     cells, tasks = task_grid(cfg)
-    spec = episode_spec(cfg)
-    batch = mh.stack_tasks(tasks * 2)
-    gains = np.concatenate([np.tile(DEFAULT_GAINS, (len(cells), 1)), np.tile(EXPERT_GAINS, (len(cells), 1))])
-    t0 = time.perf_counter()
-    m = evaluate_gains(scene, spec, gains, batch, record_every=25)
     n = len(cells)
-    res = dict(cells=cells, wall_s=time.perf_counter() - t0,
-               default=dict(reward=m.reward[:n].tolist(), tracking_error_m=m.tracking_error_m[:n].tolist(),
-                            failed=m.failed[:n].tolist()),
-               expert=dict(reward=m.reward[n:].tolist(), tracking_error_m=m.tracking_error_m[n:].tolist(),
-                           failed=m.failed[n:].tolist()))
-    np.savez_compressed(os.path.join(out, "baseline_traces.npz"),
-                        tool_pos=m.trace["tool_pos"].astype(np.float32),
-                        surface_pos=m.trace["surface_pos"].astype(np.float32),
-                        tracing=m.trace["tracing"], time_s=m.trace["time_s"][0].astype(np.float32),
-                        contact_force_n=m.trace["contact_force_n"].astype(np.float32))
+    gains = np.concatenate([np.tile(DEFAULT_GAINS, (n, 1)), np.tile(EXPERT_GAINS, (n, 1))])
+    t0 = time.perf_counter()
+    m = evaluate_gains(scene, episode_spec(cfg), gains, mh.stack_tasks(tasks * 2), record_every=25)
+    res = dict(cells=cells, wall_s=time.perf_counter() - t0, default=scores(m, slice(None, n)),
+               expert=scores(m, slice(n, None)))
+    np.savez_compressed(os.path.join(out, "baseline_traces.npz"), **traces(m))
     return res
 
 
@@ -170,9 +172,12 @@ def protocol_methods(cfg, spec):
 _LIVE: list = []
 
 
-def _run_phase(cfg, scene, methods, run_tasks, keys, out, tag):
-    """The lock-step run of a phase through the driver; every round is stored in out/rounds/<tag>
-    so that a phase cut short resumes at its last finished round (a replay)."""
+def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
+    """The lock-step runs (cells x seeds, `runs_for`) of a phase's methods through the driver; every
+    round is stored in out/rounds/<tag> so that a phase cut short resumes at its last finished round
+    (a replay). Returns (driver.Run, cell index per run, seed per run, Task (R,))."""
+    cell_idx, seed_idx, run_tasks = runs_for(cells, tasks, cfg.seeds)
+    keys = run_keys(cfg, cells, cell_idx, seed_idx)
     store = runlog.RoundLog(os.path.join(out, "rounds", tag),
                             meta=dict(config=cfg.to_dict(), methods=[m.name for m in methods],
                                       runs=int(keys.shape[0])))
@@ -188,54 +193,42 @@ def _run_phase(cfg, scene, methods, run_tasks, keys, out, tag):
             live.round(rnd.index, rnd.num_rounds, rnd.seconds)
         interrupts.check()  # a safe point after each stored round: a rerun replays up to here
 
-    return driver.run(methods, scene, run_tasks, keys, on_round=on_round, replay=replay)
+    result = driver.run(methods, scene, run_tasks, keys, on_round=on_round, replay=replay)
+    return result, cell_idx, seed_idx, run_tasks
 
 
 def phase_protocol(cfg, scene, out):
     cells, tasks = task_grid(cfg)
     spec = episode_spec(cfg)
     methods = protocol_methods(cfg, spec)
-    cell_idx, seed_idx, run_tasks = runs_for(cells, tasks, cfg.seeds)
-    keys = run_keys(cfg, cells, cell_idx, seed_idx)
-    log(f"protocol: {len(methods)} methods x {len(cell_idx)} runs x {cfg.budget} episodes, "
+    log(f"protocol: {len(methods)} methods x {len(cells) * cfg.seeds} runs x {cfg.budget} episodes, "
         f"{methods[0].config.num_rounds + 1} lock-step rounds of "
         f"{spec.num_control_steps(scene.params.timestep_s)} steps")
-    result = _run_phase(cfg, scene, methods, run_tasks, keys, out, "protocol")
-    compile_s, run_s = result.compile_s, result.run_s
-    results = tuple(zip(result.states, result.history))
+    result, cell_idx, seed_idx, run_tasks = learn_runs(cfg, scene, methods, cells, tasks, out, "protocol")
     save_methods(os.path.join(out, "protocol.npz"), methods, result,
                  dict(cell_idx=cell_idx, seed_idx=seed_idx))
-    # Re-evaluate each method's best gains on its task (with traces for the main method).
+    best = [best_of(state, hist) for state, hist in zip(result.states, result.history)]
+    num_runs = len(methods) * len(cell_idx)
     summary = dict(cells=cells, methods=[m.name for m in methods], n_init=cfg.n_init,
-                   compile_s=compile_s, run_s=run_s,
-                   num_runs=len(methods) * len(cell_idx),
-                   run_s_per_learning_run=run_s / (len(methods) * len(cell_idx)), best={})
-    for m, (state, aux) in zip(methods, results):
-        b = best_of(state, aux)
-        summary["best"][m.name] = dict(x=b["x"].tolist(), reward=b["reward"].tolist(),
-                                       tracking_error_m=b["tracking_error_m"].tolist())
-    main = methods[0]
-    b = best_of(*results[0])
-    gains = np.asarray(main.objective.space.expand(jnp.asarray(b["x"])))
+                   compile_s=result.compile_s, run_s=result.run_s, num_runs=num_runs,
+                   run_s_per_learning_run=result.run_s / num_runs,
+                   best={m.name: {k: v.tolist() for k, v in b.items()} for m, b in zip(methods, best)})
+    # Re-evaluate the main method's best gains on its task, with traces.
+    main, space = methods[0], methods[0].objective.space
+    gains = np.asarray(space.expand(jnp.asarray(best[0]["x"])))
     rec = evaluate_gains(scene, spec, gains, jax.tree_util.tree_map(np.asarray, run_tasks), record_every=25,
-                         learned_mask=main.objective.space.learned_mask())
-    np.savez_compressed(os.path.join(out, "learned_traces.npz"),
-                        tool_pos=rec.trace["tool_pos"].astype(np.float32),
-                        surface_pos=rec.trace["surface_pos"].astype(np.float32),
-                        tracing=rec.trace["tracing"], time_s=rec.trace["time_s"][0].astype(np.float32),
-                        contact_force_n=rec.trace["contact_force_n"].astype(np.float32),
+                         learned_mask=space.learned_mask())
+    np.savez_compressed(os.path.join(out, "learned_traces.npz"), **traces(rec),
                         gains=gains.astype(np.float32), cell_idx=cell_idx, seed_idx=seed_idx)
-    summary["reevaluated_main"] = dict(method=main.name, reward=rec.reward.tolist(),
-                                       tracking_error_m=rec.tracking_error_m.tolist(),
-                                       failed=rec.failed.tolist())
+    summary["reevaluated_main"] = dict(method=main.name, **scores(rec))
     # Cross-surface check: the main method's best gains of each (shape, surface) on every surface.
     cross = []
     for i, (sh, _) in enumerate(cells):
         sel = np.where(cell_idx == i)[0]
-        g = gains[sel[np.argmax(b["reward"][sel])]]
+        g = gains[sel[np.argmax(best[0]["reward"][sel])]]
         row_tasks = [mh.make_task(sh, s2, preset=cfg.preset) for s2 in cfg.surfaces]
         mm = evaluate_gains(scene, spec, np.tile(g, (len(row_tasks), 1)), mh.stack_tasks(row_tasks),
-                            learned_mask=main.objective.space.learned_mask())
+                            learned_mask=space.learned_mask())
         cross.append(mm.tracking_error_m.tolist())
     summary["cross_surface_tracking_error_m"] = cross
     return summary
@@ -244,26 +237,25 @@ def phase_protocol(cfg, scene, out):
 def phase_batch(cfg, scene, out):
     cells, tasks = task_grid(cfg, cfg.batch_surfaces)
     spec = episode_spec(cfg)
-    cell_idx, seed_idx, run_tasks = runs_for(cells, tasks, cfg.seeds)
+    cell_idx, seed_idx, _ = runs_for(cells, tasks, cfg.seeds)
     space = search_space("4d")
     res = dict(cells=cells, variants=[])
     arrays = dict(cell_idx=cell_idx, seed_idx=seed_idx)
     for q, rounds in zip(cfg.batch_q, cfg.batch_rounds):
         budget = cfg.n_init + q * rounds
         m = method(cfg, f"4d:q{q}", space, spec, cfg.bo_config(4, "local+logistic", q=q, budget=budget))
-        keys = run_keys(cfg, cells, cell_idx, seed_idx)
         log(f"batch: q = {q}, {rounds} rounds, {budget} episodes per run, {len(cell_idx)} runs")
-        result = _run_phase(cfg, scene, (m,), run_tasks, keys, out, f"batch-q{q}")
-        compile_s, run_s = result.compile_s, result.run_s
-        state, aux = result.states[0], result.history[0]
-        b = best_of(state, aux)
-        res["variants"].append(dict(q=q, rounds=rounds, budget=budget, compile_s=compile_s, run_s=run_s,
-                                    best_reward=b["reward"].tolist(), best_x=b["x"].tolist(),
+        result = learn_runs(cfg, scene, (m,), cells, tasks, out, f"batch-q{q}")[0]
+        state, hist = result.states[0], result.history[0]
+        b = best_of(state, hist)
+        res["variants"].append(dict(q=q, rounds=rounds, budget=budget, compile_s=result.compile_s,
+                                    run_s=result.run_s, best_reward=b["reward"].tolist(),
+                                    best_x=b["x"].tolist(),
                                     best_tracking_error_m=b["tracking_error_m"].tolist(),
                                     failures=np.asarray(state.failed).sum(1).tolist()))
         arrays[f"q{q}/y"] = np.asarray(state.y, np.float32)
         arrays[f"q{q}/obs_round"] = np.asarray(state.obs_round, np.int16)
-        arrays[f"q{q}/tracking_error_m"] = np.asarray(aux.aux["tracking_error_m"], np.float32)
+        arrays[f"q{q}/tracking_error_m"] = np.asarray(hist.aux["tracking_error_m"], np.float32)
     np.savez_compressed(os.path.join(out, "batch.npz"), **arrays)
     return res
 
@@ -272,27 +264,22 @@ def phase_robust(cfg, scene, out):
     cells = [(sh, "all") for sh in cfg.shapes]
     tasks = [mh.make_task(sh, cfg.surfaces[0], preset=cfg.preset) for sh in cfg.shapes]
     spec = episode_spec(cfg)
-    cell_idx, seed_idx, run_tasks = runs_for(cells, tasks, cfg.seeds)
     frictions = [mh.FRICTION_PRESETS[s] for s in cfg.surfaces]
     space = search_space("4d")
     m = method(cfg, "4d:robust", space, spec, cfg.bo_config(4, "local+logistic"),
                robust_frictions=frictions)
-    keys = run_keys(cfg, cells, cell_idx, seed_idx)
-    log(f"robust: mean reward over {len(cfg.surfaces)} surfaces, {len(cell_idx)} runs")
-    result = _run_phase(cfg, scene, (m,), run_tasks, keys, out, "robust")
-    compile_s, run_s = result.compile_s, result.run_s
-    state, aux = result.states[0], result.history[0]
-    b = best_of(state, aux)
+    log(f"robust: mean reward over {len(cfg.surfaces)} surfaces, {len(cells) * cfg.seeds} runs")
+    result, cell_idx, seed_idx, _ = learn_runs(cfg, scene, (m,), cells, tasks, out, "robust")
+    state = result.states[0]
+    b = best_of(state, result.history[0])
     gains = np.asarray(space.expand(jnp.asarray(b["x"])))
-    test_mus = [mh.FRICTION_PRESETS[s] for s in cfg.surfaces] + [cfg.unseen_friction]
-    evals = []
+    test_mus, evals = frictions + [cfg.unseen_friction], []
+    n = len(test_mus)
     for r in range(len(cell_idx)):
         sh = cfg.shapes[cell_idx[r]]
-        ts = mh.stack_tasks([mh.make_task(sh, mu, preset=cfg.preset) for mu in test_mus]
-                            + [mh.make_task(sh, mu, preset=cfg.preset) for mu in test_mus])
-        g = np.concatenate([np.tile(gains[r], (len(test_mus), 1)), np.tile(DEFAULT_GAINS, (len(test_mus), 1))])
+        ts = mh.stack_tasks([mh.make_task(sh, mu, preset=cfg.preset) for mu in test_mus] * 2)
+        g = np.concatenate([np.tile(gains[r], (n, 1)), np.tile(DEFAULT_GAINS, (n, 1))])
         mm = evaluate_gains(scene, spec, g, ts, learned_mask=space.learned_mask())
-        n = len(test_mus)
         evals.append(dict(shape=sh, seed=int(seed_idx[r]), frictions=test_mus,
                           robust_tracking_error_m=mm.tracking_error_m[:n].tolist(),
                           default_tracking_error_m=mm.tracking_error_m[n:].tolist(),
@@ -300,7 +287,7 @@ def phase_robust(cfg, scene, out):
                           robust_failed=mm.failed[:n].tolist()))
     np.savez_compressed(os.path.join(out, "robust.npz"), y=np.asarray(state.y, np.float32),
                         gains=gains, cell_idx=cell_idx)
-    return dict(compile_s=compile_s, run_s=run_s, unseen_friction=cfg.unseen_friction,
+    return dict(compile_s=result.compile_s, run_s=result.run_s, unseen_friction=cfg.unseen_friction,
                 best_mean_reward=b["reward"].tolist(), evaluations=evals)
 
 
@@ -373,21 +360,21 @@ def phase_gradient(cfg, scene, out, protocol_summary):
     z_defaults = jnp.broadcast_to(z_default, (len(cells), z_default.shape[0]))
     keys = run_keys(cfg, cells, np.arange(len(cells)), np.zeros(len(cells), int))
     res = dict(cells=cells, steps=steps, pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma)
-    t0 = time.perf_counter()
-    z_s, v_s = runs(smoothed_step)(scene, z_defaults, task_b, keys)
-    res["smoothed"] = dict(episodes_per_step=2 * cfg.gradient_pairs + 1, rewards=np.asarray(v_s).tolist(),
-                           wall_s=time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    z_e, v_e = runs(exact_step)(scene64, z_defaults, task_b, keys)
-    res["exact"] = dict(episodes_per_step=1, rewards=np.asarray(v_e).tolist(), wall_s=time.perf_counter() - t0)
+    def timed(step_fn, sc, z0):
+        t0 = time.perf_counter()
+        z, vals = runs(step_fn)(sc, z0, task_b, keys)
+        return z, dict(rewards=np.asarray(vals).tolist(), wall_s=time.perf_counter() - t0)
+
+    z_s, r = timed(smoothed_step, scene, z_defaults)
+    res["smoothed"] = dict(episodes_per_step=2 * cfg.gradient_pairs + 1, **r)
+    z_e, r = timed(exact_step, scene64, z_defaults)
+    res["exact"] = dict(episodes_per_step=1, **r)
     # Hybrid: polish BO's best (first seed of the protocol's main method on the same cells, or of the
     # batch phase's sequential q = 1 variant when the protocol did not run).
     x0, r0 = _bo_starts(cfg, cells, protocol_summary, out)
     if x0 is not None:
-        z0 = jnp.log(jnp.asarray(np.asarray(x0), F64))
-        t0 = time.perf_counter()
-        z_h, v_h = runs(smoothed_step)(scene, z0, task_b, keys)
-        res["hybrid"] = dict(start_reward=r0, rewards=np.asarray(v_h).tolist(), wall_s=time.perf_counter() - t0)
+        z_h, r = timed(smoothed_step, scene, jnp.log(jnp.asarray(np.asarray(x0), F64)))
+        res["hybrid"] = dict(start_reward=r0, **r)
     # Final E_t of each method's last iterate.
     finals = {}
     for name, z in (("smoothed", z_s), ("exact", z_e)) + ((("hybrid", z_h),) if "hybrid" in res else ()):

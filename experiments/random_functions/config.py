@@ -103,26 +103,23 @@ class StudyConfig:
             fail("num_functions", f"must be >= 2 (intervals need a spread), got {self.num_functions}")
         if self.budget < 2:
             fail("budget", f"must be >= 2, got {self.budget}")
-        for a in self.acquisitions:
-            if a not in ACQUISITIONS:
-                fail("acquisitions", f"{a!r} not in {ACQUISITIONS}")
+        choices = (("acquisitions", self.acquisitions, ACQUISITIONS),
+                   ("optimizers", (*self.optimizers, self.init_optimizer), OPTIMIZERS),
+                   ("init_designs", (*self.init_designs, self.sweep_design), DESIGNS),
+                   ("init_acquisition", (self.init_acquisition,), ACQUISITIONS))
+        for field, values, allowed in choices:
+            for v in values:
+                if v not in allowed:
+                    fail(field, f"{v!r} not in {allowed}")
         for a in ACQUISITIONS:
             ps = getattr(self, f"{a}_params")
             if a in self.acquisitions and len(ps) == 0:
                 fail(f"{a}_params", "must list at least one value")
             if any(p < 0 for p in ps):
                 fail(f"{a}_params", f"values must be >= 0, got {ps}")
-        for o in (*self.optimizers, self.init_optimizer):
-            if o not in OPTIMIZERS:
-                fail("optimizers", f"{o!r} not in {OPTIMIZERS}")
-        for dsg in (*self.init_designs, self.sweep_design):
-            if dsg not in DESIGNS:
-                fail("init_designs", f"{dsg!r} not in {DESIGNS}")
         for n in (*self.init_n_inits, self.sweep_n_init):
             if not 1 <= n < self.budget:
                 fail("init_n_inits", f"initial points must be in [1, budget), got {n}")
-        if self.init_acquisition not in ACQUISITIONS:
-            fail("init_acquisition", f"{self.init_acquisition!r} not in {ACQUISITIONS}")
         if self.max_runs_per_call < 1:
             fail("max_runs_per_call", f"must be >= 1, got {self.max_runs_per_call}")
         if self.max_minutes is not None and not self.max_minutes > 0:
@@ -190,9 +187,7 @@ def from_dict(raw: dict) -> StudyConfig:
         raise ValueError(f"config field 'family.{bad[0]}': unknown field (known: {sorted(fam_known)})")
     if "name" not in raw:
         raise ValueError("config field 'name': required")
-    kw = {}
-    for k, v in raw.items():
-        kw[k] = tuple(v) if isinstance(v, list) else v
+    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
     for k in ("seed", "num_functions", "sweep_n_init", "max_runs_per_call"):
         if k in kw and (not isinstance(kw[k], int) or isinstance(kw[k], bool)):
             raise ValueError(f"config field '{k}': must be an integer, got {kw[k]!r}")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import sys
 import time
@@ -60,6 +61,11 @@ def function_keys(seed: int, dims: int):
     """(function key, BO run key, design key) of a dimension, shared by all its cells."""
     root = jax.random.PRNGKey(seed)
     return tuple(jax.random.fold_in(jax.random.fold_in(root, j), dims) for j in range(3))
+
+
+def sample_hills(cfg: cfgm.StudyConfig, dims: int) -> fns.Hills:
+    """The study's functions of a dimension, the same in every cell."""
+    return fns.sample_batch(function_keys(cfg.seed, dims)[0], dims, cfg.num_functions, cfg.family)
 
 
 def per_function_keys(key, num_functions: int):
@@ -143,7 +149,7 @@ def run_study(cfg: cfgm.StudyConfig, out_dir, only_dims=None, max_minutes=None, 
     conf_path.write_text(json.dumps(resolved, indent=1))
     max_minutes = max_minutes if max_minutes is not None else cfg.max_minutes
     cells = [c for c in cfg.cells() if only_dims is None or c.dims in only_dims]
-    hills_by_dim: dict[int, fns.Hills] = {}
+    hills = functools.cache(lambda dims: sample_hills(cfg, dims))
     t_start = time.perf_counter()
     last_cell_s = 0.0
     done, skipped, ran = [], [], []
@@ -158,11 +164,7 @@ def run_study(cfg: cfgm.StudyConfig, out_dir, only_dims=None, max_minutes=None, 
             skipped.append(cell.name)
             log(f"{tag}: not started (time limit {max_minutes} min; elapsed {elapsed:.0f} s)")
             continue
-        if cell.dims not in hills_by_dim:
-            hills_by_dim[cell.dims] = fns.sample_batch(
-                function_keys(cfg.seed, cell.dims)[0], cell.dims, cfg.num_functions, cfg.family
-            )
-        arrays, timing = run_cell(cfg, cell, hills_by_dim[cell.dims])
+        arrays, timing = run_cell(cfg, cell, hills(cell.dims))
         last_cell_s = timing["total_s"]
         meta = {"cell": dataclasses.asdict(cell), "name": cell.name, "seed": cfg.seed,
                 "config": resolved, "timing": timing, "device": device_info()}
@@ -198,14 +200,11 @@ def run_study(cfg: cfgm.StudyConfig, out_dir, only_dims=None, max_minutes=None, 
 def compile_times(cfg: cfgm.StudyConfig, only_dims=None, log=print) -> list[dict]:
     """Compile every cell (as `run_study` would) without running it or writing anything; a quick
     way to see whether a backend compiles a dimension's cells in reasonable time."""
-    out, hills_by_dim = [], {}
+    out, hills = [], functools.cache(lambda dims: sample_hills(cfg, dims))
     for cell in cfg.cells():
         if only_dims is not None and cell.dims not in only_dims:
             continue
-        if cell.dims not in hills_by_dim:
-            hills_by_dim[cell.dims] = fns.sample_batch(
-                function_keys(cfg.seed, cell.dims)[0], cell.dims, cfg.num_functions, cfg.family)
-        _, timing = run_cell(cfg, cell, hills_by_dim[cell.dims], compile_only=True)
+        _, timing = run_cell(cfg, cell, hills(cell.dims), compile_only=True)
         out.append({"cell": cell.name, **timing, "device": device_info()["device_kind"]})
         log(json.dumps(out[-1]))
     return out

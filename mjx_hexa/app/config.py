@@ -83,40 +83,28 @@ def _type_of(field: str):
     return _TYPES.get(field, type(DEFAULTS[sec][key]))
 
 
-def _check_number(field, v, kind):
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ConfigError(f"{field}: expected a number, got {v!r}")
-    if kind is int and not (isinstance(v, int) or float(v).is_integer()):
-        raise ConfigError(f"{field}: expected an integer, got {v!r}")
-    if not math.isfinite(v):
-        raise ConfigError(f"{field}: must be finite, got {v!r}")
-    lo, hi = _RANGES.get(field, (None, None))
-    if (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise ConfigError(f"{field}: allowed range [{lo}, {hi}], got {v!r}")
-    return int(v) if kind is int else float(v)
+def _checked(field: str, v, kind: str):
+    """v as a value of type `kind` ("int", "float", "str", "bool", "tuple"), checked by BOConfig's
+    type check (`bo.check_type`: numbers finite, integers whole), or ConfigError."""
+    try:
+        return bo.check_type(field, v, kind)
+    except FieldError as e:
+        raise ConfigError(f"{e.field}: {e.reason}") from None
 
 
 def _check_value(field: str, v):
     if v is None:
         return None
     kind = _type_of(field)
-    if kind is bool:
-        if not isinstance(v, bool):
-            raise ConfigError(f"{field}: expected true or false, got {v!r}")
-        return v
-    if kind in (int, float):
-        return _check_number(field, v, kind)
-    if kind is str:
-        if not isinstance(v, str):
-            raise ConfigError(f"{field}: expected a string, got {v!r}")
-        if field in _CHOICES and v not in _CHOICES[field]:
-            raise ConfigError(f"{field}: unknown value {v!r}; allowed: {list(_CHOICES[field])}")
-        return v
+    v = _checked(field, v, "tuple" if kind is list else kind.__name__)
     if kind is list:
-        if not isinstance(v, (list, tuple)):
-            raise ConfigError(f"{field}: expected a list, got {v!r}")
-        return [_check_number(f"{field}[{i}]", x, float) for i, x in enumerate(v)]
-    raise AssertionError(field)
+        return list(v)
+    if field in _CHOICES and v not in _CHOICES[field]:
+        raise ConfigError(f"{field}: unknown value {v!r}; allowed: {list(_CHOICES[field])}")
+    lo, hi = _RANGES.get(field, (None, None))
+    if (lo is not None and v < lo) or (hi is not None and v > hi):
+        raise ConfigError(f"{field}: allowed range [{lo}, {hi}], got {v!r}")
+    return v
 
 
 def _check_surface(v):
@@ -144,14 +132,10 @@ def _check_gain_list(field, v):
     if not isinstance(v, (list, tuple)) or len(v) != NUM_GAINS:
         raise ConfigError(f"{field}: expected a list of {NUM_GAINS} gains, got {v!r}")
     lo, hi = GAIN_BOUNDS
-    out = []
-    for i, x in enumerate(v):
-        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-            raise ConfigError(f"{field}[{i}]: must be a finite number, got {x!r}")
+    for i, x in enumerate(_checked(field, v, "tuple")):
         if not lo <= x <= hi:
             raise ConfigError(f"{field}[{i}]: allowed range [{lo}, {hi}], got {x!r}")
-        out.append(float(x))
-    return out
+    return [float(x) for x in v]
 
 
 def validate(cfg: dict) -> dict:
