@@ -360,18 +360,12 @@ def make_maximizer(config: BOConfig):
     d = config.dims
     unit = jnp.stack([jnp.zeros(d, _F64), jnp.ones(d, _F64)])
     if config.optimizer == "global":
-        def maximize(key, acq, Xb, mb):
-            return opt.optimize_global(
-                key, acq, unit, config.num_raw_samples, config.num_restarts, config.num_steps,
-                chunk_size=config.chunk_size,
-            )
-    else:
-        def maximize(key, acq, Xb, mb):
-            return opt.optimize_local(
-                key, acq, Xb, mb, unit, config.box_frac, config.num_samples_per_box,
-                config.num_restarts_per_box, config.num_steps, chunk_size=config.chunk_size,
-            )
-    return maximize
+        return lambda key, acq, Xb, mb: opt.optimize_global(
+            key, acq, unit, config.num_raw_samples, config.num_restarts, config.num_steps,
+            chunk_size=config.chunk_size)
+    return lambda key, acq, Xb, mb: opt.optimize_local(
+        key, acq, Xb, mb, unit, config.box_frac, config.num_samples_per_box,
+        config.num_restarts_per_box, config.num_steps, chunk_size=config.chunk_size)
 
 
 def propose(config: BOConfig, state: BOState, key):

@@ -140,12 +140,8 @@ def run_study(cfg: cfgm.StudyConfig, out_dir, only_dims=None, max_minutes=None, 
     out_dir.mkdir(parents=True, exist_ok=True)
     conf_path = out_dir / "config.json"
     resolved = cfg.to_dict()
-    if conf_path.exists():
-        old = json.loads(conf_path.read_text())
-        if old != json.loads(json.dumps(resolved)):
-            raise ValueError(
-                f"{out_dir} holds results of a different config: use another name or a new folder"
-            )
+    if conf_path.exists() and json.loads(conf_path.read_text()) != json.loads(json.dumps(resolved)):
+        raise ValueError(f"{out_dir} holds results of a different config: use another name or a new folder")
     conf_path.write_text(json.dumps(resolved, indent=1))
     max_minutes = max_minutes if max_minutes is not None else cfg.max_minutes
     cells = [c for c in cfg.cells() if only_dims is None or c.dims in only_dims]
@@ -201,9 +197,7 @@ def compile_times(cfg: cfgm.StudyConfig, only_dims=None, log=print) -> list[dict
     """Compile every cell (as `run_study` would) without running it or writing anything; a quick
     way to see whether a backend compiles a dimension's cells in reasonable time."""
     out, hills = [], functools.cache(lambda dims: sample_hills(cfg, dims))
-    for cell in cfg.cells():
-        if only_dims is not None and cell.dims not in only_dims:
-            continue
+    for cell in (c for c in cfg.cells() if only_dims is None or c.dims in only_dims):
         _, timing = run_cell(cfg, cell, hills(cell.dims), compile_only=True)
         out.append({"cell": cell.name, **timing, "device": device_info()["device_kind"]})
         log(json.dumps(out[-1]))

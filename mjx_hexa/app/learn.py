@@ -10,6 +10,7 @@ equals an uninterrupted one with the same seed on the same backend.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 import os
@@ -158,9 +159,8 @@ def _key_list(key) -> list[int]:
 
 def _replay(logged: list[dict], config: bo.BOConfig) -> list:
     """The complete rounds of a log as driver replay entries ((x, Observation) of one method)."""
-    rounds, r = [], 0
-    count = 0
-    while True:
+    rounds, count = [], 0
+    for r in itertools.count():
         recs = [e for e in logged if e["round"] == r]
         want = config.n_init if r == 0 else min(config.q, config.budget - count)
         if want <= 0 or len(recs) < want:
@@ -170,7 +170,6 @@ def _replay(logged: list[dict], config: bo.BOConfig) -> list:
         failed = np.asarray([[e["failed"] for e in recs]])
         rounds.append(((x, Observation(y=y, failed=failed, aux=None)),))
         count += len(recs)
-        r += 1
 
 
 def _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo):

@@ -136,12 +136,10 @@ def read(path: str) -> tuple[dict, list[dict]]:
     if ends_with_newline:
         lines = lines[:-1]
     records, offset = [], 0
-    for i, raw in enumerate(lines):
-        line_no = i + 1
-        last = i == len(lines) - 1
-        complete = ends_with_newline or not last
+    for line_no, raw in enumerate(lines, start=1):
+        last = line_no == len(lines)
         try:
-            if not complete:
+            if last and not ends_with_newline:
                 raise ValueError("no terminating newline")
             rec = json.loads(raw.decode("utf-8"))
             if not isinstance(rec, dict) or "type" not in rec:
