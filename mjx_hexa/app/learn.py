@@ -10,6 +10,7 @@ equals an uninterrupted one with the same seed on the same backend.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import json
 import math
 import os
@@ -23,7 +24,7 @@ from gp_jax import bo
 
 from ..learning import driver, runlock, runlog
 from ..learning.objective import GainObjective, Observation
-from ..learning.runlog import device_info
+from ..learning.runlog import atomic_write, device_info
 from ..sim.failure import FAILURE_NAMES
 from ..sim.gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
 from ..sim.model import HexaParams
@@ -151,15 +152,6 @@ class LearnResult:
     summary: dict
 
 
-def atomic_write(path, text):
-    tmp = path + ".tmp"
-    with open(tmp, "w", encoding="utf-8") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def _key_list(key) -> list[int]:
     return [int(v) for v in np.asarray(jax.random.key_data(key) if jnp.issubdtype(
         key.dtype, jax.dtypes.prng_key) else key).ravel()]
@@ -167,9 +159,8 @@ def _key_list(key) -> list[int]:
 
 def _replay(logged: list[dict], config: bo.BOConfig) -> list:
     """The complete rounds of a log as driver replay entries ((x, Observation) of one method)."""
-    rounds, r = [], 0
-    count = 0
-    while True:
+    rounds, count = [], 0
+    for r in itertools.count():
         recs = [e for e in logged if e["round"] == r]
         want = config.n_init if r == 0 else min(config.q, config.budget - count)
         if want <= 0 or len(recs) < want:
@@ -179,7 +170,6 @@ def _replay(logged: list[dict], config: bo.BOConfig) -> list:
         failed = np.asarray([[e["failed"] for e in recs]])
         rounds.append(((x, Observation(y=y, failed=failed, aux=None)),))
         count += len(recs)
-        r += 1
 
 
 def _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo):
