@@ -11,7 +11,13 @@ import os
 
 import numpy as np
 
-from mjx_hexa.app.plots import add_footer, physics_label, plot_contact_forces, plot_drawn_shapes, surface_label
+from mjx_hexa.app.plots import (
+    add_footer,
+    physics_label,
+    plot_contact_forces,
+    plot_drawn_shapes,
+    surface_label,
+)
 from mjx_hexa.sim.failure import FAILURE_NAMES
 from mjx_hexa.sim.gains import search_space
 from mjx_hexa.sim.model import FRICTION_PRESETS
