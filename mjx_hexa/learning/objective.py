@@ -25,8 +25,12 @@ F64 = jnp.float64
 # Metrics fields an observation carries beside y and failed, and how Robust folds them over surfaces.
 AUX_FIELDS = ("tracking_error_m", "rotation_error_rad", "failure_reason", "failure_time_s",
               "peak_contact_force_n", "mean_contact_force_n", "contact_fraction",
-              "saturation_fraction")
-_WORST_OVER_SURFACES = ("failure_reason", "peak_contact_force_n")  # max; the others: mean
+              "saturation_fraction", "safety_margin", "longest_no_contact_s", "longest_saturation_s",
+              "peak_tilt_rad")
+# How Robust folds a field over surfaces: the worst case (max; min for the margin), else the mean.
+_WORST_OVER_SURFACES = ("failure_reason", "peak_contact_force_n", "longest_no_contact_s",
+                        "longest_saturation_s", "peak_tilt_rad")
+_LEAST_OVER_SURFACES = ("safety_margin",)
 
 
 @jax.tree_util.register_dataclass
@@ -91,7 +95,8 @@ class GainObjective:
 class Robust:
     """Robust scoring: each candidate is simulated on every friction of `frictions` (the run's task
     otherwise) and scored by its mean reward; it fails if any episode fails. Everything else is the
-    wrapped objective's."""
+    wrapped objective's. Its safety margin is the least over the surfaces (the candidate fails if
+    any surface fails)."""
 
     objective: GainObjective
     frictions: tuple[float, ...]
@@ -110,7 +115,12 @@ class Robust:
 
     def observe(self, m: Metrics, shape) -> Observation:
         per_surface = self.objective.observe(m, tuple(shape) + (len(self.frictions),))
-        worst = lambda k, a: jnp.max(a, -1) if k in _WORST_OVER_SURFACES else jnp.mean(a, -1)  # noqa: E731
+
+        def worst(k, a):
+            if k in _LEAST_OVER_SURFACES:
+                return jnp.min(a, -1)
+            return jnp.max(a, -1) if k in _WORST_OVER_SURFACES else jnp.mean(a, -1)
+
         aux = {k: worst(k, v) for k, v in per_surface.aux.items() if k != "terms"}
         aux["terms"] = {k: jnp.mean(v, -1) for k, v in per_surface.aux["terms"].items()}
         return Observation(y=jnp.mean(per_surface.y, -1), failed=jnp.any(per_surface.failed, -1), aux=aux)

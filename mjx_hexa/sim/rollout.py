@@ -43,7 +43,12 @@ class Metrics:
     tracing (0 when it never left; shows lift that the contact margin would hide);
     trace: None, or a dict of time series sampled every
     `spec.record_every` control steps (time_s, tool_pos, surface_pos, contact_force_n, tracing, and
-    qpos, the free-joint pose that `app.render` draws).
+    qpos, the free-joint pose that `app.render` draws);
+    safety_margin: `failure.episode_margin`, in [-1, 1], > 0 safe and <= 0 failed; margins: dict
+    `failure.MARGIN_NAMES` -> the smallest `failure.step_margins` of each check over the steps the
+    episode lived (its failing step included); longest_no_contact_s (while tracing),
+    longest_saturation_s, peak_tilt_rad: the physical figures behind the three margins the
+    thesis's failures hit most (peak force: peak_contact_force_n).
     """
 
     reward: Any
@@ -59,6 +64,11 @@ class Metrics:
     saturation_fraction: Any
     max_gap_m: Any = None
     trace: Any = None
+    safety_margin: Any = None
+    margins: Any = None
+    longest_no_contact_s: Any = None
+    longest_saturation_s: Any = None
+    peak_tilt_rad: Any = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -133,6 +143,9 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         n_contact=jnp.zeros((), dtype), n_sat=jnp.zeros((), dtype), n_steps=jnp.zeros((), dtype),
         max_gap=jnp.zeros((), dtype), sat_run=jnp.zeros((), i32), no_contact_run=jnp.zeros((), i32), force_lp=jnp.zeros((), dtype),
         failed=jnp.zeros((), bool), reason=jnp.zeros((), i32), fail_time=jnp.full((), -1.0, dtype),
+        margins={k: jnp.full((), jnp.inf, dtype) for k in failure.MARGIN_NAMES},
+        longest_no_contact=jnp.zeros((), i32), longest_sat=jnp.zeros((), i32),
+        min_cos_tilt=jnp.ones((), dtype),
     )
 
     def control_step(carry, k):
@@ -169,6 +182,10 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
                                             lost_contact=lost, saturated_long=sat_long)
         fail_now = (reason_now != failure.OK) & ~acc["failed"]
         alive = ~acc["failed"]
+        # Margins over the steps the episode lived, its failing step included.
+        step_m = failure.step_margins(spec, p, q, v, rot_new, tip_new, cmd_pos, (no_contact_run, sat_run))
+        margins = {k: jnp.where(alive, jnp.minimum(acc["margins"][k], step_m[k].astype(dtype)),
+                                acc["margins"][k]) for k in failure.MARGIN_NAMES}
         score = (tracing & alive).astype(dtype)
         new_acc = dict(
             sq_pos=acc["sq_pos"] + score * e_pos**2,
@@ -184,6 +201,11 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
             failed=acc["failed"] | fail_now,
             reason=jnp.where(fail_now, reason_now, acc["reason"]),
             fail_time=jnp.where(fail_now, t + dt_ctrl, acc["fail_time"]),
+            margins=margins,
+            longest_no_contact=jnp.where(alive, jnp.maximum(acc["longest_no_contact"], no_contact_run),
+                                         acc["longest_no_contact"]),
+            longest_sat=jnp.where(alive, jnp.maximum(acc["longest_sat"], sat_run), acc["longest_sat"]),
+            min_cos_tilt=jnp.where(alive, jnp.minimum(acc["min_cos_tilt"], rot_new[2, 2]), acc["min_cos_tilt"]),
         )
         # A failed episode is frozen at its last good state, so no NaN or blow-up propagates.
         keep_old = acc["failed"] | fail_now
@@ -227,6 +249,11 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         saturation_fraction=acc["n_sat"] / jnp.maximum(acc["n_steps"], 1.0),
         max_gap_m=acc["max_gap"],
         trace=trace,
+        safety_margin=failure.episode_margin(acc["margins"], failed, acc["fail_time"], spec.duration_s),
+        margins=acc["margins"],
+        longest_no_contact_s=acc["longest_no_contact"].astype(dtype) * dt_ctrl,
+        longest_saturation_s=acc["longest_sat"].astype(dtype) * dt_ctrl,
+        peak_tilt_rad=jnp.arccos(jnp.clip(acc["min_cos_tilt"], -1.0, 1.0)),
     )
 
 
