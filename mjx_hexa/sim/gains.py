@@ -25,6 +25,14 @@ DEFAULT_GAINS = np.array([6, 6, 6, 3, 3, 3, 0.5, 0.5, 0.5, 8, 8, 8], dtype=np.fl
 # rotational values stay where the attitude loop is stable at 500 Hz with the 18 ms motor lag.
 EXPERT_GAINS = np.array([3, 20, 20, 6, 6, 6, 0.8, 0.8, 0.8, 6, 12, 12], dtype=np.float64)
 
+# A 12-D box whose rotational gains keep the attitude loop stable with the 18 ms motor lag
+# (docs/simulation.md, "Attitude gains that stay stable"; checked on the fast task by
+# benchmarks/stable_box.py): per gain (lower, upper), order of GAIN_NAMES.
+STABLE_BOUNDS: tuple[tuple[float, ...], tuple[float, ...]] = (
+    (1.0,) * 3 + (0.3,) * 3 + (0.3,) * 3 + (1.0,) * 3,
+    (50.0,) * 3 + (12.0,) * 3 + (0.8,) * 3 + (50.0,) * 3,
+)
+
 PARAMETERISATIONS = ("source", "si")
 
 
@@ -54,6 +62,7 @@ class SearchSpace:
     """A reduced set of learned gains; the others stay at `base`.
 
     `columns[j]` lists the indices of the 12-vector that learned value j sets (ties share a value).
+    bounds: (lower, upper) of every learned value, or ((lower_1, ..), (upper_1, ..)), one per value.
     """
 
     name: str
@@ -67,7 +76,8 @@ class SearchSpace:
         return len(self.names)
 
     def lower_upper(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.full(self.dim, self.bounds[0]), np.full(self.dim, self.bounds[1])
+        lo, hi = (np.broadcast_to(np.asarray(b, np.float64), (self.dim,)).copy() for b in self.bounds)
+        return lo, hi
 
     def expansion(self) -> tuple[np.ndarray, np.ndarray]:
         """(P, b) with full = b + z @ P^T: P (12, dim) of 0/1, b the fixed gains (learned ones zeroed)."""
@@ -113,6 +123,9 @@ SEARCH_SPACES: dict[str, SearchSpace] = {
          ("Kv_x", ["Kv_x"]), ("Kv_y", ["Kv_y", "Kv_z"])],
     ),
     "12d": _space("12d", [(n, [n]) for n in GAIN_NAMES]),
+    # All 12 inside STABLE_BOUNDS (the safe learner's default box; the thesis's spaces keep GAIN_BOUNDS).
+    "12d_stable": dataclasses.replace(_space("12d_stable", [(n, [n]) for n in GAIN_NAMES]),
+                                      bounds=STABLE_BOUNDS),
 }
 
 
