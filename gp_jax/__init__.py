@@ -91,7 +91,10 @@ from .optimize import (  # noqa: E402
     optimize_local,
     projected_ascent,
 )
-from .safe_search import SafeSearchConfig, SafeStepInfo, maximize_safe, propose_safe, run_safe_bo  # noqa: E402
+from .safe_search import (  # noqa: E402
+    SafeSearchConfig, SafeState, SafeStepInfo, init_safe, maximize_safe, next_safe_candidates, propose_safe,
+    run_safe_bo, tell_safe,
+)
 from .safety import SafetyModel, fit_safety_model, log_probability_safe, probability_safe  # noqa: E402
 from .test_functions import TestFunction, ackley, branin, hartmann6, rosenbrock  # noqa: E402
 from .validation import FieldError  # noqa: E402

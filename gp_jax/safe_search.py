@@ -3,7 +3,9 @@ boxes around the best safe observations (a region that grows with every safe obs
 fall back to the most probably safe candidate when none passes.
 
 Model space (unit-cube inputs, standardised rewards) in `maximize_safe` / `propose_safe_batch`;
-`propose_safe` and `run_safe_bo` are thin adaptors to `bo.BOConfig` / `bo.BOState`.
+`propose_safe` and `run_safe_bo` are thin adaptors to `bo.BOConfig` / `bo.BOState`, and `SafeState`
+with `init_safe` / `next_safe_candidates` / `tell_safe` is the safe method's state and round for a
+host loop (`mjx_hexa.learning.driver`).
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import numpy as np
 from . import acquisition as acqm
 from . import batch as batchm
 from . import bo, validation
+from . import coordinates as coordm
+from . import design as designm
 from . import fit as fitm
 from . import gp as gpm
 from . import kernels as kern
@@ -25,6 +29,7 @@ from . import safety as safem
 
 _F64 = jnp.float64
 SAFETY_HYPERPARAMETERS = ("fixed", "fit")
+COORDINATES = ("linear", "log")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +50,11 @@ class SafeSearchConfig:
       (`safety.fit_safety_model`, safety_fit_* settings) with restart 0 at those values.
     nonfinite_margin: the margin stored for a NaN/inf margin (the row is flagged failed); margins
       are best normalised to about [-1, 1].
+    coordinates: what the GPs and the boxes see: "linear" (the box scaled to the unit cube) or
+      "log" (`coordinates.log_to_unit`: equal ratios are equal steps; needs bounds > 0), e.g. for
+      gains that span decades.
+    Bad values raise validation.FieldError naming the field ("SafeSearchConfig.<name>") and the
+    allowed range; `check_settings` is the same validation for a config file's keys.
     """
 
     delta: float = 0.05
@@ -65,30 +75,62 @@ class SafeSearchConfig:
     safety_lengthscale_bounds: tuple = safem.LENGTHSCALE_BOUNDS
     safety_variance_bounds: tuple = safem.VARIANCE_BOUNDS
     nonfinite_margin: float = -1.0
+    coordinates: str = "linear"
 
     def __post_init__(self):
+        for f in dataclasses.fields(self):
+            object.__setattr__(self, f.name, bo._check_type(f"SafeSearchConfig.{f.name}", getattr(self, f.name),
+                                                            f.type))
         safem.check_delta(self.delta, "SafeSearchConfig.delta")
         _check_box_frac(self.box_frac, "SafeSearchConfig.box_frac")
         for name in ("max_centres", "num_samples_per_box", "num_restarts_per_box", "safety_fit_restarts"):
             if int(getattr(self, name)) < 1:
-                raise ValueError(f"SafeSearchConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.num_steps < 0 or self.safety_fit_steps < 0:
-            raise ValueError("SafeSearchConfig.num_steps and safety_fit_steps must be >= 0, "
-                             f"got {self.num_steps}, {self.safety_fit_steps}")
+                raise validation.FieldError(f"SafeSearchConfig.{name}", f"must be >= 1, got {getattr(self, name)}")
+        for name in ("num_steps", "safety_fit_steps"):
+            if getattr(self, name) < 0:
+                raise validation.FieldError(f"SafeSearchConfig.{name}", f"must be >= 0, got {getattr(self, name)}")
+        validation.check_choice(self.coordinates, "SafeSearchConfig.coordinates", COORDINATES)
+        if not self.learning_rate > 0:
+            raise validation.FieldError("SafeSearchConfig.learning_rate", f"must be > 0, got {self.learning_rate}")
+        for name in ("safety_lengthscale_bounds", "safety_variance_bounds"):
+            b = getattr(self, name)
+            if len(b) != 2 or not 0.0 < b[0] <= b[1]:
+                raise validation.FieldError(f"SafeSearchConfig.{name}",
+                                            f"must be (lower, upper) with 0 < lower <= upper, got {b}")
         validation.check_choice(self.safety_kernel, "SafeSearchConfig.safety_kernel", kern.KERNELS)
         validation.check_choice(self.safety_hyperparameters, "SafeSearchConfig.safety_hyperparameters",
                                 SAFETY_HYPERPARAMETERS)
         for name in ("safety_lengthscale", "safety_variance", "safety_noise"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"SafeSearchConfig.{name} must be finite and > 0, got {v}")
+                raise validation.FieldError(f"SafeSearchConfig.{name}", f"must be finite and > 0, got {v}")
         if self.safety_noise <= gpm.NOISE_FLOOR:
-            raise ValueError(f"SafeSearchConfig.safety_noise must exceed the noise floor {gpm.NOISE_FLOOR}, "
-                             f"got {self.safety_noise}")
+            raise validation.FieldError("SafeSearchConfig.safety_noise",
+                                        f"must exceed the noise floor {gpm.NOISE_FLOOR}, got {self.safety_noise}")
         validation.check_choice(self.safety_fit_optimizer, "SafeSearchConfig.safety_fit_optimizer",
                                 fitm.OPTIMIZERS)
         if not np.isfinite(self.nonfinite_margin) or self.nonfinite_margin >= 0:
-            raise ValueError(f"SafeSearchConfig.nonfinite_margin must be finite and < 0, got {self.nonfinite_margin}")
+            raise validation.FieldError("SafeSearchConfig.nonfinite_margin",
+                                        f"must be finite and < 0, got {self.nonfinite_margin}")
+
+
+def settings() -> dict:
+    """{field: default} of every SafeSearchConfig field: the keys a config file's safe section may set."""
+    return {f.name: f.default for f in dataclasses.fields(SafeSearchConfig)}
+
+
+def check_settings(values) -> dict:
+    """Safe-search settings from a config file (a subset of `settings()`), checked by SafeSearchConfig's
+    own validation. Returns every setting, defaults filled in and values normalised; an unknown name
+    or a bad value raises validation.FieldError whose field is the bare setting name."""
+    for name in values:
+        if name not in settings():
+            raise validation.FieldError(name, f"is not a safe-search setting; allowed: {sorted(settings())}")
+    try:
+        config = SafeSearchConfig(**values)
+    except validation.FieldError as e:
+        raise validation.FieldError(e.field.removeprefix("SafeSearchConfig."), e.reason) from None
+    return {name: getattr(config, name) for name in settings()}
 
 
 def _check_box_frac(box_frac, name="box_frac"):
@@ -96,7 +138,7 @@ def _check_box_frac(box_frac, name="box_frac"):
         return
     b = np.asarray(box_frac, np.float64)
     if b.shape != () or not 0.0 < float(b) <= 1.0:
-        raise ValueError(f"{name} must be a scalar in (0, 1], got {box_frac!r}")
+        raise validation.FieldError(name, f"must be a scalar in (0, 1], got {box_frac!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -262,7 +304,8 @@ def propose_safe(config: bo.BOConfig, safe: SafeSearchConfig, state: bo.BOState,
 
     margin: (budget,) the safety margin of each row of the state's buffers (> 0 safe), aligned with
     state.X. The reward GP is fitted (config's settings) to the observed rows that did not fail;
-    the safety GP to every observed row. delta, box_frac: data, defaults from `safe`.
+    the safety GP to every observed row, both in `safe.coordinates`. delta, box_frac: data,
+    defaults from `safe`.
     config.optimizer, batch_method and num_* settings are not used: the safe search replaces them.
     """
     if not validation.is_traced(state.count) and int(state.count) < 1:
@@ -274,9 +317,10 @@ def propose_safe(config: bo.BOConfig, safe: SafeSearchConfig, state: bo.BOState,
     safem.check_delta(delta)
     _check_box_frac(box_frac)
     kf, ks, ka = jax.random.split(key, 3)
-    reward_state = dataclasses.replace(state, mask=state.mask & ~state.failed)
+    model = to_model_coordinates(safe, state)
+    reward_state = dataclasses.replace(model, mask=model.mask & ~model.failed)
     params, info, Xu, ys, scaling = bo.fit_model_with_info(config, reward_state, kf)
-    gm = bo.model_mask(state)
+    gm = bo.model_mask(model)
     margin = jnp.asarray(margin, _F64)
     margin = jnp.where(gm & jnp.isfinite(margin), margin, jnp.where(gm, safe.nonfinite_margin, 0.0))
     safety, safety_info = fit_safety(safe, ks, Xu, margin, gm)
@@ -288,7 +332,8 @@ def propose_safe(config: bo.BOConfig, safe: SafeSearchConfig, state: bo.BOState,
         state.acq_param, box_frac, safe.num_samples_per_box, safe.num_restarts_per_box, safe.num_steps,
         safe.learning_rate,
     )
-    x = jnp.clip(scaling.from_unit(U), state.bounds[0], state.bounds[1])
+    x = from_model_coordinates(safe, jnp.clip(scaling.from_unit(U), model.bounds[0], model.bounds[1]),
+                               state.bounds)
     new_state = dataclasses.replace(state, gp_params=params, fit_info=info,
                                     num_fit_failures=state.num_fit_failures + (~info.ok).astype(jnp.int32))
     step = SafeStepInfo(p, p >= 1.0 - jnp.asarray(delta, _F64), jnp.sum(valid).astype(jnp.int32), safety_info)
@@ -356,3 +401,84 @@ def best_safe(state: bo.BOState):
     ok = state.mask & ~state.failed
     i = jnp.argmax(jnp.where(ok, state.y, -jnp.inf))
     return state.X[i], jnp.where(jnp.any(ok), state.y[i], -jnp.inf)
+
+
+# --------------------------------------------------------------------------- coordinates
+def to_model_coordinates(safe: SafeSearchConfig, state: bo.BOState) -> bo.BOState:
+    """The state as the GPs see it: as is ("linear"), or with log X and log bounds ("log"), whose
+    linear scaling to the unit cube is `coordinates.log_to_unit`."""
+    if safe.coordinates == "linear":
+        return state
+    return dataclasses.replace(state, X=jnp.log(state.X), bounds=jnp.log(state.bounds))
+
+
+def from_model_coordinates(safe: SafeSearchConfig, x, bounds):
+    """Points x (..., d) of the model coordinates back in original units, inside bounds (2, d)."""
+    if safe.coordinates == "linear":
+        return x
+    return jnp.clip(jnp.exp(x), bounds[0], bounds[1])
+
+
+# --------------------------------------------------------------------------- the safe method's state and round
+@dataclasses.dataclass(frozen=True)
+class SafeState(bo.BOState):
+    """A BOState with what the safe method keeps besides: margin: (budget,) the safety margin of
+    each row (> 0 safe); p_safe: (budget,) P(safe) the safety GP predicted for each row when it was
+    proposed (NaN for the initial design); delta, box_frac: () the live settings (data)."""
+
+    margin: jax.Array
+    p_safe: jax.Array
+    delta: jax.Array
+    box_frac: jax.Array
+
+
+jax.tree_util.register_dataclass(
+    SafeState, data_fields=[f.name for f in dataclasses.fields(SafeState)], meta_fields=[]
+)
+
+
+def init_safe(config: bo.BOConfig, safe: SafeSearchConfig, bounds, key, initial_points=None, acq_param=None,
+              delta=None, box_frac=None) -> SafeState:
+    """`bo.init` for the safe method. With initial_points (k, d), the rest of the initial design
+    (n_init - k rows) is drawn uniformly (model coordinates) in the box of side box_frac around
+    the first of them, the seed of the safe set (e.g. the default gains); without, it is
+    config.design over the whole box (which may be unsafe)."""
+    if safe.coordinates == "log":
+        coordm.check_log_bounds(bounds, config.dims)
+    delta = safe.delta if delta is None else delta
+    box_frac = safe.box_frac if box_frac is None else box_frac
+    safem.check_delta(delta)
+    _check_box_frac(box_frac)
+    state = bo.init(config, bounds, key, initial_points, acq_param)
+    k = 0 if initial_points is None else int(np.shape(initial_points)[0])
+    kd, key = jax.random.split(state.key)
+    if 0 < k < config.n_init:
+        model = to_model_coordinates(safe, state)
+        centre = model.X[0]
+        lo, hi = opt.local_boxes(centre[None], model.bounds, box_frac)
+        U = designm.uniform(kd, config.n_init - k, jnp.stack([lo[0], hi[0]]))
+        state = dataclasses.replace(state, X=state.X.at[k:config.n_init].set(
+            from_model_coordinates(safe, U, state.bounds)))
+    B = config.budget
+    fields = {f.name: getattr(state, f.name) for f in dataclasses.fields(bo.BOState)}
+    return SafeState(**{**fields, "key": key}, margin=jnp.zeros((B,), _F64), p_safe=jnp.full((B,), jnp.nan, _F64),
+                     delta=jnp.asarray(delta, _F64), box_frac=jnp.asarray(box_frac, _F64))
+
+
+def next_safe_candidates(config: bo.BOConfig, safe: SafeSearchConfig, state: SafeState):
+    """The first half of a safe round (the counterpart of `bo.next_candidates`): split the key and
+    `propose_safe` at the state's delta and box_frac. Returns (x (q, d), state with the new key and
+    fit, and p_safe filled at the rows the next `tell_safe` stores)."""
+    key, sub = jax.random.split(state.key)
+    state = dataclasses.replace(state, key=key)
+    x, state, step = propose_safe(config, safe, state, state.margin, sub, state.delta, state.box_frac)
+    idx = state.count + jnp.arange(config.q)
+    return x, dataclasses.replace(state, p_safe=state.p_safe.at[idx].set(step.p_safe, mode="drop"))
+
+
+def tell_safe(config: bo.BOConfig, safe: SafeSearchConfig, state: SafeState, x, y, failed, margin) -> SafeState:
+    """`bo.tell` plus the margins: (k,) of the k observations (NaN/inf stored as safe.nonfinite_margin).
+    Failed rows score config.failure_value for the reward GP, which leaves them out; the safety GP
+    learns from their margins."""
+    buf = store_margin(safe, state, state.margin, margin)
+    return dataclasses.replace(bo.tell(config, state, x, y, failed), margin=buf)

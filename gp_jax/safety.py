@@ -50,7 +50,7 @@ def check_delta(delta, name: str = "delta"):
         return
     d = np.asarray(delta, np.float64)
     if d.shape != () or not np.isfinite(d) or not 0.0 < float(d) < 0.5:
-        raise ValueError(f"{name} must be a scalar in the open interval (0, 0.5), got {delta!r}")
+        raise validation.FieldError(name, f"must be a scalar in the open interval (0, 0.5), got {delta!r}")
 
 
 def _check_margin(X, margin, mask):
