@@ -30,29 +30,39 @@ import numpy as np
 import gp_jax
 from gp_jax import bo
 from gp_jax import design as designm
+from gp_jax import safe_search
 
 from .objective import Observation, evaluate_jointly
 
 F64 = jnp.float64
-KINDS = ("bo", "random")
+KINDS = ("bo", "random", "safe")
+MARGIN_FIELD = "safety_margin"  # the Observation aux field the safe method's safety GP learns
 
 
 @dataclasses.dataclass(frozen=True)
 class Method:
     """One learning method: its BO settings and objective. kind "random": uniform random search
-    with the same bookkeeping (and the same initial design). initial_points: learned values placed
-    first in the initial design, e.g. the default gains. The GP is told the objective's failure
-    score (config.failure_value is set from it: the reward defines it, once)."""
+    with the same bookkeeping (and the same initial design). kind "safe": a GP on the reward and a
+    GP on the episode's safety margin (aux "safety_margin"), proposals only where P(safe) >= 1 -
+    delta (`gp_jax.safe_search`, settings `safe`, default SafeSearchConfig()), the safe set seeded
+    by the first initial point; its state is a `safe_search.SafeState`. initial_points: learned
+    values placed first in the initial design, e.g. the default gains. The GP is told the
+    objective's failure score (config.failure_value is set from it: the reward defines it, once)."""
 
     name: str
     config: bo.BOConfig
     objective: Any
     kind: str = "bo"
     initial_points: tuple | None = None
+    safe: safe_search.SafeSearchConfig | None = None
 
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"method {self.name}: kind must be one of {KINDS}, got {self.kind!r}")
+        if self.kind == "safe" and self.safe is None:
+            object.__setattr__(self, "safe", safe_search.SafeSearchConfig())
+        if self.kind != "safe" and self.safe is not None:
+            raise ValueError(f"method {self.name}: safe settings are for kind 'safe', not {self.kind!r}")
         if self.config.dims != self.objective.bounds.shape[1]:
             raise ValueError(f"method {self.name}: config.dims = {self.config.dims} but the objective's "
                              f"search space has {self.objective.bounds.shape[1]} dimensions")
@@ -103,6 +113,8 @@ def _ask(methods, states):
             b = jnp.asarray(m.objective.bounds, F64)
             x = jax.vmap(lambda k, b=b, q=m.config.q: designm.uniform(k, q, b))(ks[:, 1])
             s = dataclasses.replace(s, key=ks[:, 0])
+        elif m.kind == "safe":
+            x, s = jax.vmap(functools.partial(safe_search.next_safe_candidates, m.config, m.safe))(s)
         else:
             x, s = jax.vmap(functools.partial(bo.next_candidates, m.config))(s)
         xs.append(x)
@@ -125,9 +137,26 @@ def _tell_round(methods, data, states, xs, logged, use_logged):
     logged_xs, logged_obs = logged
     obs = jax.lax.cond(use_logged, lambda: logged_obs, lambda: _simulate(methods, data, xs))
     told = tuple(jnp.where(use_logged, lx, x) for lx, x in zip(logged_xs, xs))
-    states = tuple(jax.vmap(functools.partial(bo.tell, m.config))(s, x, o.y, o.failed)
-                   for m, s, x, o in zip(methods, states, told, obs))
+    states = tuple(_tell(m, s, x, o) for m, s, x, o in zip(methods, states, told, obs))
     return states, xs, obs
+
+
+def _tell(m, s, x, o):
+    if m.kind != "safe":
+        return jax.vmap(functools.partial(bo.tell, m.config))(s, x, o.y, o.failed)
+    if MARGIN_FIELD not in o.aux:
+        raise ValueError(f"method {m.name}: kind 'safe' needs the objective's observations to carry "
+                         f"aux[{MARGIN_FIELD!r}] (the simulator's objectives do)")
+    return jax.vmap(functools.partial(safe_search.tell_safe, m.config, m.safe))(
+        s, x, o.y, o.failed, o.aux[MARGIN_FIELD])
+
+
+def _init(m, bounds, key):
+    """The initial state of one run of method m (bo.init; safe_search.init_safe for kind 'safe')."""
+    first = None if m.initial_points is None else jnp.asarray(m.initial_points, F64)
+    if m.kind == "safe":
+        return safe_search.init_safe(m.config, m.safe, bounds, key, first)
+    return bo.init(m.config, bounds, key, first)
 
 
 def _initial_round(methods, data, states, logged, use_logged):
@@ -173,10 +202,8 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
         if device is not None:
             scene, tasks, keys = jax.device_put((scene, tasks, jnp.asarray(keys)), device)
         data = (scene, tasks)
-        states = tuple(jax.vmap(lambda k, m=m: bo.init(
-            m.config, jnp.asarray(m.objective.bounds, F64), k,
-            None if m.initial_points is None else jnp.asarray(m.initial_points, F64)))(jnp.asarray(keys))
-            for m in methods)
+        states = tuple(jax.vmap(lambda k, m=m: _init(m, jnp.asarray(m.objective.bounds, F64), k))(
+            jnp.asarray(keys)) for m in methods)
         t0 = time.perf_counter()
         programs, templates = _compile(methods, data, states)
         compile_s, t_run = time.perf_counter() - t0, time.perf_counter()
@@ -233,10 +260,18 @@ def _logged(methods, entry, template, first, i):
         return jnp.asarray(np.pad(a, pad))
 
     def nan_aux(o, t):
-        if getattr(o, "aux", None) is not None:
-            return o.aux
-        return jax.tree_util.tree_map(lambda leaf: np.full(np.shape(o.y), np.nan if jnp.issubdtype(
-            leaf.dtype, jnp.floating) else 0, leaf.dtype), t.aux)
+        """The logged aux, its missing fields (an older log, or one that keeps only some) NaN."""
+        nan = lambda leaf: np.full(np.shape(o.y), np.nan if jnp.issubdtype(  # noqa: E731
+            leaf.dtype, jnp.floating) else 0, leaf.dtype)
+        logged = getattr(o, "aux", None) or {}
+
+        def fill(have, want):
+            if isinstance(want, dict):
+                have = have if isinstance(have, dict) else {}
+                return {k: fill(have.get(k), v) for k, v in want.items()}
+            return nan(want) if have is None else have
+
+        return fill(logged, t.aux)
 
     told = (tuple(x for x, _ in entry),
             tuple(Observation(o.y, o.failed, nan_aux(o, t)) for (_, o), t in zip(entry, template[1])))
