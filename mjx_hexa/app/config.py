@@ -2,7 +2,9 @@
 names the field, and the resolved config written back as TOML and JSON.
 
 The BO keys of [learn] are the fields of `gp_jax.BOConfig` (its defaults, its validation); only the
-learning run's own keys (space, bounds, first_point_default) are defined here.
+learning run's own keys (space, bounds, first_point_default) are defined here. Likewise [safe] holds
+`gp_jax.safe_search.SafeSearchConfig`'s fields (its defaults, its validation) and `enabled`, which
+makes the run's learner the safe one (`learning.driver.Method` kind "safe").
 """
 
 from __future__ import annotations
@@ -13,7 +15,7 @@ import math
 import tomllib
 from typing import Any
 
-from gp_jax import bo
+from gp_jax import bo, safe_search
 from gp_jax.validation import FieldError
 
 from ..sim.gains import GAIN_BOUNDS, NUM_GAINS, SEARCH_SPACES
@@ -29,6 +31,7 @@ class ConfigError(ValueError):
 # gives the failure score (`sim.rewards.FAILURE_REWARD`).
 BO_NOT_IN_CONFIG = ("dims", "failure_value")
 BO_KEYS = tuple(bo.settings(exclude=BO_NOT_IN_CONFIG))
+SAFE_KEYS = tuple(safe_search.settings())
 
 # Every key the tool reads, with its default. None means "not set" (left out of the written TOML).
 # Types are taken from the defaults; `_TYPES` lists the keys whose default is None.
@@ -44,6 +47,9 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "learn": dict(space="4d", bounds=None, first_point_default=True,
                   **{k: list(v) if isinstance(v, tuple) else v
                      for k, v in bo.settings(exclude=BO_NOT_IN_CONFIG).items()}),
+    # enabled: learn with the safe method (GP on the reward and on the episode's safety margin).
+    "safe": dict(enabled=False, **{k: list(v) if isinstance(v, tuple) else v
+                                   for k, v in safe_search.settings().items()}),
     # cpu_max_batch: rounds of at most this many episodes run on the CPU backend when the default
     # backend is an accelerator (sim.placement; 0: never).
     "evaluate": dict(chunk_size=1024, max_batch=1_000_000, figure=True, cpu_max_batch=16),
@@ -170,8 +176,8 @@ def validate(cfg: dict) -> dict:
             field = f"{sec}.{key}"
             if key not in DEFAULTS[sec]:
                 raise ConfigError(f"{field}: unknown key; allowed in [{sec}]: {sorted(DEFAULTS[sec])}")
-            if sec == "learn" and key in BO_KEYS:
-                out[sec][key] = v  # checked below, by BOConfig
+            if (sec == "learn" and key in BO_KEYS) or (sec == "safe" and key in SAFE_KEYS):
+                out[sec][key] = v  # checked below, by BOConfig / SafeSearchConfig
             elif field == "task.surface":
                 out[sec][key] = _check_surface(v)
             elif field == "gains.base":
@@ -187,6 +193,13 @@ def validate(cfg: dict) -> dict:
         raise ConfigError(f"learn.{e.field}: {e.reason}") from None
     for k, v in checked.items():  # normalised values (numbers as floats, lists for tuples)
         learn[k] = list(v) if isinstance(v, tuple) else v
+    safe = out["safe"]
+    try:
+        checked = safe_search.check_settings({k: safe[k] for k in SAFE_KEYS})
+    except FieldError as e:
+        raise ConfigError(f"safe.{e.field}: {e.reason}") from None
+    for k, v in checked.items():
+        safe[k] = list(v) if isinstance(v, tuple) else v
     if learn["bounds"] is not None:
         b = learn["bounds"]
         if len(b) != 2:
@@ -277,10 +290,12 @@ def to_toml(cfg: dict) -> str:
 
 
 def diff(a: dict, b: dict, sections=None) -> list[str]:
-    """Fields whose values differ between two resolved configs."""
+    """Fields whose values differ between two resolved configs (a key one of them lacks, e.g. from
+    an older version of the tool, counts as its default)."""
     out = []
     for sec in sections or DEFAULTS:
         for k in DEFAULTS[sec]:
-            if a.get(sec, {}).get(k) != b.get(sec, {}).get(k):
-                out.append(f"{sec}.{k}: {a.get(sec, {}).get(k)!r} != {b.get(sec, {}).get(k)!r}")
+            va, vb = (c.get(sec, {}).get(k, DEFAULTS[sec][k]) for c in (a, b))
+            if va != vb:
+                out.append(f"{sec}.{k}: {va!r} != {vb!r}")
     return out

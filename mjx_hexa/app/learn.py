@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from gp_jax import bo
+from gp_jax import bo, safe_search
 
 from ..learning import driver, runlock, runlog
 from ..learning.objective import GainObjective, Observation
@@ -39,7 +39,8 @@ LOG_NAME = "log.jsonl"
 # Keys of a log record that legitimately differ between two runs of the same config.
 TIMING_KEYS = ("elapsed_s",)
 METRIC_KEYS = ("tracking_error_m", "rotation_error_rad", "peak_contact_force_n", "mean_contact_force_n",
-               "contact_fraction", "saturation_fraction", "failure_time_s")
+               "contact_fraction", "saturation_fraction", "failure_time_s", "safety_margin",
+               "longest_no_contact_s", "longest_saturation_s", "peak_tilt_rad")
 
 
 # --------------------------------------------------------------------------- config -> objects
@@ -93,6 +94,15 @@ def build_space(cfg: dict) -> SearchSpace:
 def build_bo_config(cfg: dict, dims: int) -> bo.BOConfig:
     """gp_jax BOConfig of [learn] (validated already by `config.validate`)."""
     return bo.BOConfig(dims=dims, **{k: cfg["learn"][k] for k in cfgm.BO_KEYS})
+
+
+def build_method(cfg: dict, config: bo.BOConfig, objective, initial_points) -> driver.Method:
+    """The run's learner: plain BO, or the safe method when safe.enabled ([safe]'s SafeSearchConfig)."""
+    if not cfg["safe"]["enabled"]:
+        return driver.Method("learn", config, objective, initial_points=initial_points)
+    safe = safe_search.SafeSearchConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                           for k, v in cfg["safe"].items() if k != "enabled"})
+    return driver.Method("learn", config, objective, kind="safe", initial_points=initial_points, safe=safe)
 
 
 def build_objective(cfg: dict, space: SearchSpace, spec: EpisodeSpec) -> GainObjective:
@@ -177,7 +187,9 @@ def _replay(logged: list[dict], config: bo.BOConfig) -> list:
         x = np.asarray([[e["x"] for e in recs]], np.float64)
         y = np.asarray([[np.nan if e["reward"] is None else e["reward"] for e in recs]])
         failed = np.asarray([[e["failed"] for e in recs]])
-        rounds.append(((x, Observation(y=y, failed=failed, aux=None)),))
+        margin = [e["metrics"].get("safety_margin") for e in recs]  # the safe method's GP learns it
+        aux = {"safety_margin": np.asarray([[np.nan if v is None else v for v in margin]])}
+        rounds.append(((x, Observation(y=y, failed=failed, aux=aux)),))
         count += len(recs)
         r += 1
 
@@ -192,7 +204,7 @@ def _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo):
             raise FileExistsError(f"run.out: {log_path} exists; pass --resume to continue it or "
                                   "choose another run.out") from None
     old_header, logged, deduplicated = _read_for_resume(log_path, repair_log, echo)
-    changed = cfgm.diff(old_header["config"], cfg, sections=("task", "episode", "gains", "learn"))
+    changed = cfgm.diff(old_header["config"], cfg, sections=("task", "episode", "gains", "learn", "safe"))
     if old_header["config"]["run"]["seed"] != cfg["run"]["seed"]:
         changed.append(f"run.seed: {old_header['config']['run']['seed']} != {cfg['run']['seed']}")
     if changed:
@@ -295,7 +307,7 @@ def _run(cfg, out_dir, log_path, task, space, config, objective, resume, repair_
     if cfg["learn"]["first_point_default"]:
         lo, hi = space.lower_upper()
         first = tuple(map(tuple, np.clip(space.project(np.asarray(space.base)), lo, hi)[None]))
-    method = driver.Method("learn", config, objective, initial_points=first)
+    method = build_method(cfg, config, objective, first)
     expand, base = space.expansion()
     t_record = task_record(cfg, task)
     on = progress.enabled(show_progress)
@@ -329,6 +341,8 @@ def _run(cfg, out_dir, log_path, task, space, config, objective, resume, repair_
             full = dict(type="eval", index=start + j, round=rnd.index, slot=j,
                         x=[float(v) for v in xs[j]], gains=[float(v) for v in gains],
                         task=t_record, **new[j], rng_key=key_now, elapsed_s=rnd.seconds / k)
+            if method.kind == "safe":  # P(safe) it was proposed with (None: the initial design)
+                full["p_safe"] = _finite_or_none(np.asarray(state.p_safe)[0, start + j])
             log.append(full)
             records.append(full)
             pbar.update(1)
