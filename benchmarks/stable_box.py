@@ -15,6 +15,7 @@ import argparse
 import collections
 import json
 import os
+import sys
 import time
 
 import jax
@@ -81,7 +82,8 @@ def main(argv=None):
               f"{dict(reasons)}")
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out, "w") as f:
-        json.dump(dict(command="python benchmarks/stable_box.py " + " ".join(argv or []),
+        cmd = " ".join(sys.argv[1:] if argv is None else argv)
+        json.dump(dict(command=f"python benchmarks/stable_box.py {cmd}",
                        task=dict(shape=args.shape, surface=args.surface, preset=args.preset),
                        device=device_info(), mujoco=__import__("mujoco").__version__,
                        episodes=len(gains), wall_s=wall_s, gain_names=list(GAIN_NAMES),
