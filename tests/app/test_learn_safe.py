@@ -5,6 +5,7 @@ import dataclasses
 import os
 
 import jax.numpy as jnp
+import numpy as np
 from stand_in import _observation, _StandIn
 
 from mjx_hexa.app import config as cfgm
@@ -48,4 +49,4 @@ def test_safe_learn_logs_margins_and_resumes_as_a_replay(tmp_path):
     assert resumed.summary["resumed_from"] == 4
     assert learn.history(resumed.records) == learn.history(full.records)
     # the replayed state holds the logged margins (told from the log, not NaN)
-    assert float(jnp.asarray(resumed.state.margin[3])) == recs[3]["metrics"]["safety_margin"]
+    assert float(np.asarray(resumed.state.margin)[3]) == recs[3]["metrics"]["safety_margin"]
