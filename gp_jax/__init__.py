@@ -92,8 +92,15 @@ from .optimize import (  # noqa: E402
     projected_ascent,
 )
 from .safe_search import (  # noqa: E402
-    SafeSearchConfig, SafeState, SafeStepInfo, init_safe, maximize_safe, next_safe_candidates, propose_safe,
-    run_safe_bo, tell_safe,
+    SafeSearchConfig,
+    SafeState,
+    SafeStepInfo,
+    init_safe,
+    maximize_safe,
+    next_safe_candidates,
+    propose_safe,
+    run_safe_bo,
+    tell_safe,
 )
 from .safety import SafetyModel, fit_safety_model, log_probability_safe, probability_safe  # noqa: E402
 from .test_functions import TestFunction, ackley, branin, hartmann6, rosenbrock  # noqa: E402

@@ -28,9 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import gp_jax
-from gp_jax import bo
+from gp_jax import bo, safe_search
 from gp_jax import design as designm
-from gp_jax import safe_search
 
 from .objective import Observation, evaluate_jointly
 

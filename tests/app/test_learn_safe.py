@@ -4,7 +4,6 @@ resume that replays the logged margins (a stand-in objective: only gp_jax's roun
 import dataclasses
 import os
 
-import jax.numpy as jnp
 import numpy as np
 from stand_in import _observation, _StandIn
 
