@@ -79,8 +79,8 @@ class SafeSearchConfig:
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
-            object.__setattr__(self, f.name, bo._check_type(f"SafeSearchConfig.{f.name}", getattr(self, f.name),
-                                                            f.type))
+            object.__setattr__(self, f.name, bo.check_type(f"SafeSearchConfig.{f.name}", getattr(self, f.name),
+                                                           f.type))
         safem.check_delta(self.delta, "SafeSearchConfig.delta")
         _check_box_frac(self.box_frac, "SafeSearchConfig.box_frac")
         for name in ("max_centres", "num_samples_per_box", "num_restarts_per_box", "safety_fit_restarts"):
