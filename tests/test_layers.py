@@ -14,9 +14,10 @@ ROOT = Path(__file__).resolve().parents[1]
 # What each layer may import from the project (itself included); nothing else of it.
 ALLOWED = {
     "gp_jax": ("gp_jax",),
+    "mjx_hexa.lazy": (),  # the packages' lazy exports: a leaf, below the layers that use it
     "mjx_hexa.sim": ("mjx_hexa.sim",),
-    "mjx_hexa.learning": ("mjx_hexa.learning", "mjx_hexa.sim", "gp_jax"),
-    "mjx_hexa.app": ("mjx_hexa.app", "mjx_hexa.learning", "mjx_hexa.sim", "gp_jax"),
+    "mjx_hexa.learning": ("mjx_hexa.learning", "mjx_hexa.sim", "gp_jax", "mjx_hexa.lazy"),
+    "mjx_hexa.app": ("mjx_hexa.app", "mjx_hexa.learning", "mjx_hexa.sim", "gp_jax", "mjx_hexa.lazy"),
     "mjx_hexa": ("mjx_hexa.app",),  # __init__ (the sim API, loaded by name) and __main__ (the CLI)
 }
 PROJECT = ("mjx_hexa", "gp_jax", "experiments")
