@@ -39,7 +39,7 @@ import optax  # noqa: E402
 import gp_jax  # noqa: E402
 import mjx_hexa as mh  # noqa: E402
 from experiments.hexarotor.config import StudyConfig, load_config  # noqa: E402
-from mjx_hexa.app import interrupts, outdir  # noqa: E402
+from mjx_hexa.app import compile_cache, interrupts, outdir  # noqa: E402
 from mjx_hexa.learning import driver, runlog  # noqa: E402
 from mjx_hexa.learning.objective import GainObjective, Robust  # noqa: E402
 from mjx_hexa.sim.gains import DEFAULT_GAINS, EXPERT_GAINS, GAIN_BOUNDS, search_space  # noqa: E402
@@ -441,6 +441,7 @@ def main(argv=None):
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a config field (TOML value syntax)")
     args = ap.parse_args(argv)
+    compile_cache.enable()
     import tomllib
 
     overrides = {}

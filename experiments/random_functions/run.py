@@ -22,6 +22,7 @@ import numpy as np
 import gp_jax
 from gp_jax import bo
 from gp_jax import design as gdesign
+from mjx_hexa.app import compile_cache
 from mjx_hexa.learning.runlog import device_info
 
 from . import config as cfgm
@@ -215,6 +216,7 @@ def main(argv=None):
     ap.add_argument("--compile-only", action="store_true",
                     help="only compile each cell and print its compile time (writes nothing)")
     args = ap.parse_args(argv)
+    compile_cache.enable()
     with gp_jax.float64():  # the grid is BO on float64 functions
         return _main(args)
 

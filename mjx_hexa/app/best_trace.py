@@ -7,10 +7,10 @@ import os
 
 import numpy as np
 
-from . import learn as L
 from ..sim.evaluation import evaluate_in_chunks
 from ..sim.rollout import RolloutOptions
 from ..sim.scene import make_scene
+from . import learn as L
 from .rundir import BEST_TRACE
 
 RECORD_EVERY = 10  # control steps between recorded samples (50 Hz at 500 Hz control)

@@ -18,7 +18,7 @@ import shlex
 import sys
 
 from ..learning import runlock
-from . import interrupts
+from . import compile_cache, interrupts
 
 EPILOG = """examples:
   mjx-hexa evaluate --gains expert --shape square --surface silver --preset reference
@@ -231,9 +231,9 @@ def cmd_learn(args) -> int:
     if not args.no_report:
         if not args.report_every_s >= 0:
             raise UsageError(f"--report-every-s: must be >= 0, got {args.report_every_s}")
+        from ..sim.scene import make_scene
         from .best_trace import record_best_trace
         from .report import LiveReport
-        from ..sim.scene import make_scene
 
         scene = make_scene()
         live = LiveReport(min_interval_s=args.report_every_s, echo=warn)
@@ -287,8 +287,8 @@ def cmd_demo(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    from . import learn as L
     from ..learning import runlock
+    from . import learn as L
     from . import outdir
 
     cfg = resolve(args)
@@ -340,8 +340,8 @@ def _evaluate(cfg, args, gains, task, spec, figure, out) -> int:
 
 
 def cmd_render(args) -> int:
-    from . import learn as L
     from ..learning import runlock
+    from . import learn as L
     from . import outdir
 
     if args.from_run:
@@ -480,6 +480,7 @@ def main(argv=None) -> int:
     message, safe_points = _ON_INTERRUPT[args.command]
     try:
         load_mujoco(args.command == "render")
+        compile_cache.enable()
         # Interrupted: the hint is printed and the process ends with os._exit(130) (see interrupts).
         return interrupts.run(lambda: handler[args.command](args), hint=lambda: _resume_hint(args),
                               message=f"{prog}: {message}", safe_points=safe_points, prog=prog)

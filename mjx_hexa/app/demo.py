@@ -11,6 +11,7 @@ import jax
 import numpy as np
 
 import mjx_hexa as mh
+from mjx_hexa.app import compile_cache
 from mjx_hexa.app.plots import plot_drawn_shapes, surface_label
 
 
@@ -20,6 +21,7 @@ def main(argv=None):
                     help="reference: r = 1 m, v = 0.2 m/s (SPEC); fast: r = 0.15 m, v = 0.3 m/s")
     ap.add_argument("--out", default="results/demo")
     args = ap.parse_args(argv)
+    compile_cache.enable()
     os.makedirs(args.out, exist_ok=True)
 
     surfaces = list(mh.FRICTION_PRESETS)

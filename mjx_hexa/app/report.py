@@ -15,10 +15,10 @@ import time
 
 import numpy as np
 
-from . import config as cfgm
+from ..sim.failure import FAILURE_NAMES
 from ..sim.gains import GAIN_NAMES, search_space
 from ..sim.model import HexaParams
-from ..sim.failure import FAILURE_NAMES
+from . import config as cfgm
 from . import figures
 from .export import UNITS, best_of, controller_of, physical_gains
 from .rundir import STUDY_PROGRESS, LearnRun, Study, read_run

@@ -12,8 +12,8 @@ import os
 
 import numpy as np
 
-from . import learn as L
 from ..learning import runlog
+from . import learn as L
 
 BEST_TRACE = "best_trace.npz"
 STUDY_PROGRESS = "progress.json"
