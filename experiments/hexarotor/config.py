@@ -10,7 +10,7 @@ import dataclasses
 import tomllib
 from typing import Any
 
-from gp_jax import bo
+from gp_jax import bo, safe_search
 from gp_jax.validation import FieldError
 from mjx_hexa.sim.gains import SEARCH_SPACES
 from mjx_hexa.sim.model import FRICTION_PRESETS
@@ -51,6 +51,11 @@ class StudyConfig:
     gradient_pairs: int = 2
     gradient_sigma: float = 0.1
     gradient_lr: float = 0.08
+    # The safe learner in the protocol (driver Method kind "safe", gp_jax.safe_search, log
+    # coordinates): one method per space named here, e.g. ["4d", "12d_stable"]; none by default.
+    safe_spaces: tuple[str, ...] = ()
+    safe_delta: float = 0.05
+    safe_box_frac: float = 0.2
     # CMA-ES baseline (phase "cmaes", pycma): one variant per (popsize, rounds) pair, in each space.
     cmaes_spaces: tuple[str, ...] = ("4d", "12d")
     cmaes_popsize: tuple[int, ...] = (10, 16)
@@ -68,7 +73,9 @@ class StudyConfig:
             bad("preset", "'reference' or 'fast'", self.preset)
         choices = (("shapes", self.shapes, list(SHAPES)),
                    ("surfaces", (*self.surfaces, *self.batch_surfaces), sorted(FRICTION_PRESETS)),
-                   ("spaces", self.spaces, sorted(SEARCH_SPACES)), ("ablations", self.ablations, sorted(ABLATIONS)))
+                   ("spaces", self.spaces, sorted(SEARCH_SPACES)), ("ablations", self.ablations, sorted(ABLATIONS)),
+                   ("safe_spaces", self.safe_spaces, sorted(SEARCH_SPACES)),
+                   ("cmaes_spaces", self.cmaes_spaces, sorted(SEARCH_SPACES)))
         for field, values, allowed in choices:
             for v in values:
                 if v not in allowed:
@@ -81,9 +88,10 @@ class StudyConfig:
             bad("batch_rounds", "one entry per batch_q", self.batch_rounds)
         if any(q < 1 for q in self.batch_q) or any(r < 1 for r in self.batch_rounds):
             bad("batch_q/batch_rounds", "q >= 1 and rounds >= 1", (self.batch_q, self.batch_rounds))
-        for s in self.cmaes_spaces:
-            if s not in SEARCH_SPACES:
-                bad("cmaes_spaces", sorted(SEARCH_SPACES), s)
+        try:
+            self.safe_config()
+        except ValueError as e:
+            raise ValueError(f"safe_delta/safe_box_frac: {e}") from None
         if len(self.cmaes_popsize) != len(self.cmaes_rounds):
             bad("cmaes_rounds", "one entry per cmaes_popsize", self.cmaes_rounds)
         if any(p < 2 for p in self.cmaes_popsize) or any(r < 1 for r in self.cmaes_rounds):
@@ -109,6 +117,11 @@ class StudyConfig:
         settings = dict(self.bo, budget=budget or self.budget)
         return bo.BOConfig(dims=dims, optimizer=optimizer, conditioning=conditioning, q=q,
                            batch_method="thompson" if q >= 64 else "kriging_believer", **settings)
+
+    def safe_config(self) -> safe_search.SafeSearchConfig:
+        """The safe methods' settings: SafeSearchConfig with the study's delta and box, log coordinates."""
+        return safe_search.SafeSearchConfig(delta=self.safe_delta, box_frac=self.safe_box_frac,
+                                            coordinates="log")
 
     def to_dict(self) -> dict:
         """Flat, as in the TOML file: the study's fields and the BO settings side by side."""

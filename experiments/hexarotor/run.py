@@ -132,13 +132,15 @@ def traces(m):
 
 
 def method(cfg, name, space, spec, config, kind="bo", robust_frictions=None):
-    """A study method: BO (or random search) of `space` on the study's objective, the default gains
-    first in its initial design; robust_frictions: score each candidate over these surfaces."""
+    """A study method: BO (random search, or the safe learner) of `space` on the study's objective,
+    the default gains first in its initial design; robust_frictions: score each candidate over
+    these surfaces."""
     objective = GainObjective(space, spec, mh.RolloutOptions(), cfg.episode_chunk_size)
     if robust_frictions is not None:
         objective = Robust(objective, tuple(float(mu) for mu in robust_frictions))
     first = tuple(map(tuple, space.project(DEFAULT_GAINS)[None]))
-    return driver.Method(name, config, objective, kind=kind, initial_points=first)
+    return driver.Method(name, config, objective, kind=kind, initial_points=first,
+                         safe=cfg.safe_config() if kind == "safe" else None)
 
 
 # ----------------------------------------------------------------------------- phases
@@ -166,6 +168,10 @@ def protocol_methods(cfg, spec):
     if cfg.random_search:
         s4 = search_space("4d")
         methods.append(method(cfg, "4d:random", s4, spec, cfg.bo_config(4, "neither"), kind="random"))
+    for sp in cfg.safe_spaces:
+        space = search_space(sp)
+        methods.append(method(cfg, f"{sp}:safe", space, spec, cfg.bo_config(space.dim, "local+logistic"),
+                              kind="safe"))
     return tuple(methods)
 
 

@@ -29,7 +29,9 @@ def test_bo_settings_come_from_boconfig(tmp_path):
                         ("cmaes_rounds = [5]\n", "cmaes_rounds: allowed one entry per cmaes_popsize"),
                         ("cmaes_popsize = [1, 16]\n", "cmaes_popsize/cmaes_rounds: allowed popsize >= 2"),
                         ("cmaes_sigma0 = 0.0\n", r"cmaes_sigma0: allowed \(0, 1\]"),
-                        ("cmaes_spaces = ['5d']\n", "cmaes_spaces: allowed")):
+                        ("cmaes_spaces = ['5d']\n", "cmaes_spaces: allowed"),
+                        ("safe_spaces = ['5d']\n", "safe_spaces: allowed"),
+                        ("safe_delta = 1.5\n", "safe_delta/safe_box_frac: .*delta")):
         p = tmp_path / "c.toml"
         p.write_text(text)
         with pytest.raises(ValueError, match=field):
@@ -98,3 +100,14 @@ def test_cmaes_phase_on_the_study_runs(tmp_path):
     plot.main(["--results", str(out)])
     summary = json.load(open(out / "summary.json"))
     assert summary["cmaes"]["4d:cmaes-p3x2"]["episodes"] == 6
+
+
+def test_safe_spaces_add_safe_methods_to_the_protocol():
+    cfg = cfgm.load_config("experiments/hexarotor/small.toml",
+                           {"safe_spaces": ["4d", "12d_stable"], "safe_delta": 0.1})
+    methods = runm.protocol_methods(cfg, runm.episode_spec(cfg))
+    safe = [m for m in methods if m.kind == "safe"]
+    assert [m.name for m in safe] == ["4d:safe", "12d_stable:safe"]
+    assert all(m.safe.delta == 0.1 and m.safe.coordinates == "log" for m in safe)
+    assert [m.config.dims for m in safe] == [4, 12]
+    assert all(m.safe is None for m in methods if m.kind != "safe")
