@@ -331,7 +331,8 @@ def cmaes_plot(res_es, npz_es, res_prot, npz_prot, figdir):
                     np.concatenate([[n_init], np.arange(n_init + 1, mu.size + 1)]))
             rounds = np.arange(1, ends.size + 1) if popsize else np.arange(ends.size)
             axes[1, col].plot(rounds, mu[ends - 1], label=label)
-        for row, xlabel in enumerate(("episodes n", "rounds")):
+        axes[0, col].set_xscale("log")  # CMA-ES's equal-rounds runs try 10x more episodes
+        for row, xlabel in enumerate(("episodes n (log scale)", "rounds")):
             ax = axes[row, col]
             ax.set_title(f"{sp} search space")
             ax.set_xlabel(xlabel)
