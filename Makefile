@@ -39,8 +39,12 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(PY) -m mjx_hexa.app.demo
 
+# The suite is compile- and trace-bound (single-threaded per process): TEST_WORKERS pytest-xdist
+# workers, one test file per worker at a time (--dist loadfile keeps each file's module and session
+# fixtures in one process). TEST_WORKERS=0 runs it in this process. Timings: docs/testing.md.
+TEST_WORKERS ?= 2
 test: $(STAMP) gl-deps browser-deps
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow

@@ -1,8 +1,14 @@
 """Project-wide test setup: CPU backend, headless matplotlib. JAX stays in its default 32-bit mode:
 tests of float64 code enter `gp_jax.float64()` themselves (see tests/gp_jax/conftest.py), so a test
-run can never hide a missing float64 boundary behind a process-wide flag."""
+run can never hide a missing float64 boundary behind a process-wide flag.
 
+MJX_HEXA_TEST_COMPILE_REPORT=path.json writes, per test, the seconds JAX spent tracing, lowering
+and compiling (XLA compiles, persistent-cache hits) and the names of what it compiled: the suite is
+compile-dominated, and this says which tests compile what (docs/testing.md)."""
+
+import json
 import os
+import time
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 os.environ.setdefault("MPLBACKEND", "Agg")
@@ -21,3 +27,54 @@ def scene():
     if iterations:
         return mh.make_scene(mh.HexaParams(solver_iterations=int(iterations), motor_dyntype="filter"))
     return mh.make_scene()
+
+
+# ------------------------------------------------------------------ opt-in compile-time report
+_REPORT = os.environ.get("MJX_HEXA_TEST_COMPILE_REPORT")
+_EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
+           "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+           "/jax/core/compile/backend_compile_duration": "compile_s"}
+_per_test: dict = {}
+_current = ["(collection)"]
+
+
+def _on_duration(event, secs, **kw):
+    key = _EVENTS.get(event)
+    if key is None:
+        return
+    row = _per_test.setdefault(_current[0], dict(trace_s=0.0, lower_s=0.0, compile_s=0.0,
+                                                 compiled=[]))
+    row[key] += secs
+    if key == "compile_s":
+        row["compiled"].append([kw.get("fun_name", "?"), round(secs, 2)])
+
+
+def _on_event(event, **kw):
+    if event == "/jax/compilation_cache/cache_hits":
+        row = _per_test.setdefault(_current[0], dict(trace_s=0.0, lower_s=0.0, compile_s=0.0,
+                                                     compiled=[]))
+        row["cache_hits"] = row.get("cache_hits", 0) + 1
+
+
+if _REPORT:
+    import jax
+
+    jax.monitoring.register_event_duration_secs_listener(_on_duration)
+    jax.monitoring.register_event_listener(_on_event)
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):
+        _current[0] = item.nodeid
+        t0 = time.perf_counter()
+        yield
+        _per_test.setdefault(item.nodeid, dict(trace_s=0.0, lower_s=0.0, compile_s=0.0,
+                                               compiled=[]))["wall_s"] = time.perf_counter() - t0
+        _current[0] = "(between tests)"
+
+    def pytest_sessionfinish(session):
+        worker = os.environ.get("PYTEST_XDIST_WORKER")
+        path = _REPORT if worker is None else f"{_REPORT}.{worker}"
+        rows = {k: {n: (round(v, 2) if isinstance(v, float) else v) for n, v in r.items()}
+                for k, r in _per_test.items()}
+        with open(path, "w") as f:
+            json.dump(rows, f, indent=1)

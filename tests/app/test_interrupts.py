@@ -115,7 +115,7 @@ def test_sigint_stops_a_study_after_its_round_and_a_rerun_completes(study_cmd):
     p = subprocess.Popen(cmd, env=_env(), cwd=ROOT, text=True, stdout=subprocess.PIPE,
                          stderr=subprocess.STDOUT)
     lines = Lines(p)
-    lines.wait_for("round 1/30", 600)
+    lines.wait_for("round 1/5", 600)
     t0 = time.perf_counter()
     p.send_signal(signal.SIGINT)
     rc = p.wait(timeout=60)
@@ -127,8 +127,8 @@ def test_sigint_stops_a_study_after_its_round_and_a_rerun_completes(study_cmd):
     assert ("finished phases and rounds are kept; run the same command again to resume: python -m "
             f"experiments.hexarotor.run --config {TINY_STUDY} --phases batch --out {out}") in text
     assert "--resume" not in text  # learn's hint is wrong for a study
-    assert "round 30/30" not in text and not os.path.exists(os.path.join(out, "batch.json"))
+    assert "round 5/5" not in text and not os.path.exists(os.path.join(out, "batch.json"))
 
     p = subprocess.run(cmd, env=_env(), cwd=ROOT, text=True, capture_output=True, timeout=900)
     assert p.returncode == 0, p.stdout[-2000:] + p.stderr[-2000:]
-    assert "round 30/30" in p.stdout and os.path.exists(os.path.join(out, "batch.json"))
+    assert "round 5/5" in p.stdout and os.path.exists(os.path.join(out, "batch.json"))
