@@ -136,7 +136,7 @@ def _finite_or_none(v):
 
 def observation_records(obs: Observation, n: int) -> list[dict]:
     """Per-candidate JSON-ready dicts from an Observation of one run ((k,) leaves, k >= n); non-finite
-    values become None, and a non-finite reward is logged as a failure."""
+    or missing metrics become None, and a non-finite reward is logged as a failure."""
     out = []
     for i in range(n):
         reward = float(obs.y[i])
@@ -145,7 +145,8 @@ def observation_records(obs: Observation, n: int) -> list[dict]:
         reason = FAILURE_NAMES.get(code, f"code{code}")
         if not math.isfinite(reward):  # never hand a NaN to the GP: flag it as a failure
             failed, reason = True, "nonfinite_reward"
-        metrics = {k: _finite_or_none(obs.aux[k][i]) for k in METRIC_KEYS}
+        # an objective of the user's may leave out metrics (e.g. the safety margins): None then
+        metrics = {k: _finite_or_none(obs.aux[k][i]) if k in obs.aux else None for k in METRIC_KEYS}
         metrics["terms"] = {k: _finite_or_none(v[i]) for k, v in obs.aux["terms"].items()}
         out.append(dict(reward=_finite_or_none(reward), failed=failed, failure_reason=reason,
                         metrics=metrics))
