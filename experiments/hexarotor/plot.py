@@ -373,6 +373,8 @@ def main(argv=None):
             write_table(table, os.path.join(d, "tracking_error_table.csv"),
                         os.path.join(d, "tracking_error_table.md"))
             summary["tracking_error_table"] = table
+        summary["best_tracking_error_m"] = {  # E_t of each method's best gains: mean, 95% CI over runs
+            m: list(map(float, mean_ci(b["tracking_error_m"]))) for m, b in prot["best"].items()}
         summary["timing"] = {k: prot[k] for k in ("compile_s", "run_s", "num_runs", "run_s_per_learning_run")}
         summary["cross_surface_tracking_error_m"] = prot["cross_surface_tracking_error_m"]
         # ablation differences: final best reward, paired over runs, against the first method
@@ -394,10 +396,15 @@ def main(argv=None):
     es = _load(os.path.join(d, "cmaes.json"))
     if es:
         summary["figures"].append(cmaes_plot(es, np.load(os.path.join(d, "cmaes.npz")), prot, npz, figdir))
-        summary["cmaes"] = {v["name"]: dict(
-            episodes=v["episodes"], rounds=v["rounds"],
-            best_tracking_error_m=list(map(float, mean_ci(np.asarray(v["best_tracking_error_m"], float)))),
-            failures_per_run=list(map(float, mean_ci(v["failures"])))) for v in es["variants"]}
+        def es_row(v):
+            et = np.asarray(v["best_tracking_error_m"], float)  # NaN: a run whose every episode failed
+            ok = np.isfinite(et)
+            return dict(episodes=v["episodes"], rounds=v["rounds"], runs=int(et.size),
+                        runs_with_an_unfailed_episode=int(ok.sum()),
+                        best_tracking_error_m=list(map(float, mean_ci(et[ok]))) if ok.any() else None,
+                        failures_per_run=list(map(float, mean_ci(v["failures"]))))
+
+        summary["cmaes"] = {v["name"]: es_row(v) for v in es["variants"]}
     summary["physics"] = physics_label(_load(os.path.join(d, "config.json")))
     for p in summary["figures"]:  # every figure says which physics made it
         add_footer(p, summary["physics"])
