@@ -174,16 +174,19 @@ def drawn_shapes(res, results_dir, figdir):
     return p1, p2
 
 
-def gain_bars(res, npz, figdir):
+def gain_bars(res, npz, figdir, method=None):
+    """The best gains of `method` (default: the main one) per task variant, mean and 95% CI over
+    seeds, in the gains' own units."""
     plt = _plt()
-    main = res["methods"][0]
-    space = search_space(main.split(":")[0])
+    method = method or res["methods"][0]
+    space = search_space(method.split(":")[0])
     cells = [tuple(c) for c in res["cells"]]
-    x = np.asarray(res["best"][main]["x"])
+    x = np.asarray(res["best"][method]["x"])
     cell_idx = npz["cell_idx"]
     shapes = sorted({c[0] for c in cells}, key=lambda s: ["circle", "square"].index(s))
-    fig, axes = plt.subplots(1, len(shapes), figsize=(6 * len(shapes), 4), squeeze=False)
-    for ax, sh in zip(axes[0], shapes):
+    fig, axes = plt.subplots(len(shapes), 1, figsize=(max(6.0, 0.9 * space.dim + 2), 3.6 * len(shapes)),
+                             squeeze=False)
+    for ax, sh in zip(axes[:, 0], shapes):
         idx = [i for i, c in enumerate(cells) if c[0] == sh]
         width = 0.8 / len(idx)
         for k, i in enumerate(idx):
@@ -191,16 +194,85 @@ def gain_bars(res, npz, figdir):
             ax.bar(np.arange(space.dim) + k * width, mu, width, yerr=ci, capsize=2,
                    label=surface_label(FRICTION_PRESETS[cells[i][1]]))
         ax.set_xticks(np.arange(space.dim) + 0.4 - width / 2)
-        ax.set_xticklabels(space.names)
-        ax.set_ylabel("learned value (source parameterisation)")
-        ax.set_title(f"{sh}: best gains of {main}")
+        ax.set_xticklabels(space.names, fontsize=8)
+        ax.set_ylabel("learned gain (source units)")
+        ax.set_title(f"{sh}: best gains of {method} per surface")
         ax.grid(alpha=0.3, axis="y")
         ax.legend(fontsize=7)
     fig.tight_layout()
-    p = os.path.join(figdir, "learned_gains.png")
+    tag = "" if method == res["methods"][0] else "_" + method.replace(":", "_").replace("+", "_")
+    p = os.path.join(figdir, f"learned_gains{tag}.png")
     fig.savefig(p, dpi=120)
     plt.close(fig)
     return p
+
+
+def incumbent_error(npz, m):
+    """(runs, n) E_t (m) of the best gains found after each episode, NaN while every episode failed."""
+    y = np.where(npz[f"{m}/failed"], -np.inf, npz[f"{m}/y"])
+    et = npz[f"{m}/tracking_error_m"].astype(float)
+    best = np.maximum.accumulate(y, axis=1)
+    idx = np.maximum.accumulate(np.where(y >= best, np.arange(y.shape[1]), 0), axis=1)
+    out = np.take_along_axis(et, idx, axis=1)
+    return np.where(np.isfinite(best), out, np.nan)
+
+
+def search_cost(res, npz, base, figdir):
+    """Failed episodes, and E_t of the incumbent gains, against episodes and against rounds, per
+    method (mean over all runs, 95% CI); summary rows for the 12-D vs 4-D and fast-start checks."""
+    plt = _plt()
+    methods = res["methods"]
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.4))
+    for m in methods:
+        failed = npz[f"{m}/failed"]
+        n = np.arange(1, failed.shape[1] + 1)
+        mu, ci = mean_ci(np.cumsum(failed, axis=1))
+        (line,) = axes[0].plot(n, mu, label=m)
+        axes[0].fill_between(n, mu - ci, mu + ci, alpha=0.12, color=line.get_color())
+        et = incumbent_error(npz, m)
+        mu_e = np.nanmean(et, axis=0) * 100
+        axes[1].plot(n, mu_e, color=line.get_color(), label=m)
+        rounds = npz[f"{m}/obs_round"].astype(int)  # the round of each episode (0: initial design)
+        last = [int(np.max(np.where(rounds[0] <= r)[0])) for r in range(int(rounds.max()) + 1)]
+        axes[2].plot(np.arange(len(last)), mu_e[last], color=line.get_color(), label=m)
+    axes[0].set_ylabel("failed episodes so far per run (count)")
+    axes[1].set_ylabel("E_t of the best gains so far (cm, mean over runs)")
+    axes[2].set_ylabel("E_t of the best gains so far (cm, mean over runs)")
+    for ax, xl in zip(axes, ("episodes n", "episodes n", "rounds (0: initial design)")):
+        ax.set_xlabel(xl)
+        ax.grid(alpha=0.3)
+    from matplotlib.ticker import FormatStrFormatter
+
+    for ax in axes[1:]:
+        ax.set_yscale("log")
+        ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
+        ax.yaxis.set_minor_formatter(FormatStrFormatter("%g"))
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Cost of the search: failed flights and tracking error, per method (all variants and seeds)")
+    fig.tight_layout()
+    p = os.path.join(figdir, "search_cost.png")
+    fig.savefig(p, dpi=120)
+    plt.close(fig)
+    cells = [tuple(c) for c in res["cells"]]
+    cell_idx = npz["cell_idx"]
+    summary = {}
+    if base:  # fast start: does the incumbent after 10 episodes halve the default gains' E_t?
+        default = np.asarray(base["default"]["tracking_error_m"], float)
+        summary["fast_start_10_episodes"] = {
+            m: dict(variants_halved=int(sum(np.nanmean(incumbent_error(npz, m)[cell_idx == i, 9])
+                                            <= default[i] / 2 for i in range(len(cells)))),
+                    variants=len(cells))
+            for m in methods if npz[f"{m}/y"].shape[1] >= 10}
+    four = methods[0]
+    final = {m: np.asarray(res["best"][m]["tracking_error_m"], float) for m in methods}
+    summary["vs_" + four + "_per_variant"] = {
+        m: dict(at_or_below=int(sum(final[m][cell_idx == i].mean() <= final[four][cell_idx == i].mean()
+                                    for i in range(len(cells)))),
+                within_10_percent=int(sum(final[m][cell_idx == i].mean() <= 1.1 * final[four][cell_idx == i].mean()
+                                          for i in range(len(cells)))),
+                variants=len(cells))
+        for m in methods if m != four}
+    return p, summary
 
 
 def batch_plot(res_batch, res_prot, npz_prot, results_dir, figdir):
@@ -368,6 +440,12 @@ def main(argv=None):
                              for r in rows]
         summary["figures"].extend(drawn_shapes(prot, d, figdir))
         summary["figures"].append(gain_bars(prot, npz, figdir))
+        for m in prot["methods"][1:]:  # the learned 12 gains per surface
+            if search_space(m.split(":")[0]).dim == 12:
+                summary["figures"].append(gain_bars(prot, npz, figdir, m))
+        p, cost = search_cost(prot, npz, base, figdir)
+        summary["figures"].append(p)
+        summary.update(cost)
         if base:
             table = tracking_table(prot, base, npz)
             write_table(table, os.path.join(d, "tracking_error_table.csv"),

@@ -111,3 +111,17 @@ def test_safe_spaces_add_safe_methods_to_the_protocol():
     assert all(m.safe.delta == 0.1 and m.safe.coordinates == "log" for m in safe)
     assert [m.config.dims for m in safe] == [4, 12]
     assert all(m.safe is None for m in methods if m.kind != "safe")
+
+
+def test_incumbent_error_follows_the_best_unfailed_episode():
+    """The plot's E_t of the best gains so far: NaN until an episode succeeds, then the E_t of the
+    episode with the highest reward among the unfailed ones (a failed episode never becomes it)."""
+    from experiments.hexarotor import plot
+
+    npz = {"m/y": np.array([[-100.0, -5.0, -100.0, -7.0, -3.0]]),
+           "m/failed": np.array([[True, False, True, False, False]]),
+           "m/tracking_error_m": np.array([[0.9, 0.05, 0.01, 0.02, 0.03]])}
+    npz["m/y"][0, 2] = 10.0  # a failed episode with a high reward must still be ignored
+    et = plot.incumbent_error(npz, "m")
+    assert np.isnan(et[0, 0])
+    np.testing.assert_allclose(et[0, 1:], [0.05, 0.05, 0.05, 0.03])
