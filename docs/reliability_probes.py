@@ -69,6 +69,11 @@ class Ctx:
     def cmd(self, *args):
         return [PY, "-m", "mjx_hexa", *args]
 
+    def study_cmd(self, *args):
+        """The hexarotor study through its module (the form both checkouts have; `mjx-hexa study`
+        went away when the library stopped importing the studies)."""
+        return [PY, "-m", "experiments.hexarotor.run", *args]
+
     def environ(self, **extra):
         return {**self.env, **extra}
 
@@ -216,7 +221,7 @@ def probe_sigint_study(ctx):
     with open(cfg, "w") as f:
         f.write(TINY_STUDY)
     out = os.path.join(ctx.work, "sigint-study")
-    argv = ctx.cmd("study", "hexarotor", "--config", cfg, "--phases", "batch", "--out", out)
+    argv = ctx.study_cmd("--config", cfg, "--phases", "batch", "--out", out)
     errf = open(os.path.join(ctx.work, "sigint-study.err"), "w+")
     p = subprocess.Popen(argv, env=ctx.env, cwd=ctx.folder("cwd"), stdout=subprocess.PIPE,
                          stderr=errf, text=True)
@@ -248,10 +253,10 @@ def probe_sigint_study(ctx):
 
 
 def _study_sigint(ctx, name, phase, signals_at):
-    """`study hexarotor --config small.toml --phases PHASE`, SIGINT at each of `signals_at` (seconds
+    """`experiments.hexarotor.run --config small.toml --phases PHASE`, SIGINT at each of `signals_at` (seconds
     after the first output line), i.e. while the main thread is inside XLA (compiling or running)."""
     out = os.path.join(ctx.work, name)
-    argv = ctx.cmd("study", "hexarotor", "--config", ctx.small, "--phases", phase, "--out", out)
+    argv = ctx.study_cmd("--config", ctx.small, "--phases", phase, "--out", out)
     p = subprocess.Popen(argv, env=ctx.env, cwd=ctx.folder("cwd"), stdout=subprocess.PIPE,
                          stderr=subprocess.STDOUT, text=True)
     lines, first = [], threading.Event()
@@ -356,13 +361,13 @@ def probe_gl_bogus(ctx):
 
 
 def probe_study_set(ctx):
-    return run(ctx, ctx.cmd("study", "hexarotor", "--config", ctx.small, "--set", "seeds=[1",
+    return run(ctx, ctx.study_cmd("--config", ctx.small, "--set", "seeds=[1",
                             "--out", os.path.join(ctx.work, "study-set")))
 
 
 def probe_study_phases(ctx):
     out = os.path.join(ctx.work, "study-phases")
-    r = run(ctx, ctx.cmd("study", "hexarotor", "--config", ctx.small, "--phases", "bogus", "--out", out))
+    r = run(ctx, ctx.study_cmd("--config", ctx.small, "--phases", "bogus", "--out", out))
     r["out_folder_created"] = os.path.exists(out)
     r["files_written"] = sorted(os.listdir(out)) if os.path.exists(out) else []
     return r
