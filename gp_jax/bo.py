@@ -92,15 +92,13 @@ class BOConfig:
 
     def __post_init__(self):
         """The one validation of BO settings (also of the CLI's [learn] and the studies' TOML keys):
-        types first (ints stay ints, numbers become floats, lists become tuples), then values.
-        Raises validation.FieldError naming the field."""
+        each field's type (ints stay ints, numbers become floats, lists become tuples), choices and
+        range (`check_type`), then the checks that join fields. Raises validation.FieldError naming
+        the field."""
         for f in dataclasses.fields(self):
-            object.__setattr__(self, f.name, check_type(f.name, getattr(self, f.name), f.type))
-        for name, allowed in _CHOICES.items():
-            validation.check_choice(getattr(self, name), name, allowed)
-        for name, lo in _AT_LEAST.items():
-            if getattr(self, name) is not None and not getattr(self, name) >= lo:
-                raise validation.FieldError(name, f"must be >= {lo}, got {getattr(self, name)}")
+            value = check_type(f.name, getattr(self, f.name), f.type, _CHOICES.get(f.name),
+                               **_LIMITS.get(f.name, {}))
+            object.__setattr__(self, f.name, value)
         for name in ("fit_lengthscale_bounds", "fit_variance_bounds", "fit_noise_bounds"):
             b = getattr(self, name)
             if len(b) != 2 or not 0.0 < b[0] <= b[1]:
@@ -110,10 +108,6 @@ class BOConfig:
         if self.num_restarts > self.num_raw_samples:
             raise validation.FieldError("num_restarts", f"must be <= num_raw_samples = "
                                         f"{self.num_raw_samples}, got {self.num_restarts}")
-        for name in ("logistic_l", "noise_floor", "fit_learning_rate", "box_frac"):
-            if not getattr(self, name) > 0 or (name == "box_frac" and self.box_frac > 1):
-                raise validation.FieldError(name, f"must be > 0{' and <= 1' * (name == 'box_frac')}, "
-                                            f"got {getattr(self, name)}")
         if len(self.prior_params) != 2:
             raise validation.FieldError("prior_params", f"must be 2 numbers, got {self.prior_params}")
 
@@ -126,36 +120,47 @@ class BOConfig:
 _CHOICES = dict(acquisition=acqm.ACQUISITIONS, optimizer=OPTIMIZERS, batch_method=BATCH_METHODS,
                 kernel=kern.KERNELS, mean_kind=gpm.MEAN_KINDS, design=designm.DESIGNS,
                 conditioning=CONDITIONINGS, lengthscale_prior=fitm.PRIORS, fit_optimizer=fitm.OPTIMIZERS)
-# Lowest allowed values (dims and budget first: n_init is checked against budget after them).
-_AT_LEAST = {name: lo for lo, names in (
-    (1, ("dims", "budget", "q", "fit_restarts", "num_raw_samples", "num_restarts", "num_samples_per_box",
-         "num_restarts_per_box", "thompson_features", "thompson_candidates", "chunk_size")),
-    (0, ("fit_steps", "num_steps", "acq_param", "fit_gtol", "fit_ftol"))) for name in names}
+# Limits of numeric fields (`check_type`'s lo: lowest allowed, above: lower bound excluded, hi: highest).
+_LIMITS = {**{name: dict(lo=1) for name in (
+    "dims", "budget", "q", "fit_restarts", "num_raw_samples", "num_restarts", "num_samples_per_box",
+    "num_restarts_per_box", "thompson_features", "thompson_candidates", "chunk_size")},
+    **{name: dict(lo=0) for name in ("fit_steps", "num_steps", "acq_param", "fit_gtol", "fit_ftol")},
+    **{name: dict(above=0) for name in ("logistic_l", "noise_floor", "fit_learning_rate")},
+    "box_frac": dict(above=0, hi=1)}
 
 
-def check_type(name, v, kind: str):
-    """v as the annotated type `kind` of BOConfig field `name` (numbers, str, bool, tuple of
-    numbers, or any of them "| None"), or FieldError. The one type check of config values: the
-    CLI config's own keys use it too."""
+def check_type(name, v, kind: str, choices=None, lo=None, hi=None, above=None):
+    """v as the annotated type `kind` of field `name` (int, float, str, bool, tuple[T, ...] of one of
+    them, a bare tuple holding numbers, or any of them "| None"), one of `choices` and inside
+    [lo, hi] (above: an excluded lower bound) where given, elementwise for a tuple; or FieldError.
+    The one check of config values: BOConfig's fields, the CLI config's keys and the studies' fields."""
     if v is None and kind.endswith(" | None"):
         return v
     kind = kind.removesuffix(" | None")
     if kind.startswith("tuple"):
         if not isinstance(v, (tuple, list)):
             raise validation.FieldError(name, f"must be a list, got {v!r}")
-        return tuple(check_type(f"{name}[{i}]", x, "float") for i, x in enumerate(v))
+        item = kind.removeprefix("tuple[").removesuffix(", ...]") if kind != "tuple" else "float"
+        return tuple(check_type(f"{name}[{i}]", x, item, choices, lo, hi, above) for i, x in enumerate(v))
     if kind in ("bool", "str"):
         if not isinstance(v, (bool, np.bool_) if kind == "bool" else str):
             raise validation.FieldError(name, f"must be {'true or false' if kind == 'bool' else 'a string'}, "
                                         f"got {v!r}")
-        return bool(v) if kind == "bool" else v
-    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+        v = bool(v) if kind == "bool" else v
+    elif isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
         raise validation.FieldError(name, f"must be a number, got {v!r}")
-    if not math.isfinite(v):
+    elif not math.isfinite(v):
         raise validation.FieldError(name, f"must be finite, got {v!r}")
-    if kind == "int" and not float(v).is_integer():
+    elif kind == "int" and not float(v).is_integer():
         raise validation.FieldError(name, f"must be an integer, got {v!r}")
-    return int(v) if kind == "int" else float(v)
+    else:
+        v = int(v) if kind == "int" else float(v)
+    if choices is not None:
+        validation.check_choice(v, name, choices)
+    if (lo is not None and v < lo) or (above is not None and v <= above) or (hi is not None and v > hi):
+        limits = [f"{op} {b}" for op, b in ((">=", lo), (">", above), ("<=", hi)) if b is not None]
+        raise validation.FieldError(name, f"must be {' and '.join(limits)}, got {v!r}")
+    return v
 
 
 def settings(exclude=("dims",)) -> dict:

@@ -1,17 +1,17 @@
 """Configuration of the hexarotor gain-learning study, read from TOML with validation.
 
 A TOML file holds flat keys: the study's own fields (StudyConfig) and BO settings, which are
-`gp_jax.BOConfig` fields (its defaults, its validation) except those the study sets per method.
+`gp_jax.BOConfig` fields (its defaults, its validation) except those the study sets per method
+(`experiments.study_config` reads and checks both).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import tomllib
-from typing import Any
 
+from experiments import study_config
+from experiments.study_config import fail, setting
 from gp_jax import bo, safe_search
-from gp_jax.validation import FieldError
 from mjx_hexa.sim.gains import SEARCH_SPACES
 from mjx_hexa.sim.model import FRICTION_PRESETS
 from mjx_hexa.sim.task import SHAPES
@@ -23,88 +23,61 @@ ABLATIONS = {
     "logistic": ("global", "logistic"),
     "neither": ("global", "none"),
 }
-# BOConfig fields the study sets itself: per method (space, ablation, batch phase) or from the reward.
-BO_SET_BY_STUDY = ("dims", "failure_value", "optimizer", "conditioning", "q", "batch_method")
+SURFACES, SPACES = tuple(FRICTION_PRESETS), tuple(SEARCH_SPACES)
 
 
 @dataclasses.dataclass(frozen=True)
-class StudyConfig:
+class StudyConfig(study_config.StudyConfig):
+    # BOConfig fields the study sets itself: per method (space, ablation, batch phase) or from the reward.
+    BO_SET_BY_STUDY = ("dims", "failure_value", "optimizer", "conditioning", "q", "batch_method")
+
     name: str = "small"
-    preset: str = "fast"  # task preset: "reference" (SPEC) or "fast" (CPU)
-    shapes: tuple[str, ...] = SHAPES
-    surfaces: tuple[str, ...] = tuple(FRICTION_PRESETS)
-    seeds: int = 2
+    # task preset: "reference" (SPEC) or "fast" (CPU)
+    preset: str = setting("fast", choices=("reference", "fast"))
+    shapes: tuple[str, ...] = setting(SHAPES, choices=SHAPES)
+    surfaces: tuple[str, ...] = setting(SURFACES, choices=SURFACES)
+    seeds: int = setting(2, lo=1)
     seed: int = 0
-    spaces: tuple[str, ...] = ("4d",)
-    ablations: tuple[str, ...] = tuple(ABLATIONS)
-    episode_chunk_size: int | None = None  # episodes per vmapped chunk of a round's MJX batch (None: all)
+    spaces: tuple[str, ...] = setting(("4d",), choices=SPACES)
+    ablations: tuple[str, ...] = setting(tuple(ABLATIONS), choices=tuple(ABLATIONS))
+    # episodes per vmapped chunk of a round's MJX batch (None: all)
+    episode_chunk_size: int | None = setting(None, lo=1)
     # Beyond the thesis (each phase can be switched off).
     learn_12d: bool = True
     random_search: bool = True
-    batch_q: tuple[int, ...] = (16, 256)
-    batch_rounds: tuple[int, ...] = (4, 2)
-    batch_surfaces: tuple[str, ...] = ("glass", "silver")
+    batch_q: tuple[int, ...] = setting((16, 256), lo=1)
+    batch_rounds: tuple[int, ...] = setting((4, 2), lo=1)
+    batch_surfaces: tuple[str, ...] = setting(("glass", "silver"), choices=SURFACES)
     robust: bool = True
-    unseen_friction: float = 1.0
+    unseen_friction: float = setting(1.0, lo=0)
     gradient: bool = True
-    gradient_steps: int = 12
-    gradient_pairs: int = 2
-    gradient_sigma: float = 0.1
-    gradient_lr: float = 0.08
+    gradient_steps: int = setting(12, lo=1)
+    gradient_pairs: int = setting(2, lo=1)
+    gradient_sigma: float = setting(0.1, above=0)
+    gradient_lr: float = setting(0.08, above=0)
     # The safe learner in the protocol (driver Method kind "safe", gp_jax.safe_search, log
     # coordinates): one method per space named here, e.g. ["4d", "12d_stable"]; none by default.
-    safe_spaces: tuple[str, ...] = ()
+    safe_spaces: tuple[str, ...] = setting((), choices=SPACES)
     safe_delta: float = 0.05
     safe_box_frac: float = 0.2
     # CMA-ES baseline (phase "cmaes", pycma): one variant per (popsize, rounds) pair, in each space.
-    cmaes_spaces: tuple[str, ...] = ("4d", "12d")
-    cmaes_popsize: tuple[int, ...] = (10, 16)
-    cmaes_rounds: tuple[int, ...] = (5, 41)
-    cmaes_sigma0: float = 0.25
+    cmaes_spaces: tuple[str, ...] = setting(("4d", "12d"), choices=SPACES)
+    cmaes_popsize: tuple[int, ...] = setting((10, 16), lo=2)
+    cmaes_rounds: tuple[int, ...] = setting((5, 41), lo=1)
+    cmaes_sigma0: float = setting(0.25, above=0, hi=1)  # a fraction of each bound's width
     out_dir: str = "results/hexarotor"
-    # BO settings (BOConfig fields but BO_SET_BY_STUDY), every one filled in; see `load_config`.
-    bo: dict = dataclasses.field(default_factory=lambda: bo.check_settings({}, BO_SET_BY_STUDY))
 
-    def __post_init__(self):
-        def bad(field, allowed, value):
-            raise ValueError(f"{field}: allowed {allowed}, got {value!r}")
-
-        if self.preset not in ("reference", "fast"):
-            bad("preset", "'reference' or 'fast'", self.preset)
-        choices = (("shapes", self.shapes, list(SHAPES)),
-                   ("surfaces", (*self.surfaces, *self.batch_surfaces), sorted(FRICTION_PRESETS)),
-                   ("spaces", self.spaces, sorted(SEARCH_SPACES)), ("ablations", self.ablations, sorted(ABLATIONS)),
-                   ("safe_spaces", self.safe_spaces, sorted(SEARCH_SPACES)),
-                   ("cmaes_spaces", self.cmaes_spaces, sorted(SEARCH_SPACES)))
-        for field, values, allowed in choices:
-            for v in values:
-                if v not in allowed:
-                    bad(field, allowed, v)
-        if self.seeds < 1:
-            bad("seeds", ">= 1", self.seeds)
+    def check(self):
         if not self.n_init < self.budget:
-            bad("n_init", f"[1, budget - 1 = {self.budget - 1}]", self.n_init)
+            fail("n_init", f"must be in [1, budget - 1 = {self.budget - 1}], got {self.n_init}")
         if len(self.batch_q) != len(self.batch_rounds):
-            bad("batch_rounds", "one entry per batch_q", self.batch_rounds)
-        if any(q < 1 for q in self.batch_q) or any(r < 1 for r in self.batch_rounds):
-            bad("batch_q/batch_rounds", "q >= 1 and rounds >= 1", (self.batch_q, self.batch_rounds))
+            fail("batch_rounds", f"must have one entry per batch_q, got {self.batch_rounds}")
+        if len(self.cmaes_popsize) != len(self.cmaes_rounds):
+            fail("cmaes_rounds", f"must have one entry per cmaes_popsize, got {self.cmaes_rounds}")
         try:
             self.safe_config()
         except ValueError as e:
-            raise ValueError(f"safe_delta/safe_box_frac: {e}") from None
-        if len(self.cmaes_popsize) != len(self.cmaes_rounds):
-            bad("cmaes_rounds", "one entry per cmaes_popsize", self.cmaes_rounds)
-        if any(p < 2 for p in self.cmaes_popsize) or any(r < 1 for r in self.cmaes_rounds):
-            bad("cmaes_popsize/cmaes_rounds", "popsize >= 2 and rounds >= 1",
-                (self.cmaes_popsize, self.cmaes_rounds))
-        if not 0.0 < self.cmaes_sigma0 <= 1.0:
-            bad("cmaes_sigma0", "(0, 1] (a fraction of each bound's width)", self.cmaes_sigma0)
-        if self.unseen_friction < 0:
-            bad("unseen_friction", ">= 0", self.unseen_friction)
-
-    @property
-    def budget(self) -> int:
-        return self.bo["budget"]
+            fail("safe_delta/safe_box_frac", str(e))
 
     @property
     def n_init(self) -> int:
@@ -123,47 +96,5 @@ class StudyConfig:
         return safe_search.SafeSearchConfig(delta=self.safe_delta, box_frac=self.safe_box_frac,
                                             coordinates="log")
 
-    def to_dict(self) -> dict:
-        """Flat, as in the TOML file: the study's fields and the BO settings side by side."""
-        d = dataclasses.asdict(self)
-        return {**{k: v for k, v in d.items() if k != "bo"}, **self.bo}
 
-
-def load_config(path: str | None, overrides: dict[str, Any] | None = None) -> StudyConfig:
-    """Read a TOML file (flat keys: StudyConfig fields and BO settings), apply overrides, validate."""
-    data: dict[str, Any] = {}
-    if path:
-        with open(path, "rb") as f:
-            try:
-                data = tomllib.load(f)
-            except tomllib.TOMLDecodeError as e:
-                raise ValueError(f"config {path}: malformed TOML: {e}") from None
-    data.update(overrides or {})
-    fields = {f.name: f for f in dataclasses.fields(StudyConfig) if f.name != "bo"}
-    bo_keys = bo.settings(BO_SET_BY_STUDY)
-    for k in data:
-        if k not in fields and k not in bo_keys:
-            hint = " (set per method by the study)" if k in BO_SET_BY_STUDY else ""
-            raise ValueError(f"config: unknown field {k!r}{hint}; allowed: {sorted(fields)} and the "
-                             f"BO settings {sorted(bo_keys)}")
-    try:
-        settings = bo.check_settings({k: v for k, v in data.items() if k in bo_keys}, BO_SET_BY_STUDY)
-    except FieldError as e:
-        raise ValueError(f"config.{e.field}: {e.reason}") from None
-    study = {k: v for k, v in data.items() if k in fields}
-    for k, v in list(study.items()):
-        if isinstance(v, list):
-            study[k] = tuple(v)
-        default = fields[k].default
-        expected = type(default) if default is not None else None
-        if expected in (int, float) and not (isinstance(v, (int, float)) and not isinstance(v, bool)):
-            raise ValueError(f"config.{k}: expected a number, got {v!r}")
-        if expected is int and isinstance(v, float):
-            raise ValueError(f"config.{k}: expected an integer, got {v!r}")
-        if expected is str and not isinstance(v, str):
-            raise ValueError(f"config.{k}: expected a string, got {v!r}")
-        if expected is bool and not isinstance(v, bool):
-            raise ValueError(f"config.{k}: expected true or false, got {v!r}")
-        if expected is tuple and not isinstance(study[k], tuple):
-            raise ValueError(f"config.{k}: expected a list, got {v!r}")
-    return StudyConfig(bo=settings, **study)
+load_config = StudyConfig.load

@@ -9,16 +9,12 @@ but those the grid sweeps (BO_SET_BY_STUDY).
 from __future__ import annotations
 
 import dataclasses
-import tomllib
-from pathlib import Path
 
+from experiments import study_config
+from experiments.study_config import fail, setting
 from gp_jax import bo
-from gp_jax.validation import FieldError
 
 from .functions import SUPPORTED_DIMS, HillsFamily
-
-# BOConfig fields the grid sets per cell (or that hills functions never need: failure_value).
-BO_SET_BY_STUDY = ("dims", "failure_value", "acquisition", "acq_param", "optimizer", "n_init", "design")
 
 ACQUISITIONS = ("pi", "ei", "ucb")
 OPTIMIZERS = ("global", "local")
@@ -53,81 +49,52 @@ class Cell:
 
 
 @dataclasses.dataclass(frozen=True)
-class StudyConfig:
+class StudyConfig(study_config.StudyConfig):
     """Everything a study run needs. Field meanings are in the TOML files' comments."""
+
+    # BOConfig fields the grid sets per cell (or that hills functions never need: failure_value).
+    BO_SET_BY_STUDY = ("dims", "failure_value", "acquisition", "acq_param", "optimizer", "n_init", "design")
 
     name: str
     seed: int = 0
-    dims: tuple = (1, 2, 3, 4, 5)
-    num_functions: int = 100
+    dims: tuple[int, ...] = setting((1, 2, 3, 4, 5), choices=SUPPORTED_DIMS)
+    num_functions: int = setting(100, lo=2)  # >= 2: intervals need a spread
     # acquisition sweep: every acquisition x every optimiser, random init with sweep_n_init
-    acquisitions: tuple = ACQUISITIONS
-    pi_params: tuple = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)
-    ei_params: tuple = (1e-4, 1e-3, 1e-2, 1e-1, 1.0)
-    ucb_params: tuple = (0.1, 0.5, 1.0, 2.0, 5.0)
-    optimizers: tuple = OPTIMIZERS
-    sweep_design: str = "uniform"
-    sweep_n_init: int = 10
+    acquisitions: tuple[str, ...] = setting(ACQUISITIONS, choices=ACQUISITIONS)
+    pi_params: tuple[float, ...] = setting((1e-4, 1e-3, 1e-2, 1e-1, 1.0), lo=0)
+    ei_params: tuple[float, ...] = setting((1e-4, 1e-3, 1e-2, 1e-1, 1.0), lo=0)
+    ucb_params: tuple[float, ...] = setting((0.1, 0.5, 1.0, 2.0, 5.0), lo=0)
+    optimizers: tuple[str, ...] = setting(OPTIMIZERS, choices=OPTIMIZERS)
+    sweep_design: str = setting("uniform", choices=DESIGNS)
+    sweep_n_init: int = setting(10, lo=1)
     # initial-design comparison, one acquisition setting
-    init_designs: tuple = DESIGNS
-    init_n_inits: tuple = (10, 25)
-    init_acquisition: str = "pi"
-    init_param: float = 1e-3
-    init_optimizer: str = "global"
+    init_designs: tuple[str, ...] = setting(DESIGNS, choices=DESIGNS)
+    init_n_inits: tuple[int, ...] = setting((10, 25), lo=1)
+    init_acquisition: str = setting("pi", choices=ACQUISITIONS)
+    init_param: float = setting(1e-3, lo=0)
+    init_optimizer: str = setting("global", choices=OPTIMIZERS)
     # compute layout: at most max_runs_per_call runs per compiled call
-    max_runs_per_call: int = 4096
+    max_runs_per_call: int = setting(4096, lo=1)
     # stop starting new cells once the grid's wall time would pass this (None: no limit)
-    max_minutes: float | None = None
-    # function family
+    max_minutes: float | None = setting(None, above=0)
+    # function family (a [family] table in the TOML file)
     family: HillsFamily = HillsFamily()
-    # BO settings: budget, the surrogate fit and the acquisition optimisers, chunk_size (acquisition
-    # evaluations held at once per run); any BOConfig field but BO_SET_BY_STUDY. Unset: BOConfig's.
-    bo: dict = dataclasses.field(default_factory=dict)
+    # BO settings (`bo`, from the base): budget, the surrogate fit and the acquisition optimisers,
+    # chunk_size (acquisition evaluations held at once per run); any BOConfig field but BO_SET_BY_STUDY.
 
-    def __post_init__(self):
-        def fail(field, msg):
-            raise ValueError(f"config field '{field}': {msg}")
-
-        try:
-            object.__setattr__(self, "bo", bo.check_settings(self.bo, BO_SET_BY_STUDY))
-        except FieldError as e:
-            fail(e.field, e.reason)
+    def check(self):
         if not self.name or not all(c.isalnum() or c in "-_" for c in self.name):
             fail("name", f"must be non-empty letters, digits, '-' or '_', got {self.name!r}")
-        for d in self.dims:
-            if d not in SUPPORTED_DIMS:
-                fail("dims", f"{d} not in supported {SUPPORTED_DIMS}")
         if len(self.dims) == 0:
             fail("dims", "must list at least one dimension")
-        if self.num_functions < 2:
-            fail("num_functions", f"must be >= 2 (intervals need a spread), got {self.num_functions}")
         if self.budget < 2:
             fail("budget", f"must be >= 2, got {self.budget}")
-        choices = (("acquisitions", self.acquisitions, ACQUISITIONS),
-                   ("optimizers", (*self.optimizers, self.init_optimizer), OPTIMIZERS),
-                   ("init_designs", (*self.init_designs, self.sweep_design), DESIGNS),
-                   ("init_acquisition", (self.init_acquisition,), ACQUISITIONS))
-        for field, values, allowed in choices:
-            for v in values:
-                if v not in allowed:
-                    fail(field, f"{v!r} not in {allowed}")
-        for a in ACQUISITIONS:
-            ps = getattr(self, f"{a}_params")
-            if a in self.acquisitions and len(ps) == 0:
+        for a in self.acquisitions:
+            if len(getattr(self, f"{a}_params")) == 0:
                 fail(f"{a}_params", "must list at least one value")
-            if any(p < 0 for p in ps):
-                fail(f"{a}_params", f"values must be >= 0, got {ps}")
         for n in (*self.init_n_inits, self.sweep_n_init):
-            if not 1 <= n < self.budget:
+            if not n < self.budget:
                 fail("init_n_inits", f"initial points must be in [1, budget), got {n}")
-        if self.max_runs_per_call < 1:
-            fail("max_runs_per_call", f"must be >= 1, got {self.max_runs_per_call}")
-        if self.max_minutes is not None and not self.max_minutes > 0:
-            fail("max_minutes", f"must be > 0 or absent, got {self.max_minutes}")
-
-    @property
-    def budget(self) -> int:
-        return self.bo["budget"]
 
     def bo_config(self, cell: Cell) -> bo.BOConfig:
         """gp_jax static config of a cell. acq_param and the initial points (so the design) are
@@ -137,9 +104,6 @@ class StudyConfig:
                            **self.bo)
 
     # ------------------------------------------------------------------ cells
-    def acq_params(self, acquisition: str) -> tuple:
-        return tuple(float(p) for p in getattr(self, f"{acquisition}_params"))
-
     def cells(self) -> list[Cell]:
         """Cells grouped by dimension in the order of `dims` (a time-limited run finishes
         whole dimensions first).
@@ -153,50 +117,17 @@ class StudyConfig:
             cells: dict[tuple, list] = {}
             for a in self.acquisitions:
                 for o in self.optimizers:
-                    cells[(a, o, self.sweep_n_init)] = [(p, self.sweep_design) for p in self.acq_params(a)]
+                    cells[(a, o, self.sweep_n_init)] = [(p, self.sweep_design) for p in getattr(self, f"{a}_params")]
             for n in self.init_n_inits:
                 for dsg in self.init_designs:
                     key = (self.init_acquisition, self.init_optimizer, n)
-                    v = (float(self.init_param), dsg)
+                    v = (self.init_param, dsg)
                     if v not in cells.setdefault(key, []):
                         cells[key].append(v)
             out += [Cell(a, o, n, d, tuple(v)) for (a, o, n), v in cells.items()]
         return out
 
-    def to_dict(self) -> dict:
-        """Flat, as in the TOML file: the study's fields and the BO settings side by side."""
-        d = dataclasses.asdict(self)
-        settings = {k: list(v) if isinstance(v, tuple) else v for k, v in d.pop("bo").items()}
-        return {**d, **settings}
-
-
-def from_dict(raw: dict) -> StudyConfig:
-    """Build a StudyConfig from a plain dict (TOML tables flattened as documented)."""
-    raw = dict(raw)
-    known = {f.name for f in dataclasses.fields(StudyConfig)} - {"bo"}
-    bo_keys = bo.settings(BO_SET_BY_STUDY)
-    fam = raw.pop("family", {})
-    unknown = sorted(set(raw) - known - set(bo_keys))
-    if unknown:
-        raise ValueError(f"config field '{unknown[0]}': unknown field (known: {sorted(known)} and "
-                         f"the BO settings {sorted(bo_keys)})")
-    settings = {k: raw.pop(k) for k in list(raw) if k in bo_keys}
-    fam_known = {f.name for f in dataclasses.fields(HillsFamily)}
-    bad = sorted(set(fam) - fam_known)
-    if bad:
-        raise ValueError(f"config field 'family.{bad[0]}': unknown field (known: {sorted(fam_known)})")
-    if "name" not in raw:
-        raise ValueError("config field 'name': required")
-    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in raw.items()}
-    for k in ("seed", "num_functions", "sweep_n_init", "max_runs_per_call"):
-        if k in kw and (not isinstance(kw[k], int) or isinstance(kw[k], bool)):
-            raise ValueError(f"config field '{k}': must be an integer, got {kw[k]!r}")
-    return StudyConfig(family=HillsFamily(**fam), bo=settings, **kw)
-
 
 def load(path, **overrides) -> StudyConfig:
-    """Read a TOML file; keyword overrides (e.g. dims=(8, 12)) replace its fields."""
-    with open(Path(path), "rb") as f:
-        raw = tomllib.load(f)
-    raw.update({k: v for k, v in overrides.items() if v is not None})
-    return from_dict(raw)
+    """Read a TOML file; keyword overrides (e.g. dims=(8, 12)) replace its fields (None: left as is)."""
+    return StudyConfig.load(path, overrides)

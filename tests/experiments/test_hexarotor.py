@@ -13,7 +13,7 @@ from gp_jax import bo
 
 def test_bo_settings_come_from_boconfig(tmp_path):
     cfg = cfgm.load_config("experiments/hexarotor/small.toml")
-    assert set(cfg.bo) == set(bo.settings(cfgm.BO_SET_BY_STUDY))
+    assert set(cfg.bo) == set(bo.settings(cfgm.StudyConfig.BO_SET_BY_STUDY))
     assert (cfg.bo["fit_restarts"], cfg.bo["num_raw_samples"]) == (2, 512)  # the file
     assert cfg.bo["mean_kind"] == bo.BOConfig(dims=1).mean_kind  # BOConfig's default
     c = cfg.bo_config(4, "logistic", q=64, budget=138)
@@ -23,14 +23,14 @@ def test_bo_settings_come_from_boconfig(tmp_path):
     assert cfg.to_dict()["fit_steps"] == 40 and "bo" not in cfg.to_dict()  # flat, as in the file
     cfgm.load_config("experiments/hexarotor/full.toml")
     for text, field in (("fit_steps = -1\n", "config.fit_steps: must be >= 0"),
-                        ("budgte = 3\n", "unknown field 'budgte'"),
-                        ("optimizer = 'local'\n", "set per method by the study"),
+                        ("budgte = 3\n", "config.budgte: unknown field"),
+                        ("optimizer = 'local'\n", "config.optimizer: unknown field \\(set by the study itself\\)"),
                         ("n_init = 60\n", r"config.n_init: must be in \[1, budget=50\]"),
-                        ("cmaes_rounds = [5]\n", "cmaes_rounds: allowed one entry per cmaes_popsize"),
-                        ("cmaes_popsize = [1, 16]\n", "cmaes_popsize/cmaes_rounds: allowed popsize >= 2"),
-                        ("cmaes_sigma0 = 0.0\n", r"cmaes_sigma0: allowed \(0, 1\]"),
-                        ("cmaes_spaces = ['5d']\n", "cmaes_spaces: allowed"),
-                        ("safe_spaces = ['5d']\n", "safe_spaces: allowed"),
+                        ("cmaes_rounds = [5]\n", "config.cmaes_rounds: must have one entry per cmaes_popsize"),
+                        ("cmaes_popsize = [1, 16]\n", r"config.cmaes_popsize\[0\]: must be >= 2, got 1"),
+                        ("cmaes_sigma0 = 0.0\n", "config.cmaes_sigma0: must be > 0 and <= 1, got 0.0"),
+                        ("cmaes_spaces = ['5d']\n", r"config.cmaes_spaces\[0\]: must be one of"),
+                        ("safe_spaces = ['5d']\n", r"config.safe_spaces\[0\]: must be one of"),
                         ("safe_delta = 1.5\n", "safe_delta/safe_box_frac: .*delta")):
         p = tmp_path / "c.toml"
         p.write_text(text)

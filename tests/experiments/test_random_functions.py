@@ -55,25 +55,25 @@ def test_function_prefix_is_stable_and_seeded():
 
 
 def test_config_validation_names_field(tmp_path):
-    with pytest.raises(ValueError, match="'dims'"):
+    with pytest.raises(ValueError, match=r"config\.dims\b"):
         cfgm.StudyConfig(name="x", dims=(6,))
-    with pytest.raises(ValueError, match="'acquisitions'"):
+    with pytest.raises(ValueError, match=r"config\.acquisitions\b"):
         cfgm.StudyConfig(name="x", acquisitions=("poi",))
-    with pytest.raises(ValueError, match="'num_functions'"):
+    with pytest.raises(ValueError, match=r"config\.num_functions\b"):
         cfgm.StudyConfig(name="x", num_functions=1)
-    with pytest.raises(ValueError, match="'box_frac'"):
+    with pytest.raises(ValueError, match=r"config\.box_frac\b"):
         cfgm.StudyConfig(name="x", bo=dict(box_frac=0.0))
-    with pytest.raises(ValueError, match="'optimizer'"):  # swept by the grid, not a setting
+    with pytest.raises(ValueError, match=r"config\.optimizer\b"):  # swept by the grid, not a setting
         cfgm.StudyConfig(name="x", bo=dict(optimizer="local"))
     p = tmp_path / "c.toml"
     p.write_text('name = "x"\nnum_function = 3\n')
-    with pytest.raises(ValueError, match="'num_function'"):
+    with pytest.raises(ValueError, match=r"config\.num_function\b"):
         cfgm.load(p)
     p.write_text('name = "x"\nfit_steps = 2.5\n')
-    with pytest.raises(ValueError, match="'fit_steps'"):
+    with pytest.raises(ValueError, match=r"config\.fit_steps\b"):
         cfgm.load(p)
     p.write_text('dims = [1]\n')
-    with pytest.raises(ValueError, match="'name'"):
+    with pytest.raises(ValueError, match=r"config\.name\b"):
         cfgm.load(p)
 
 
