@@ -40,6 +40,7 @@ import gp_jax  # noqa: E402
 import mjx_hexa as mh  # noqa: E402
 from experiments.hexarotor.config import StudyConfig, load_config  # noqa: E402
 from mjx_hexa.app import compile_cache, interrupts, outdir  # noqa: E402
+from mjx_hexa.app.config import parse_override  # noqa: E402
 from mjx_hexa.learning import driver, runlog  # noqa: E402
 from mjx_hexa.learning.objective import GainObjective, Robust  # noqa: E402
 from mjx_hexa.sim.gains import DEFAULT_GAINS, EXPERT_GAINS, GAIN_BOUNDS, search_space  # noqa: E402
@@ -131,16 +132,18 @@ def traces(m):
                 contact_force_n=t["contact_force_n"].astype(np.float32))
 
 
-def method(cfg, name, space, spec, config, kind="bo", robust_frictions=None):
-    """A study method: BO (random search, or the safe learner) of `space` on the study's objective,
-    the default gains first in its initial design; robust_frictions: score each candidate over
-    these surfaces."""
+def method(cfg, name, spec, ablation="local+logistic", kind="bo", robust_frictions=None, **bo_settings):
+    """A study method named "<space>:<label>": BO (random search, or the safe learner) of that search
+    space on the study's objective, with the ablation's BOConfig (bo_settings: q, budget) and the
+    default gains first in its initial design; robust_frictions: score each candidate over these
+    surfaces."""
+    space = search_space(name.split(":")[0])
     objective = GainObjective(space, spec, mh.RolloutOptions(), cfg.episode_chunk_size)
     if robust_frictions is not None:
         objective = Robust(objective, tuple(float(mu) for mu in robust_frictions))
     first = tuple(map(tuple, space.project(DEFAULT_GAINS)[None]))
-    return driver.Method(name, config, objective, kind=kind, initial_points=first,
-                         safe=cfg.safe_config() if kind == "safe" else None)
+    return driver.Method(name, cfg.bo_config(space.dim, ablation, **bo_settings), objective, kind=kind,
+                         initial_points=first, safe=cfg.safe_config() if kind == "safe" else None)
 
 
 # ----------------------------------------------------------------------------- phases
@@ -157,26 +160,27 @@ def phase_baselines(cfg, scene, out):
 
 
 def protocol_methods(cfg, spec):
-    methods = []
-    for sp in cfg.spaces:
-        space = search_space(sp)
-        for abl in cfg.ablations:
-            methods.append(method(cfg, f"{sp}:{abl}", space, spec, cfg.bo_config(space.dim, abl)))
+    methods = [method(cfg, f"{sp}:{abl}", spec, abl) for sp in cfg.spaces for abl in cfg.ablations]
     if cfg.learn_12d:
-        s12 = search_space("12d")
-        methods.append(method(cfg, "12d:local+logistic", s12, spec, cfg.bo_config(12, "local+logistic")))
+        methods.append(method(cfg, "12d:local+logistic", spec))
     if cfg.random_search:
-        s4 = search_space("4d")
-        methods.append(method(cfg, "4d:random", s4, spec, cfg.bo_config(4, "neither"), kind="random"))
-    for sp in cfg.safe_spaces:
-        space = search_space(sp)
-        methods.append(method(cfg, f"{sp}:safe", space, spec, cfg.bo_config(space.dim, "local+logistic"),
-                              kind="safe"))
+        methods.append(method(cfg, "4d:random", spec, "neither", kind="random"))
+    methods += [method(cfg, f"{sp}:safe", spec, kind="safe") for sp in cfg.safe_spaces]
     return tuple(methods)
 
 
 # The running study's live report (mjx_hexa.app.report.StudyProgress), refreshed every round.
 _LIVE: list = []
+
+
+def report_round(rnd):
+    """After a round (a driver or CMA-ES Round): a line every 5 rounds, the live report, and a safe
+    point for Ctrl-C."""
+    if rnd.index in (1, rnd.num_rounds) or rnd.index % 5 == 0:
+        log(f"  round {rnd.index}/{rnd.num_rounds} ({rnd.seconds:.1f} s)")
+    for live in _LIVE:
+        live.round(rnd.index, rnd.num_rounds, rnd.seconds)
+    interrupts.check()
 
 
 def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
@@ -194,11 +198,7 @@ def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
 
     def on_round(rnd):
         store.append(rnd)
-        if rnd.index in (1, rnd.num_rounds) or rnd.index % 5 == 0:
-            log(f"  round {rnd.index}/{rnd.num_rounds} ({rnd.seconds:.1f} s)")
-        for live in _LIVE:
-            live.round(rnd.index, rnd.num_rounds, rnd.seconds)
-        interrupts.check()  # a safe point after each stored round: a rerun replays up to here
+        report_round(rnd)  # a safe point after each stored round: a rerun replays up to here
 
     result = driver.run(methods, scene, run_tasks, keys, on_round=on_round, replay=replay)
     return result, cell_idx, seed_idx, run_tasks
@@ -245,12 +245,11 @@ def phase_batch(cfg, scene, out):
     cells, tasks = task_grid(cfg, cfg.batch_surfaces)
     spec = episode_spec(cfg)
     cell_idx, seed_idx, _ = runs_for(cells, tasks, cfg.seeds)
-    space = search_space("4d")
     res = dict(cells=cells, variants=[])
     arrays = dict(cell_idx=cell_idx, seed_idx=seed_idx)
     for q, rounds in zip(cfg.batch_q, cfg.batch_rounds):
         budget = cfg.n_init + q * rounds
-        m = method(cfg, f"4d:q{q}", space, spec, cfg.bo_config(4, "local+logistic", q=q, budget=budget))
+        m = method(cfg, f"4d:q{q}", spec, q=q, budget=budget)
         log(f"batch: q = {q}, {rounds} rounds, {budget} episodes per run, {len(cell_idx)} runs")
         result = learn_runs(cfg, scene, (m,), cells, tasks, out, f"batch-q{q}")[0]
         state, hist = result.states[0], result.history[0]
@@ -272,9 +271,8 @@ def phase_robust(cfg, scene, out):
     tasks = [mh.make_task(sh, cfg.surfaces[0], preset=cfg.preset) for sh in cfg.shapes]
     spec = episode_spec(cfg)
     frictions = [mh.FRICTION_PRESETS[s] for s in cfg.surfaces]
-    space = search_space("4d")
-    m = method(cfg, "4d:robust", space, spec, cfg.bo_config(4, "local+logistic"),
-               robust_frictions=frictions)
+    m = method(cfg, "4d:robust", spec, robust_frictions=frictions)
+    space = m.objective.space
     log(f"robust: mean reward over {len(cfg.surfaces)} surfaces, {len(cells) * cfg.seeds} runs")
     result, cell_idx, seed_idx, _ = learn_runs(cfg, scene, (m,), cells, tasks, out, "robust")
     state = result.states[0]
@@ -298,8 +296,10 @@ def phase_robust(cfg, scene, out):
                 best_mean_reward=b["reward"].tolist(), evaluations=evals)
 
 
-def _bo_starts(cfg, cells, protocol_summary, out):
+def _bo_starts(cfg, cells, out):
     """Best 4-D BO point (seed 0) per cell, from the protocol or from the batch phase's q = 1 runs."""
+    path = os.path.join(out, "protocol.json")
+    protocol_summary = json.load(open(path)) if os.path.exists(path) else None
     main = protocol_summary["methods"][0] if protocol_summary else None
     if main is not None and main.startswith("4d"):
         pcells = [tuple(c) for c in protocol_summary["cells"]]
@@ -316,7 +316,7 @@ def _bo_starts(cfg, cells, protocol_summary, out):
     return None, None
 
 
-def phase_gradient(cfg, scene, out, protocol_summary):
+def phase_gradient(cfg, scene, out):
     """Gradient ascent on the 4-D learned values in log space with optax Adam, at equal episode budgets:
     smoothed (antithetic, 2 * pairs + 1 episodes a step) and exact forward mode through the converged
     solver (float64, 1 episode and 4 tangents a step), both on the study's objective. Hybrid: BO's best point (protocol, 4d:local+logistic) polished by
@@ -354,41 +354,40 @@ def phase_gradient(cfg, scene, out, protocol_summary):
         upd, st = opt.update(-grad, st, z)
         return (optax.apply_updates(z, upd), st), val
 
-    def runs(step_fn):
-        """jit of a vmap over (z0, task, key) of `steps` steps; the scene is an argument, not a constant."""
-        def one(sc, z0, task, key):
-            keys = jax.random.split(key, steps)
-            (z, _), vals = jax.lax.scan(lambda c, k: step_fn(c, k, sc, task), (z0, opt.init(z0)), keys)
-            return z, vals
-        return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
-
     task_b = jax.tree_util.tree_map(jnp.asarray, mh.stack_tasks(tasks))
     z_default = jnp.log(jnp.asarray(space.project(DEFAULT_GAINS), F64))
     z_defaults = jnp.broadcast_to(z_default, (len(cells), z_default.shape[0]))
     keys = run_keys(cfg, cells, np.arange(len(cells)), np.zeros(len(cells), int))
     res = dict(cells=cells, steps=steps, pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma)
+
     def timed(step_fn, sc, z0):
+        """`steps` steps from each z0 on its task: one jit of a vmap over (z0, task, key), the scene
+        an argument, not a constant. Returns (last z, rewards and wall time)."""
+        def one(sc, z0, task, key):
+            step_keys = jax.random.split(key, steps)
+            (z, _), vals = jax.lax.scan(lambda c, k: step_fn(c, k, sc, task), (z0, opt.init(z0)), step_keys)
+            return z, vals
+
         t0 = time.perf_counter()
-        z, vals = runs(step_fn)(sc, z0, task_b, keys)
+        z, vals = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))(sc, z0, task_b, keys)
         return z, dict(rewards=np.asarray(vals).tolist(), wall_s=time.perf_counter() - t0)
 
-    z_s, r = timed(smoothed_step, scene, z_defaults)
+    last = {}  # each method's last iterate
+    last["smoothed"], r = timed(smoothed_step, scene, z_defaults)
     res["smoothed"] = dict(episodes_per_step=2 * cfg.gradient_pairs + 1, **r)
-    z_e, r = timed(exact_step, scene64, z_defaults)
+    last["exact"], r = timed(exact_step, scene64, z_defaults)
     res["exact"] = dict(episodes_per_step=1, **r)
     # Hybrid: polish BO's best (first seed of the protocol's main method on the same cells, or of the
     # batch phase's sequential q = 1 variant when the protocol did not run).
-    x0, r0 = _bo_starts(cfg, cells, protocol_summary, out)
+    x0, r0 = _bo_starts(cfg, cells, out)
     if x0 is not None:
-        z_h, r = timed(smoothed_step, scene, jnp.log(jnp.asarray(np.asarray(x0), F64)))
+        last["hybrid"], r = timed(smoothed_step, scene, jnp.log(jnp.asarray(np.asarray(x0), F64)))
         res["hybrid"] = dict(start_reward=r0, **r)
-    # Final E_t of each method's last iterate.
-    finals = {}
-    for name, z in (("smoothed", z_s), ("exact", z_e)) + ((("hybrid", z_h),) if "hybrid" in res else ()):
+    res["final"] = {}  # the reward and E_t of each method's last iterate
+    for name, z in last.items():
         g = np.asarray(space.expand(jnp.clip(jnp.exp(z), lo, hi)))
         mm = evaluate_gains(scene, spec, g, mh.stack_tasks(tasks), learned_mask=space.learned_mask())
-        finals[name] = dict(reward=mm.reward.tolist(), tracking_error_m=mm.tracking_error_m.tolist())
-    res["final"] = finals
+        res["final"][name] = dict(reward=mm.reward.tolist(), tracking_error_m=mm.tracking_error_m.tolist())
     return res
 
 
@@ -411,16 +410,8 @@ def phase_cmaes(cfg, scene, out):
         for popsize, rounds in zip(cfg.cmaes_popsize, cfg.cmaes_rounds):
             name = f"{sp}:cmaes-p{popsize}x{rounds}"
             log(f"cmaes: {name}, {len(cell_idx)} runs x {popsize * rounds} episodes")
-
-            def on_round(rnd):
-                if rnd.index in (1, rnd.num_rounds) or rnd.index % 5 == 0:
-                    log(f"  round {rnd.index}/{rnd.num_rounds} ({rnd.seconds:.1f} s)")
-                for live in _LIVE:
-                    live.round(rnd.index, rnd.num_rounds, rnd.seconds)
-                interrupts.check()
-
             es = evolution.run(evolution.CMAESConfig(popsize, rounds, cfg.cmaes_sigma0), objective, scene,
-                               run_tasks, keys, x0, on_round=on_round)
+                               run_tasks, keys, x0, on_round=report_round)
             et = np.asarray(es.history.aux["tracking_error_m"])
             failed = np.asarray(es.history.failed)
             best = np.argmax(np.where(failed, -np.inf, es.history.y), 1)
@@ -445,21 +436,11 @@ def main(argv=None):
     ap.add_argument("--phases", default=",".join(PHASES))
     ap.add_argument("--force", action="store_true", help="re-run phases whose results exist")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a config field (TOML value syntax)")
+                    help="override a config field (TOML value syntax; a bare word is a string)")
     args = ap.parse_args(argv)
     compile_cache.enable()
-    import tomllib
-
-    overrides = {}
     try:
-        for item in args.set:
-            k, sep, v = item.partition("=")
-            if not sep or not k.strip():
-                raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
-            try:
-                overrides[k.strip()] = tomllib.loads(f"v = {v}")["v"]
-            except tomllib.TOMLDecodeError as e:
-                raise ValueError(f"--set {k.strip()}: malformed TOML value {v.strip()!r} ({e})") from None
+        overrides = dict(parse_override(item, sectioned=False) for item in args.set)
         phases = [p.strip() for p in args.phases.split(",") if p.strip()]
         for p in phases:
             if p not in PHASES:
@@ -497,12 +478,7 @@ def _run_phases(cfg, phases, out, force):
         _LIVE[0].phase(p)
         log(f"{p}: running (the first round compiles)")
         t0 = time.perf_counter()
-        if p == "gradient":
-            prot = os.path.join(out, "protocol.json")
-            prot = json.load(open(prot)) if os.path.exists(prot) else None
-            res = phase_gradient(cfg, scene, out, prot)
-        else:
-            res = globals()[f"phase_{p}"](cfg, scene, out)
+        res = globals()[f"phase_{p}"](cfg, scene, out)
         res["phase_wall_s"] = time.perf_counter() - t0
         runlog.atomic_write(path, json.dumps(res))
         log(f"{p}: {res['phase_wall_s']:.1f} s")

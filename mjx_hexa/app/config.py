@@ -10,6 +10,7 @@ makes the run's learner the safe one (`learning.driver.Method` kind "safe").
 from __future__ import annotations
 
 import copy
+import functools
 import json
 import math
 import tomllib
@@ -34,7 +35,8 @@ BO_KEYS = tuple(bo.settings(exclude=BO_NOT_IN_CONFIG))
 SAFE_KEYS = tuple(safe_search.settings())
 
 # Every key the tool reads, with its default. None means "not set" (left out of the written TOML).
-# Types are taken from the defaults; `_TYPES` lists the keys whose default is None.
+# A key's type is its default's; of a key whose default is None, float if it has a range (`_RANGES`),
+# a string if it has choices (`_CHOICES`), else a list.
 DEFAULTS: dict[str, dict[str, Any]] = {
     "run": dict(seed=0, out="results/mjx-hexa/run", name="run"),
     "task": dict(shape="circle", surface="glass", preset="fast", radius_m=None, speed_mps=None,
@@ -56,11 +58,6 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "render": dict(width=480, height=360, fps=20, frames=True, gif=True, max_frames=400,
                    azimuth=-30.0, elevation=-12.0, distance=None),
 }
-_TYPES = {"episode.phases": str, "task.radius_m": float, "task.speed_mps": float, "task.depth_m": float,
-          "task.center_y_m": float, "task.center_z_m": float, "episode.trace_s": float,
-          "episode.settle_s": float, "episode.ramp_s": float, "episode.hold_s": float,
-          "episode.max_no_contact_s": float, "episode.max_saturation_s": float,
-          "gains.values": list, "learn.bounds": list, "render.distance": float}
 _CHOICES = {
     "task.shape": SHAPES, "task.preset": ("reference", "fast"), "episode.phases": tuple(PHASES),
     "learn.space": tuple(SEARCH_SPACES),
@@ -84,16 +81,20 @@ def defaults() -> dict[str, dict[str, Any]]:
     return copy.deepcopy(DEFAULTS)
 
 
-def _type_of(field: str):
+def _kind(field: str) -> str:
+    """The type of a key as `bo.check_type` reads it (see DEFAULTS)."""
     sec, key = field.split(".")
-    return _TYPES.get(field, type(DEFAULTS[sec][key]))
+    default = DEFAULTS[sec][key]
+    if default is not None:
+        return type(default).__name__
+    return "float" if field in _RANGES else "str" if field in _CHOICES else "tuple"
 
 
-def _checked(field: str, v, kind: str):
-    """v as a value of type `kind` ("int", "float", "str", "bool", "tuple"), checked by BOConfig's
-    type check (`bo.check_type`: numbers finite, integers whole), or ConfigError."""
+def _checked(field: str, v, kind: str, choices=None, lo=None, hi=None):
+    """v as a value of type `kind`, one of `choices` and inside [lo, hi] where given, checked by
+    BOConfig's field check (`bo.check_type`: numbers finite, integers whole), or ConfigError."""
     try:
-        return bo.check_type(field, v, kind)
+        return bo.check_type(field, v, kind, choices, lo, hi)
     except FieldError as e:
         raise ConfigError(f"{e.field}: {e.reason}") from None
 
@@ -101,16 +102,8 @@ def _checked(field: str, v, kind: str):
 def _check_value(field: str, v):
     if v is None:
         return None
-    kind = _type_of(field)
-    v = _checked(field, v, "tuple" if kind is list else kind.__name__)
-    if kind is list:
-        return list(v)
-    if field in _CHOICES and v not in _CHOICES[field]:
-        raise ConfigError(f"{field}: unknown value {v!r}; allowed: {list(_CHOICES[field])}")
-    lo, hi = _RANGES.get(field, (None, None))
-    if (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise ConfigError(f"{field}: allowed range [{lo}, {hi}], got {v!r}")
-    return v
+    v = _checked(field, v, _kind(field), _CHOICES.get(field), *_RANGES.get(field, (None, None)))
+    return list(v) if isinstance(v, tuple) else v
 
 
 def _check_surface(v):
@@ -137,11 +130,7 @@ def _check_gains_base(v):
 def _check_gain_list(field, v):
     if not isinstance(v, (list, tuple)) or len(v) != NUM_GAINS:
         raise ConfigError(f"{field}: expected a list of {NUM_GAINS} gains, got {v!r}")
-    lo, hi = GAIN_BOUNDS
-    for i, x in enumerate(_checked(field, v, "tuple")):
-        if not lo <= x <= hi:
-            raise ConfigError(f"{field}[{i}]: allowed range [{lo}, {hi}], got {x!r}")
-    return [float(x) for x in v]
+    return list(_checked(field, v, "tuple", None, *GAIN_BOUNDS))
 
 
 def validate(cfg: dict) -> dict:
@@ -171,19 +160,14 @@ def validate(cfg: dict) -> dict:
             else:
                 out[sec][key] = _check_value(field, v)
     learn = out["learn"]
-    try:
-        checked = bo.check_settings({k: learn[k] for k in BO_KEYS}, exclude=BO_NOT_IN_CONFIG)
-    except FieldError as e:
-        raise ConfigError(f"learn.{e.field}: {e.reason}") from None
-    for k, v in checked.items():  # normalised values (numbers as floats, lists for tuples)
-        learn[k] = list(v) if isinstance(v, tuple) else v
-    safe = out["safe"]
-    try:
-        checked = safe_search.check_settings({k: safe[k] for k in SAFE_KEYS})
-    except FieldError as e:
-        raise ConfigError(f"safe.{e.field}: {e.reason}") from None
-    for k, v in checked.items():
-        safe[k] = list(v) if isinstance(v, tuple) else v
+    for sec, keys, check in (("learn", BO_KEYS, functools.partial(bo.check_settings, exclude=BO_NOT_IN_CONFIG)),
+                             ("safe", SAFE_KEYS, safe_search.check_settings)):
+        try:
+            checked = check({k: out[sec][k] for k in keys})
+        except FieldError as e:
+            raise ConfigError(f"{sec}.{e.field}: {e.reason}") from None
+        for k, v in checked.items():  # normalised values (numbers as floats, lists for tuples)
+            out[sec][k] = list(v) if isinstance(v, tuple) else v
     if learn["bounds"] is not None:
         b = learn["bounds"]
         if len(b) != 2:
@@ -196,13 +180,6 @@ def validate(cfg: dict) -> dict:
     if out["evaluate"]["chunk_size"] > out["evaluate"]["max_batch"]:
         raise ConfigError("evaluate.chunk_size: must be <= evaluate.max_batch")
     return out
-
-
-def parse_toml(text: str, source: str = "<string>") -> dict:
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"config {source}: malformed TOML: {e}") from None
 
 
 def load(path: str | None = None, overrides: list[str] | dict | None = None) -> dict:
@@ -219,17 +196,21 @@ def load(path: str | None = None, overrides: list[str] | dict | None = None) -> 
             raise ConfigError(f"config: cannot read {path}: {e.strerror}") from None
         except UnicodeDecodeError:
             raise ConfigError(f"config {path}: malformed TOML: not UTF-8 text") from None
-        data = parse_toml(text, path)
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"config {path}: malformed TOML: {e}") from None
     apply_overrides(data, overrides or {})
     return validate(data)
 
 
-def parse_override(item: str) -> tuple[str, Any]:
-    """'learn.budget=8' -> ('learn.budget', 8); a value that is not TOML is taken as a string."""
+def parse_override(item: str, sectioned: bool = True) -> tuple[str, Any]:
+    """'learn.budget=8' -> ('learn.budget', 8) (sectioned=False: 'budget=8', the studies' flat keys);
+    a value that is not TOML is taken as a string."""
     key, sep, raw = item.partition("=")
     key = key.strip()
-    if not sep or "." not in key:
-        raise ConfigError(f"--set: expected SECTION.KEY=VALUE, got {item!r}")
+    if not sep or not key or (sectioned and "." not in key):
+        raise ConfigError(f"--set: expected {'SECTION.KEY' if sectioned else 'KEY'}=VALUE, got {item!r}")
     raw = raw.strip()
     try:
         value = tomllib.loads(f"v = {raw}")["v"]

@@ -101,8 +101,7 @@ def build_method(cfg: dict, config: bo.BOConfig, objective, initial_points) -> d
     """The run's learner: plain BO, or the safe method when safe.enabled ([safe]'s SafeSearchConfig)."""
     if not cfg["safe"]["enabled"]:
         return driver.Method("learn", config, objective, initial_points=initial_points)
-    safe = safe_search.SafeSearchConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                           for k, v in cfg["safe"].items() if k != "enabled"})
+    safe = safe_search.SafeSearchConfig(**{k: v for k, v in cfg["safe"].items() if k != "enabled"})
     return driver.Method("learn", config, objective, kind="safe", initial_points=initial_points, safe=safe)
 
 
@@ -276,108 +275,101 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
     if resume and not os.path.exists(log_path):
         raise cfgm.ConfigError(f"--resume: no log at {log_path}")
     outdir.prepare(out_dir)
-    with runlock.hold(out_dir):
-        return _run(cfg, out_dir, log_path, task, space, config, objective, resume, repair_log,
-                    show_progress, scene, echo, on_progress)
-
-
-def _run(cfg, out_dir, log_path, task, space, config, objective, resume, repair_log, show_progress,
-         scene, echo, on_progress) -> LearnResult:
-    """`learn` once its inputs are checked and the run folder is locked."""
-    scene = make_scene() if scene is None else scene
-    robot = airframe_record(scene)
-    header = dict(config=cfg, device=device_info(), space=space.name, dims=space.dim,
-                  gain_names_learned=list(space.names), **robot)
-    log, logged, check_replay = _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo)
-    atomic_write(os.path.join(out_dir, "config.toml"), cfgm.to_toml(cfg))
-    atomic_write(os.path.join(out_dir, "config.json"), json.dumps(cfg, indent=1))
-    if on_progress is not None:  # the report exists from the start (0 evaluations, compiling)
-        on_progress(out_dir, False)
-
-    first = None
-    if cfg["learn"]["first_point_default"]:
-        lo, hi = space.lower_upper()
-        first = tuple(map(tuple, np.clip(space.project(np.asarray(space.base)), lo, hi)[None]))
-    method = build_method(cfg, config, objective, first)
-    expand, base = space.expansion()
-    t_record = task_record(cfg, task)
-    on = progress.enabled(show_progress)
-    pbar = progress.bar(config.budget, initial=min(len(logged), config.budget), desc="learn", on=on)
-    # Per-round lines only with the bar: under CI or a non-TTY the run stays quiet (the log has it all).
-    say = pbar.write if on else (lambda s: None)
-    records = list(logged)
-
-    def on_round(rnd: driver.Round):
-        state = rnd.states[0]
-        k = min(rnd.x[0].shape[1], config.budget - rnd.first_row[0])
-        key_now = _key_list(state.key[0])
-        xs = rnd.x[0][0, :k]
-        obs = jax.tree_util.tree_map(lambda a: a[0], rnd.obs[0])
-        for j, r in enumerate(r for r in logged if r["round"] == rnd.index):
-            if r["rng_key"] != key_now:
-                raise runlog.CorruptLogError(
-                    f"{log_path}: evaluation {r['index']}: its PRNG key does not match the replay "
-                    "(a different seed or program wrote this log)")
-            if not rnd.replayed and not np.array_equal(np.asarray(r["x"], np.float64), xs[j]):
-                raise runlog.CorruptLogError(
-                    f"{log_path}: evaluation {r['index']}: logged point {r['x']} != replayed "
-                    f"{xs[j].tolist()} (log written by another backend or program version)")
-        if rnd.replayed:
-            interrupts.check()  # a safe point: every finished evaluation is in the log
-            return
-        start = rnd.first_row[0]
-        new = observation_records(obs, k)
-        for j in range(len(records) - start, k):  # a partly logged round keeps its logged lines
-            gains = base + xs[j] @ expand.T
-            full = dict(type="eval", index=start + j, round=rnd.index, slot=j,
-                        x=[float(v) for v in xs[j]], gains=[float(v) for v in gains],
-                        task=t_record, **new[j], rng_key=key_now, elapsed_s=rnd.seconds / k)
-            if method.kind == "safe":  # P(safe) it was proposed with (None: the initial design)
-                full["p_safe"] = _finite_or_none(np.asarray(state.p_safe)[0, start + j])
-            log.append(full)
-            records.append(full)
-            pbar.update(1)
-        y = np.asarray(state.y[0])[np.asarray(state.mask[0])]
-        nf = int(np.sum(np.asarray(state.failed[0]) & np.asarray(state.mask[0])))
-        best = float(np.max(y))
-        pbar.set_postfix_str(f"best {best:.3f}, failures {nf}")
-        say(f"round {rnd.index:3d}: {k} eval{'s' if k != 1 else ''}, reward "
-            f"{max(float(v) for v in obs.y[:k]):9.4f}, best so far {best:9.4f}, "
-            f"failures {nf}/{int(state.count[0])}")
-        if on_progress is not None:
+    with runlock.hold(out_dir):  # the run folder is locked from here to the end
+        scene = make_scene() if scene is None else scene
+        robot = airframe_record(scene)
+        header = dict(config=cfg, device=device_info(), space=space.name, dims=space.dim,
+                      gain_names_learned=list(space.names), **robot)
+        log, logged, check_replay = _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo)
+        atomic_write(os.path.join(out_dir, "config.toml"), cfgm.to_toml(cfg))
+        atomic_write(os.path.join(out_dir, "config.json"), json.dumps(cfg, indent=1))
+        if on_progress is not None:  # the report exists from the start (0 evaluations, compiling)
             on_progress(out_dir, False)
-        interrupts.check()  # a safe point: the round in flight is logged
 
-    tasks = broadcast_task(task, 1)
-    keys = jax.random.PRNGKey(cfg["run"]["seed"])[None]
-    t0 = time.perf_counter()
-    try:
-        # A round of few episodes runs where a step has the least latency (the CPU, on a GPU host).
-        device = Placement(cfg["evaluate"]["cpu_max_batch"]).device_for(max(config.n_init, config.q))
-        result = driver.run([method], scene, tasks, keys, on_round=on_round, device=device,
-                            replay=_replay(logged, config), check_replay=check_replay)
-    except driver.ReplayMismatch as err:  # a logged point this run would not have asked
-        raise runlog.CorruptLogError(f"{log_path}: {err}") from None
-    finally:
-        pbar.close()
-        log.close()
+        first = None
+        if cfg["learn"]["first_point_default"]:
+            lo, hi = space.lower_upper()
+            first = tuple(map(tuple, np.clip(space.project(np.asarray(space.base)), lo, hi)[None]))
+        method = build_method(cfg, config, objective, first)
+        expand, base = space.expansion()
+        t_record = task_record(cfg, task)
+        on = progress.enabled(show_progress)
+        pbar = progress.bar(config.budget, initial=min(len(logged), config.budget), desc="learn", on=on)
+        # Per-round lines only with the bar: under CI or a non-TTY the run stays quiet (the log has it all).
+        say = pbar.write if on else (lambda s: None)
+        records = list(logged)
 
-    state = jax.tree_util.tree_map(lambda a: a[0], result.states[0])
-    with_y = np.where(state.mask, state.y, -np.inf)
-    ib = int(np.argmax(with_y))
-    summary = dict(
-        evaluations=int(state.count), rounds=result.rounds + 1, best_index=ib,
-        best_reward=float(state.y[ib]), best_x=[float(v) for v in state.X[ib]],
-        best_gains=records[ib]["gains"], learned=list(space.names),
-        failures=int(np.sum(state.failed & state.mask)),
-        best_so_far=[float(v) for v in np.maximum.accumulate(with_y)],
-        y=[float(v) for v in state.y], resumed_from=len(logged),
-        best_tracking_error_m=records[ib]["metrics"]["tracking_error_m"],
-        wall_s=time.perf_counter() - t0, device=device_info(), **robot)
-    atomic_write(os.path.join(out_dir, "result.json"), json.dumps(summary, indent=1))
-    if on_progress is not None:
-        on_progress(out_dir, True)
-    return LearnResult(state=state, records=records, summary=summary)
+        def on_round(rnd: driver.Round):
+            state = rnd.states[0]
+            k = min(rnd.x[0].shape[1], config.budget - rnd.first_row[0])
+            key_now = _key_list(state.key[0])
+            xs = rnd.x[0][0, :k]
+            obs = jax.tree_util.tree_map(lambda a: a[0], rnd.obs[0])
+            for j, r in enumerate(r for r in logged if r["round"] == rnd.index):
+                if r["rng_key"] != key_now:
+                    raise runlog.CorruptLogError(
+                        f"{log_path}: evaluation {r['index']}: its PRNG key does not match the replay "
+                        "(a different seed or program wrote this log)")
+                if not rnd.replayed and not np.array_equal(np.asarray(r["x"], np.float64), xs[j]):
+                    raise runlog.CorruptLogError(
+                        f"{log_path}: evaluation {r['index']}: logged point {r['x']} != replayed "
+                        f"{xs[j].tolist()} (log written by another backend or program version)")
+            if rnd.replayed:
+                interrupts.check()  # a safe point: every finished evaluation is in the log
+                return
+            start = rnd.first_row[0]
+            new = observation_records(obs, k)
+            for j in range(len(records) - start, k):  # a partly logged round keeps its logged lines
+                gains = base + xs[j] @ expand.T
+                full = dict(type="eval", index=start + j, round=rnd.index, slot=j,
+                            x=[float(v) for v in xs[j]], gains=[float(v) for v in gains],
+                            task=t_record, **new[j], rng_key=key_now, elapsed_s=rnd.seconds / k)
+                if method.kind == "safe":  # P(safe) it was proposed with (None: the initial design)
+                    full["p_safe"] = _finite_or_none(np.asarray(state.p_safe)[0, start + j])
+                log.append(full)
+                records.append(full)
+                pbar.update(1)
+            y = np.asarray(state.y[0])[np.asarray(state.mask[0])]
+            nf = int(np.sum(np.asarray(state.failed[0]) & np.asarray(state.mask[0])))
+            best = float(np.max(y))
+            pbar.set_postfix_str(f"best {best:.3f}, failures {nf}")
+            say(f"round {rnd.index:3d}: {k} eval{'s' if k != 1 else ''}, reward "
+                f"{max(float(v) for v in obs.y[:k]):9.4f}, best so far {best:9.4f}, "
+                f"failures {nf}/{int(state.count[0])}")
+            if on_progress is not None:
+                on_progress(out_dir, False)
+            interrupts.check()  # a safe point: the round in flight is logged
+
+        tasks = broadcast_task(task, 1)
+        keys = jax.random.PRNGKey(cfg["run"]["seed"])[None]
+        t0 = time.perf_counter()
+        try:
+            # A round of few episodes runs where a step has the least latency (the CPU, on a GPU host).
+            device = Placement(cfg["evaluate"]["cpu_max_batch"]).device_for(max(config.n_init, config.q))
+            result = driver.run([method], scene, tasks, keys, on_round=on_round, device=device,
+                                replay=_replay(logged, config), check_replay=check_replay)
+        except driver.ReplayMismatch as err:  # a logged point this run would not have asked
+            raise runlog.CorruptLogError(f"{log_path}: {err}") from None
+        finally:
+            pbar.close()
+            log.close()
+
+        state = jax.tree_util.tree_map(lambda a: a[0], result.states[0])
+        with_y = np.where(state.mask, state.y, -np.inf)
+        ib = int(np.argmax(with_y))
+        summary = dict(
+            evaluations=int(state.count), rounds=result.rounds + 1, best_index=ib,
+            best_reward=float(state.y[ib]), best_x=[float(v) for v in state.X[ib]],
+            best_gains=records[ib]["gains"], learned=list(space.names),
+            failures=int(np.sum(state.failed & state.mask)),
+            best_so_far=[float(v) for v in np.maximum.accumulate(with_y)],
+            y=[float(v) for v in state.y], resumed_from=len(logged),
+            best_tracking_error_m=records[ib]["metrics"]["tracking_error_m"],
+            wall_s=time.perf_counter() - t0, device=device_info(), **robot)
+        atomic_write(os.path.join(out_dir, "result.json"), json.dumps(summary, indent=1))
+        if on_progress is not None:
+            on_progress(out_dir, True)
+        return LearnResult(state=state, records=records, summary=summary)
 
 
 def history(records: list[dict]) -> list[dict]:
