@@ -113,9 +113,9 @@ def run_cell(cfg: cfgm.StudyConfig, cell: cfgm.Cell, hills: fns.Hills,
 
     t0 = time.perf_counter()
     compiled = jax.jit(make_cell_fn(bcfg)).lower(*sl(0)).compile()
-    t_compile = time.perf_counter() - t0
+    timing = {"compile_s": time.perf_counter() - t0, "num_runs": R, "calls": calls, "runs_per_call": per_call}
     if compile_only:
-        return {}, {"compile_s": t_compile, "num_runs": R, "calls": calls, "runs_per_call": per_call}
+        return {}, timing
     outs = []
     t1 = time.perf_counter()
     for i in range(calls):
@@ -126,12 +126,8 @@ def run_cell(cfg: cfgm.StudyConfig, cell: cfgm.Cell, hills: fns.Hills,
         k: np.concatenate([o[k] for o in outs])[:R].reshape((V, F) + outs[0][k].shape[1:]).astype(np.float32)
         for k in outs[0]
     }
-    timing = {
-        "compile_s": t_compile, "run_s": t_run, "total_s": t_compile + t_run,
-        "num_runs": R, "calls": calls, "runs_per_call": per_call,
-        # vmapped runs share one computation: per-run time is amortised over the cell
-        "seconds_per_run": t_run / R,
-    }
+    # vmapped runs share one computation: per-run time is amortised over the cell
+    timing.update(run_s=t_run, total_s=timing["compile_s"] + t_run, seconds_per_run=t_run / R)
     return arrays, timing
 
 
@@ -217,20 +213,14 @@ def main(argv=None):
                     help="only compile each cell and print its compile time (writes nothing)")
     args = ap.parse_args(argv)
     compile_cache.enable()
-    with gp_jax.float64():  # the grid is BO on float64 functions
-        return _main(args)
-
-
-def _main(args):
     cfg = cfgm.load(args.config, num_functions=args.num_functions)
     only = tuple(int(x) for x in args.only_dims.split(",")) if args.only_dims else None
-    if args.compile_only:
-        compile_times(cfg, only, log=lambda s: print(s, flush=True))
-        return
     out = Path(args.out) if args.out else DEFAULT_ROOT / cfg.name
-    print(f"config {args.config} -> {out}; devices {jax.devices()}", flush=True)
-    run_study(cfg, out, only_dims=only, max_minutes=args.max_minutes,
-              log=lambda s: print(s, flush=True))
+    with gp_jax.float64():  # the grid is BO on float64 functions
+        if args.compile_only:
+            return compile_times(cfg, only, log=lambda s: print(s, flush=True))
+        print(f"config {args.config} -> {out}; devices {jax.devices()}", flush=True)
+        run_study(cfg, out, only_dims=only, max_minutes=args.max_minutes, log=lambda s: print(s, flush=True))
 
 
 if __name__ == "__main__":

@@ -299,7 +299,7 @@ def cmd_evaluate(args) -> int:
     figure = cfg["evaluate"]["figure"]
     spec = L.build_spec(cfg, task, record_every=10 if figure else 0)
     outdir.prepare(out)  # before the simulation, which can take hours for a large batch
-    with runlock.hold(out):
+    with runlock.acquire(out):
         return _evaluate(cfg, args, gains, task, spec, figure, out)
 
 
@@ -366,7 +366,7 @@ def cmd_render(args) -> int:
 
     spec = L.build_spec(cfg, task, record_every=render.RECORD_EVERY)
     outdir.prepare(out)
-    with runlock.hold(out):
+    with runlock.acquire(out):
         return _render(cfg, args, gains, task, spec, out)
 
 

@@ -232,25 +232,14 @@ def apply_overrides(data: dict, overrides) -> dict:
     return data
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(v)
-
-
 def to_toml(cfg: dict) -> str:
     """The resolved config as TOML (keys that are not set are written as comments)."""
     lines = ["# Resolved mjx-hexa config (defaults filled in); re-run with --config this file."]
     for sec, table in cfg.items():
         lines.append(f"\n[{sec}]")
         for k, v in table.items():
-            lines.append(f"# {k} = (not set)" if v is None else f"{k} = {_toml_value(v)}")
+            # JSON's booleans, finite numbers, strings and arrays are written as TOML writes them
+            lines.append(f"# {k} = (not set)" if v is None else f"{k} = {json.dumps(v, allow_nan=False)}")
     return "\n".join(lines) + "\n"
 
 

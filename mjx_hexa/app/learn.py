@@ -23,7 +23,7 @@ import numpy as np
 from gp_jax import bo, safe_search
 
 from ..learning import driver, runlock, runlog
-from ..learning.objective import GainObjective, Observation
+from ..learning.objective import AUX_FIELDS, GainObjective, Observation
 from ..learning.runlog import atomic_write, device_info
 from ..sim.failure import FAILURE_NAMES
 from ..sim.gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
@@ -37,11 +37,8 @@ from . import config as cfgm
 from . import interrupts, outdir, progress
 
 LOG_NAME = "log.jsonl"
-# Keys of a log record that legitimately differ between two runs of the same config.
-TIMING_KEYS = ("elapsed_s",)
-METRIC_KEYS = ("tracking_error_m", "rotation_error_rad", "peak_contact_force_n", "mean_contact_force_n",
-               "contact_fraction", "saturation_fraction", "failure_time_s", "safety_margin",
-               "longest_no_contact_s", "longest_saturation_s", "peak_tilt_rad")
+# The episode figures an evaluation record holds (its "failure_reason" is logged by name).
+METRIC_KEYS = tuple(k for k in AUX_FIELDS if k != "failure_reason")
 
 
 # --------------------------------------------------------------------------- config -> objects
@@ -275,7 +272,7 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
     if resume and not os.path.exists(log_path):
         raise cfgm.ConfigError(f"--resume: no log at {log_path}")
     outdir.prepare(out_dir)
-    with runlock.hold(out_dir):  # the run folder is locked from here to the end
+    with runlock.acquire(out_dir):  # the run folder is locked from here to the end
         scene = make_scene() if scene is None else scene
         robot = airframe_record(scene)
         header = dict(config=cfg, device=device_info(), space=space.name, dims=space.dim,
@@ -374,7 +371,7 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
 
 def history(records: list[dict]) -> list[dict]:
     """Log records without their timing fields: what two runs of one config must agree on."""
-    return [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in records]
+    return [runlog.history_record(r) for r in records]
 
 
 def read_history(out_dir: str) -> list[dict]:

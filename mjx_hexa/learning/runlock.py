@@ -23,7 +23,7 @@ class RunLockedError(RuntimeError):
 
 
 class RunLock:
-    """An acquired lock; `release()` (or leaving `hold`) frees it."""
+    """An acquired lock; `release()` frees it, as does leaving `with acquire(folder):`."""
 
     def __init__(self, path: str, fd: int):
         self.path, self._fd = path, fd
@@ -89,10 +89,4 @@ def acquire(folder: str, field: str = "run.out") -> RunLock:
     return RunLock(path, fd)
 
 
-def hold(folder: str, field: str = "run.out") -> RunLock:
-    """`with hold(folder):` the lock of `folder` for the block (see `acquire`; a RunLock is its own
-    context manager)."""
-    return acquire(folder, field)
-
-
-__all__ = ["LOCK_NAME", "RunLock", "RunLockedError", "acquire", "hold", "holder"]
+__all__ = ["LOCK_NAME", "RunLock", "RunLockedError", "acquire", "holder"]

@@ -25,6 +25,7 @@ import numpy as np
 from .objective import Observation
 
 FORMAT_VERSION = 1
+TIMING_KEYS = ("elapsed_s",)  # fields of an evaluation record that differ between two runs of one config
 DEDUP_BACKUP = ".dup.bak"  # suffix of the copy `repair_duplicates` keeps of the log it rewrites
 
 
@@ -104,12 +105,6 @@ class RunLog:
 
     def close(self):
         self._f.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 def create(path: str, header: dict) -> RunLog:
@@ -203,8 +198,9 @@ def read_header(path: str) -> dict:
     return header
 
 
-def _history_key(rec):
-    return {k: v for k, v in rec.items() if k != "elapsed_s"}
+def history_record(rec: dict) -> dict:
+    """A log record without its timing fields: what two runs of one config must agree on."""
+    return {k: v for k, v in rec.items() if k not in TIMING_KEYS}
 
 
 def repair_duplicates(err: DuplicateEvaluationsError) -> tuple[str, int]:
@@ -218,7 +214,7 @@ def repair_duplicates(err: DuplicateEvaluationsError) -> tuple[str, int]:
         lines = [(line, json.loads(line.decode("utf-8"))) for line in f.read().split(b"\n") if line]
     kept, dropped = _first_copies(lines, record=lambda line: line[1])
     by_index = {rec.get("index"): rec for _, rec in kept if rec.get("type") == "eval"}
-    differing = sum(_history_key(rec) != _history_key(by_index[rec["index"]]) for _, rec in dropped)
+    differing = sum(history_record(rec) != history_record(by_index[rec["index"]]) for _, rec in dropped)
     dup_path = err.path + ".duplicates"
     with open(dup_path, "wb") as f:
         f.write(b"".join(line + b"\n" for line, _ in dropped))

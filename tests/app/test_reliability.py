@@ -75,7 +75,7 @@ def test_lock_is_exclusive_names_its_holder_and_dies_with_it(tmp_path):
         p.send_signal(signal.SIGKILL)
         p.wait(timeout=30)
     # The kernel released the lock of the killed holder: no stale lock to clean up by hand.
-    with runlock.hold(str(tmp_path)):
+    with runlock.acquire(str(tmp_path)):
         assert runlock.holder(str(tmp_path))["pid"] == os.getpid()
         with pytest.raises(runlock.RunLockedError):  # a second open file in this process too
             runlock.acquire(str(tmp_path))
