@@ -13,12 +13,6 @@ from gp_jax.validation import FieldError
 _CHECKED_KINDS = ("int", "float", "str", "bool", "tuple")  # what `bo.check_type` reads
 
 
-def setting(default, **limits):
-    """A study field: its default and `bo.check_type`'s choices / lo / hi / above (elementwise for a
-    tuple), e.g. `seeds: int = setting(2, lo=1)`."""
-    return dataclasses.field(default=default, metadata=limits)
-
-
 def fail(field: str, reason: str):
     """The error of a bad value: `config.<field>: <reason>`."""
     raise ValueError(f"config.{field}: {reason}")
@@ -26,7 +20,7 @@ def fail(field: str, reason: str):
 
 @dataclasses.dataclass(frozen=True)
 class StudyConfig:
-    """Base of a study's config. A subclass lists its fields (`setting` for their limits), sets
+    """Base of a study's config. A subclass lists its fields (`gp_jax.bo.setting` for their limits), sets
     BO_SET_BY_STUDY (the BOConfig fields it fills in per method or cell) and puts the checks that
     join fields in `check`. Bad values raise ValueError naming the field (`config.<field>: ...`)."""
 

@@ -31,6 +31,12 @@ BATCH_METHODS = ("kriging_believer", "constant_liar", "thompson")
 CONDITIONINGS = ("none", "logistic")
 
 
+def setting(default=dataclasses.MISSING, **limits):
+    """A config field: its default and `check_type`'s choices / lo / hi / above, e.g.
+    `budget: int = setting(50, lo=1)` (BOConfig's fields, the studies' fields)."""
+    return dataclasses.field(default=default, metadata=limits)
+
+
 @dataclasses.dataclass(frozen=True)
 class BOConfig:
     """Static settings of a BO run (everything that fixes shapes or code paths).
@@ -53,52 +59,50 @@ class BOConfig:
     fit_learning_rate on the softplus-raw leaves; it can stop short of the optimum.
     """
 
-    dims: int
-    budget: int = 50
+    dims: int = setting(lo=1)
+    budget: int = setting(50, lo=1)
     n_init: int = 10
-    q: int = 1
-    acquisition: str = "pi"
-    acq_param: float = 0.001
-    optimizer: str = "global"
-    batch_method: str = "kriging_believer"
-    kernel: str = "matern52"
-    mean_kind: str = "constant"
-    design: str = "lhs"
-    conditioning: str = "none"
-    logistic_l: float = 0.5
+    q: int = setting(1, lo=1)
+    acquisition: str = setting("pi", choices=acqm.ACQUISITIONS)
+    acq_param: float = setting(0.001, lo=0)
+    optimizer: str = setting("global", choices=OPTIMIZERS)
+    batch_method: str = setting("kriging_believer", choices=BATCH_METHODS)
+    kernel: str = setting("matern52", choices=kern.KERNELS)
+    mean_kind: str = setting("constant", choices=gpm.MEAN_KINDS)
+    design: str = setting("lhs", choices=designm.DESIGNS)
+    conditioning: str = setting("none", choices=CONDITIONINGS)
+    logistic_l: float = setting(0.5, above=0)
     failure_value: float = -100.0
-    noise_floor: float = gpm.NOISE_FLOOR
-    fit_restarts: int = 8
-    fit_steps: int = 100
-    fit_learning_rate: float = 0.05
-    fit_optimizer: str = "lbfgs"
+    noise_floor: float = setting(gpm.NOISE_FLOOR, above=0)
+    fit_restarts: int = setting(8, lo=1)
+    fit_steps: int = setting(100, lo=0)
+    fit_learning_rate: float = setting(0.05, above=0)
+    fit_optimizer: str = setting("lbfgs", choices=fitm.OPTIMIZERS)
     fit_warm_start: bool = False
-    fit_gtol: float = 1e-5
-    fit_ftol: float = 2.2e-9
+    fit_gtol: float = setting(1e-5, lo=0)
+    fit_ftol: float = setting(2.2e-9, lo=0)
     fit_lengthscale_bounds: tuple = fitm.LENGTHSCALE_BOUNDS
     fit_variance_bounds: tuple = fitm.VARIANCE_BOUNDS
     fit_noise_bounds: tuple = fitm.NOISE_BOUNDS
-    lengthscale_prior: str = "none"
+    lengthscale_prior: str = setting("none", choices=fitm.PRIORS)
     prior_params: tuple = (0.0, 1.0)
-    num_raw_samples: int = 4096
-    num_restarts: int = 16
-    num_steps: int = 50
-    box_frac: float = 0.1
-    num_samples_per_box: int = 2000
-    num_restarts_per_box: int = 5
-    thompson_features: int = 1024
-    thompson_candidates: int = 2048
-    chunk_size: int | None = None
+    num_raw_samples: int = setting(4096, lo=1)
+    num_restarts: int = setting(16, lo=1)
+    num_steps: int = setting(50, lo=0)
+    box_frac: float = setting(0.1, above=0, hi=1)
+    num_samples_per_box: int = setting(2000, lo=1)
+    num_restarts_per_box: int = setting(5, lo=1)
+    thompson_features: int = setting(1024, lo=1)
+    thompson_candidates: int = setting(2048, lo=1)
+    chunk_size: int | None = setting(None, lo=1)
 
     def __post_init__(self):
         """The one validation of BO settings (also of the CLI's [learn] and the studies' TOML keys):
-        each field's type (ints stay ints, numbers become floats, lists become tuples), choices and
-        range (`check_type`), then the checks that join fields. Raises validation.FieldError naming
-        the field."""
+        each field's type (ints stay ints, numbers become floats, lists become tuples) and its
+        `setting` choices or limits (`check_type`), then the checks that join fields. Raises
+        validation.FieldError naming the field."""
         for f in dataclasses.fields(self):
-            value = check_type(f.name, getattr(self, f.name), f.type, _CHOICES.get(f.name),
-                               **_LIMITS.get(f.name, {}))
-            object.__setattr__(self, f.name, value)
+            object.__setattr__(self, f.name, check_type(f.name, getattr(self, f.name), f.type, **f.metadata))
         for name in ("fit_lengthscale_bounds", "fit_variance_bounds", "fit_noise_bounds"):
             b = getattr(self, name)
             if len(b) != 2 or not 0.0 < b[0] <= b[1]:
@@ -115,18 +119,6 @@ class BOConfig:
     def num_rounds(self) -> int:
         """Rounds after the initial design (the last may be only partly stored)."""
         return math.ceil((self.budget - self.n_init) / self.q)
-
-
-_CHOICES = dict(acquisition=acqm.ACQUISITIONS, optimizer=OPTIMIZERS, batch_method=BATCH_METHODS,
-                kernel=kern.KERNELS, mean_kind=gpm.MEAN_KINDS, design=designm.DESIGNS,
-                conditioning=CONDITIONINGS, lengthscale_prior=fitm.PRIORS, fit_optimizer=fitm.OPTIMIZERS)
-# Limits of numeric fields (`check_type`'s lo: lowest allowed, above: lower bound excluded, hi: highest).
-_LIMITS = {**{name: dict(lo=1) for name in (
-    "dims", "budget", "q", "fit_restarts", "num_raw_samples", "num_restarts", "num_samples_per_box",
-    "num_restarts_per_box", "thompson_features", "thompson_candidates", "chunk_size")},
-    **{name: dict(lo=0) for name in ("fit_steps", "num_steps", "acq_param", "fit_gtol", "fit_ftol")},
-    **{name: dict(above=0) for name in ("logistic_l", "noise_floor", "fit_learning_rate")},
-    "box_frac": dict(above=0, hi=1)}
 
 
 def check_type(name, v, kind: str, choices=None, lo=None, hi=None, above=None):

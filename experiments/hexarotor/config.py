@@ -10,8 +10,9 @@ from __future__ import annotations
 import dataclasses
 
 from experiments import study_config
-from experiments.study_config import fail, setting
+from experiments.study_config import fail
 from gp_jax import bo, safe_search
+from gp_jax.bo import setting
 from mjx_hexa.sim.gains import SEARCH_SPACES
 from mjx_hexa.sim.model import FRICTION_PRESETS
 from mjx_hexa.sim.task import SHAPES

@@ -11,8 +11,9 @@ from __future__ import annotations
 import dataclasses
 
 from experiments import study_config
-from experiments.study_config import fail, setting
+from experiments.study_config import fail
 from gp_jax import bo
+from gp_jax.bo import setting
 
 from .functions import SUPPORTED_DIMS, HillsFamily
 
