@@ -61,9 +61,10 @@ def task_grid(cfg: StudyConfig, surfaces=None):
     return cells, [mh.make_task(sh, s, preset=cfg.preset) for sh, s in cells]
 
 
-def episode_spec(cfg: StudyConfig, record_every=0):
+def episode_spec(cfg: StudyConfig):
+    """The episodes of every phase: long enough for the paths of all the study's tasks."""
     _, tasks = task_grid(cfg)
-    return mh.spec_for(mh.stack_tasks(tasks), phases=cfg.preset, record_every=record_every)
+    return mh.spec_for(mh.stack_tasks(tasks), phases=cfg.preset)
 
 
 def run_keys(cfg: StudyConfig, cells, cell_idx, seed_idx):
@@ -85,20 +86,25 @@ def runs_for(cells, tasks, seeds):
     return cell_idx, seed_idx, jax.tree_util.tree_map(jnp.asarray, batch)
 
 
+# The compact dtypes of a method's history in the phases' NPZ files.
+HISTORY_DTYPES = dict(X=np.float32, y=np.float32, failed=bool, obs_round=np.int16, tracking_error_m=np.float32,
+                      failure_reason=np.int8, peak_force_n=np.float32)
+
+
+def history_arrays(prefix, **history):
+    """NPZ entries "<prefix>/<name>" of a method's history (runs, budget), in HISTORY_DTYPES."""
+    return {f"{prefix}/{k}": np.asarray(v, HISTORY_DTYPES[k]) for k, v in history.items()}
+
+
 def save_methods(path, methods, result, extra=None):
     """Compact NPZ: per method the history (X, y, failed, E_t, reason, obs_round)."""
     arrays = {}
     for m, state, hist in zip(methods, result.states, result.history):
-        p = m.name
-        arrays[f"{p}/X"] = np.asarray(state.X, np.float32)
-        arrays[f"{p}/y"] = np.asarray(state.y, np.float32)
-        arrays[f"{p}/failed"] = np.asarray(state.failed)
-        arrays[f"{p}/obs_round"] = np.asarray(state.obs_round, np.int16)
-        arrays[f"{p}/tracking_error_m"] = np.asarray(hist.aux["tracking_error_m"], np.float32)
-        arrays[f"{p}/failure_reason"] = np.asarray(hist.aux["failure_reason"], np.int8)
-        arrays[f"{p}/peak_force_n"] = np.asarray(hist.aux["peak_contact_force_n"], np.float32)
-    for k, v in (extra or {}).items():
-        arrays[k] = np.asarray(v)
+        arrays.update(history_arrays(m.name, X=state.X, y=state.y, failed=state.failed, obs_round=state.obs_round,
+                                     tracking_error_m=hist.aux["tracking_error_m"],
+                                     failure_reason=hist.aux["failure_reason"],
+                                     peak_force_n=hist.aux["peak_contact_force_n"]))
+    arrays.update({k: np.asarray(v) for k, v in (extra or {}).items()})
     np.savez_compressed(path, **arrays)
 
 
@@ -147,12 +153,12 @@ def method(cfg, name, spec, ablation="local+logistic", kind="bo", robust_frictio
 
 
 # ----------------------------------------------------------------------------- phases
-def phase_baselines(cfg, scene, out):
+def phase_baselines(cfg, scene, spec, out):
     cells, tasks = task_grid(cfg)
     n = len(cells)
     gains = np.concatenate([np.tile(DEFAULT_GAINS, (n, 1)), np.tile(EXPERT_GAINS, (n, 1))])
     t0 = time.perf_counter()
-    m = evaluate_gains(scene, episode_spec(cfg), gains, mh.stack_tasks(tasks * 2), record_every=25)
+    m = evaluate_gains(scene, spec, gains, mh.stack_tasks(tasks * 2), record_every=25)
     res = dict(cells=cells, wall_s=time.perf_counter() - t0, default=scores(m, slice(None, n)),
                expert=scores(m, slice(n, None)))
     np.savez_compressed(os.path.join(out, "baseline_traces.npz"), **traces(m))
@@ -204,9 +210,8 @@ def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
     return result, cell_idx, seed_idx, run_tasks
 
 
-def phase_protocol(cfg, scene, out):
+def phase_protocol(cfg, scene, spec, out):
     cells, tasks = task_grid(cfg)
-    spec = episode_spec(cfg)
     methods = protocol_methods(cfg, spec)
     log(f"protocol: {len(methods)} methods x {len(cells) * cfg.seeds} runs x {cfg.budget} episodes, "
         f"{methods[0].config.num_rounds + 1} lock-step rounds of "
@@ -241,9 +246,8 @@ def phase_protocol(cfg, scene, out):
     return summary
 
 
-def phase_batch(cfg, scene, out):
+def phase_batch(cfg, scene, spec, out):
     cells, tasks = task_grid(cfg, cfg.batch_surfaces)
-    spec = episode_spec(cfg)
     cell_idx, seed_idx, _ = runs_for(cells, tasks, cfg.seeds)
     res = dict(cells=cells, variants=[])
     arrays = dict(cell_idx=cell_idx, seed_idx=seed_idx)
@@ -259,17 +263,15 @@ def phase_batch(cfg, scene, out):
                                     best_x=b["x"].tolist(),
                                     best_tracking_error_m=b["tracking_error_m"].tolist(),
                                     failures=np.asarray(state.failed).sum(1).tolist()))
-        arrays[f"q{q}/y"] = np.asarray(state.y, np.float32)
-        arrays[f"q{q}/obs_round"] = np.asarray(state.obs_round, np.int16)
-        arrays[f"q{q}/tracking_error_m"] = np.asarray(hist.aux["tracking_error_m"], np.float32)
+        arrays.update(history_arrays(f"q{q}", y=state.y, obs_round=state.obs_round,
+                                     tracking_error_m=hist.aux["tracking_error_m"]))
     np.savez_compressed(os.path.join(out, "batch.npz"), **arrays)
     return res
 
 
-def phase_robust(cfg, scene, out):
+def phase_robust(cfg, scene, spec, out):
     cells = [(sh, "all") for sh in cfg.shapes]
     tasks = [mh.make_task(sh, cfg.surfaces[0], preset=cfg.preset) for sh in cfg.shapes]
-    spec = episode_spec(cfg)
     frictions = [mh.FRICTION_PRESETS[s] for s in cfg.surfaces]
     m = method(cfg, "4d:robust", spec, robust_frictions=frictions)
     space = m.objective.space
@@ -316,13 +318,12 @@ def _bo_starts(cfg, cells, out):
     return None, None
 
 
-def phase_gradient(cfg, scene, out):
+def phase_gradient(cfg, scene, spec, out):
     """Gradient ascent on the 4-D learned values in log space with optax Adam, at equal episode budgets:
     smoothed (antithetic, 2 * pairs + 1 episodes a step) and exact forward mode through the converged
     solver (float64, 1 episode and 4 tangents a step), both on the study's objective. Hybrid: BO's best point (protocol, 4d:local+logistic) polished by
     smoothed steps."""
     cells, tasks = task_grid(cfg, cfg.batch_surfaces)
-    spec = episode_spec(cfg)
     space = search_space("4d")
     lo, hi = space.bounds
     objective = GainObjective(space, spec, mh.RolloutOptions())
@@ -335,24 +336,19 @@ def phase_gradient(cfg, scene, out):
         x = jnp.clip(jnp.exp(z), lo, hi)[None, None]
         return objective(sc, x, jax.tree_util.tree_map(lambda a: a[None], task)).y[0, 0]
 
-    def smoothed_step(carry, key, sc, task):
-        z, st = carry
+    def smoothed_grad(z, key, sc, task):
+        """The antithetic estimate of the gradient at z, and the reward at z."""
         eps = jax.random.normal(key, (cfg.gradient_pairs, z.shape[0]), z.dtype)
         zz = jnp.concatenate([z + cfg.gradient_sigma * eps, z - cfg.gradient_sigma * eps, z[None]])
         vals = jax.vmap(lambda zi: reward_fn(sc, zi.astype(jnp.float32), task))(zz)
         n = cfg.gradient_pairs
-        grad = jnp.mean(0.5 * (vals[:n] - vals[n:2 * n])[:, None] * eps, 0) / cfg.gradient_sigma
-        upd, st = opt.update(-grad, st, z)
-        return (optax.apply_updates(z, upd), st), vals[-1]
+        return jnp.mean(0.5 * (vals[:n] - vals[n:2 * n])[:, None] * eps, 0) / cfg.gradient_sigma, vals[-1]
 
-    def exact_step(carry, _, sc, task):
-        z, st = carry
+    def exact_grad(z, _, sc, task):
         # Forward mode: the converged solver's while loop is not reverse-differentiable, and the
         # 4 learned values need only 4 tangents (mjx_hexa/sim/gradients.py).
         grad, val = jax.jacfwd(lambda zi: (reward_fn(sc, zi, task),) * 2, has_aux=True)(z)
-        grad = jnp.where(jnp.isfinite(grad), grad, 0.0)
-        upd, st = opt.update(-grad, st, z)
-        return (optax.apply_updates(z, upd), st), val
+        return jnp.where(jnp.isfinite(grad), grad, 0.0), val
 
     task_b = jax.tree_util.tree_map(jnp.asarray, mh.stack_tasks(tasks))
     z_default = jnp.log(jnp.asarray(space.project(DEFAULT_GAINS), F64))
@@ -360,12 +356,17 @@ def phase_gradient(cfg, scene, out):
     keys = run_keys(cfg, cells, np.arange(len(cells)), np.zeros(len(cells), int))
     res = dict(cells=cells, steps=steps, pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma)
 
-    def timed(step_fn, sc, z0):
-        """`steps` steps from each z0 on its task: one jit of a vmap over (z0, task, key), the scene
-        an argument, not a constant. Returns (last z, rewards and wall time)."""
+    def timed(grad_fn, sc, z0):
+        """`steps` Adam steps along grad_fn from each z0 on its task: one jit of a vmap over (z0, task,
+        key), the scene an argument, not a constant. Returns (last z, rewards and wall time)."""
         def one(sc, z0, task, key):
-            step_keys = jax.random.split(key, steps)
-            (z, _), vals = jax.lax.scan(lambda c, k: step_fn(c, k, sc, task), (z0, opt.init(z0)), step_keys)
+            def step(carry, k):
+                z, st = carry
+                grad, val = grad_fn(z, k, sc, task)
+                upd, st = opt.update(-grad, st, z)
+                return (optax.apply_updates(z, upd), st), val
+
+            (z, _), vals = jax.lax.scan(step, (z0, opt.init(z0)), jax.random.split(key, steps))
             return z, vals
 
         t0 = time.perf_counter()
@@ -373,15 +374,15 @@ def phase_gradient(cfg, scene, out):
         return z, dict(rewards=np.asarray(vals).tolist(), wall_s=time.perf_counter() - t0)
 
     last = {}  # each method's last iterate
-    last["smoothed"], r = timed(smoothed_step, scene, z_defaults)
+    last["smoothed"], r = timed(smoothed_grad, scene, z_defaults)
     res["smoothed"] = dict(episodes_per_step=2 * cfg.gradient_pairs + 1, **r)
-    last["exact"], r = timed(exact_step, scene64, z_defaults)
+    last["exact"], r = timed(exact_grad, scene64, z_defaults)
     res["exact"] = dict(episodes_per_step=1, **r)
     # Hybrid: polish BO's best (first seed of the protocol's main method on the same cells, or of the
     # batch phase's sequential q = 1 variant when the protocol did not run).
     x0, r0 = _bo_starts(cfg, cells, out)
     if x0 is not None:
-        last["hybrid"], r = timed(smoothed_step, scene, jnp.log(jnp.asarray(np.asarray(x0), F64)))
+        last["hybrid"], r = timed(smoothed_grad, scene, jnp.log(jnp.asarray(np.asarray(x0), F64)))
         res["hybrid"] = dict(start_reward=r0, **r)
     res["final"] = {}  # the reward and E_t of each method's last iterate
     for name, z in last.items():
@@ -391,14 +392,13 @@ def phase_gradient(cfg, scene, out):
     return res
 
 
-def phase_cmaes(cfg, scene, out):
+def phase_cmaes(cfg, scene, spec, out):
     """CMA-ES baseline (pycma, `mjx_hexa.learning.evolution`) on the protocol's runs (cells x seeds,
     the same keys), started at the default gains, one variant per (space, popsize, rounds): e.g.
     10 x 5 = the protocol's 50 episodes, 16 x 41 = its 41 rounds. A phase cut short starts again."""
     from mjx_hexa.learning import evolution
 
     cells, tasks = task_grid(cfg)
-    spec = episode_spec(cfg)
     cell_idx, seed_idx, run_tasks = runs_for(cells, tasks, cfg.seeds)
     keys = np.asarray(run_keys(cfg, cells, cell_idx, seed_idx))
     res = dict(cells=cells, sigma0=cfg.cmaes_sigma0, variants=[])
@@ -422,9 +422,7 @@ def phase_cmaes(cfg, scene, out):
                 best_x=es.best_x.tolist(),
                 best_tracking_error_m=np.where(failed[r, best], np.nan, et[r, best]).tolist(),
                 failures=failed.sum(1).tolist()))
-            arrays[f"{name}/y"] = np.asarray(es.history.y, np.float32)
-            arrays[f"{name}/failed"] = failed
-            arrays[f"{name}/tracking_error_m"] = et.astype(np.float32)
+            arrays.update(history_arrays(name, y=es.history.y, failed=failed, tracking_error_m=et))
     np.savez_compressed(os.path.join(out, "cmaes.npz"), **arrays)
     return res
 
@@ -451,16 +449,16 @@ def main(argv=None):
         print(f"error: {e}", file=sys.stderr)
         return 2
     with open(os.path.join(out, "config.json"), "w") as f:
-        params = HexaParams()  # the studies' scenes are make_scene()'s: the default physics
-        physics = dict(solver_iterations=params.solver_iterations, motor_dyntype=params.motor_dyntype,
-                       solver_ls_iterations=params.solver_ls_iterations)
+        # the studies' scenes are make_scene()'s: the default physics
+        physics = {k: getattr(HexaParams(), k)
+                   for k in ("solver_iterations", "motor_dyntype", "solver_ls_iterations")}
         json.dump(dict(cfg.to_dict(), device=runlog.device_info(), physics=physics), f, indent=1)
     with gp_jax.float64():  # BO and the float64 gradient scene; the MJX episodes stay float32
         return _run_phases(cfg, phases, out, args.force)
 
 
 def _run_phases(cfg, phases, out, force):
-    scene = mh.make_scene()
+    scene, spec = mh.make_scene(), episode_spec(cfg)
     log(f"study {cfg.name!r}, phases {','.join(phases)}, on {runlog.device_info()['device_kind']}, "
         f"results in {out} (live view: {os.path.join(out, 'report.html')})")
     from mjx_hexa.app.report import StudyProgress
@@ -478,7 +476,7 @@ def _run_phases(cfg, phases, out, force):
         _LIVE[0].phase(p)
         log(f"{p}: running (the first round compiles)")
         t0 = time.perf_counter()
-        res = globals()[f"phase_{p}"](cfg, scene, out)
+        res = globals()[f"phase_{p}"](cfg, scene, spec, out)
         res["phase_wall_s"] = time.perf_counter() - t0
         runlog.atomic_write(path, json.dumps(res))
         log(f"{p}: {res['phase_wall_s']:.1f} s")

@@ -77,10 +77,6 @@ _RANGES = {
 }
 
 
-def defaults() -> dict[str, dict[str, Any]]:
-    return copy.deepcopy(DEFAULTS)
-
-
 def _kind(field: str) -> str:
     """The type of a key as `bo.check_type` reads it (see DEFAULTS)."""
     sec, key = field.split(".")
@@ -139,7 +135,7 @@ def validate(cfg: dict) -> dict:
     Raises ConfigError naming the first bad field."""
     if not isinstance(cfg, dict):
         raise ConfigError(f"config: expected a table of sections, got {type(cfg).__name__}")
-    out = defaults()
+    out = copy.deepcopy(DEFAULTS)
     for sec, table in cfg.items():
         if sec not in DEFAULTS:
             raise ConfigError(f"config: unknown section [{sec}]; allowed: {list(DEFAULTS)}")
@@ -159,7 +155,6 @@ def validate(cfg: dict) -> dict:
                 out[sec][key] = None if v is None else _check_gain_list(field, v)
             else:
                 out[sec][key] = _check_value(field, v)
-    learn = out["learn"]
     for sec, keys, check in (("learn", BO_KEYS, functools.partial(bo.check_settings, exclude=BO_NOT_IN_CONFIG)),
                              ("safe", SAFE_KEYS, safe_search.check_settings)):
         try:
@@ -168,15 +163,11 @@ def validate(cfg: dict) -> dict:
             raise ConfigError(f"{sec}.{e.field}: {e.reason}") from None
         for k, v in checked.items():  # normalised values (numbers as floats, lists for tuples)
             out[sec][k] = list(v) if isinstance(v, tuple) else v
-    if learn["bounds"] is not None:
-        b = learn["bounds"]
-        if len(b) != 2:
-            raise ConfigError(f"learn.bounds: expected [lower, upper], got {b!r}")
-        lo, hi = GAIN_BOUNDS
-        if not b[0] < b[1]:
-            raise ConfigError(f"learn.bounds: lower {b[0]} must be < upper {b[1]} (inverted or empty)")
-        if b[0] < lo or b[1] > hi:
-            raise ConfigError(f"learn.bounds: must lie inside the gain range [{lo}, {hi}], got {b}")
+    b = out["learn"]["bounds"]
+    lo, hi = GAIN_BOUNDS
+    if b is not None and (len(b) != 2 or not lo <= b[0] < b[1] <= hi):
+        raise ConfigError(f"learn.bounds: expected [lower, upper] with {lo} <= lower < upper <= {hi} "
+                          f"(inside the gain range), got {b!r}")
     if out["evaluate"]["chunk_size"] > out["evaluate"]["max_batch"]:
         raise ConfigError("evaluate.chunk_size: must be <= evaluate.max_batch")
     return out
@@ -243,12 +234,13 @@ def to_toml(cfg: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def diff(a: dict, b: dict, sections=None) -> list[str]:
-    """Fields whose values differ between two resolved configs (a key one of them lacks, e.g. from
-    an older version of the tool, counts as its default)."""
+def diff(a: dict, b: dict, fields=tuple(DEFAULTS)) -> list[str]:
+    """Of `fields` (whole sections, or "section.key"), those whose values differ between two resolved
+    configs (a key one of them lacks, e.g. from an older version of the tool, counts as its default)."""
     out = []
-    for sec in sections or DEFAULTS:
-        for k in DEFAULTS[sec]:
+    for field in fields:
+        sec, _, key = field.partition(".")
+        for k in [key] if key else DEFAULTS[sec]:
             va, vb = (c.get(sec, {}).get(k, DEFAULTS[sec][k]) for c in (a, b))
             if va != vb:
                 out.append(f"{sec}.{k}: {va!r} != {vb!r}")

@@ -17,7 +17,6 @@ import os
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from gp_jax import bo, safe_search
@@ -159,11 +158,6 @@ class LearnResult:
     summary: dict
 
 
-def _key_list(key) -> list[int]:
-    return [int(v) for v in np.asarray(jax.random.key_data(key) if jnp.issubdtype(
-        key.dtype, jax.dtypes.prng_key) else key).ravel()]
-
-
 def _replay(logged: list[dict], config: bo.BOConfig) -> list:
     """The complete rounds of a log as driver replay entries ((x, Observation) of one method)."""
     rounds, count = [], 0
@@ -191,9 +185,7 @@ def _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo):
             raise FileExistsError(f"run.out: {log_path} exists; pass --resume to continue it or "
                                   "choose another run.out") from None
     old_header, logged, deduplicated = _read_for_resume(log_path, repair_log, echo)
-    changed = cfgm.diff(old_header["config"], cfg, sections=("task", "episode", "gains", "learn", "safe"))
-    if old_header["config"]["run"]["seed"] != cfg["run"]["seed"]:
-        changed.append(f"run.seed: {old_header['config']['run']['seed']} != {cfg['run']['seed']}")
+    changed = cfgm.diff(old_header["config"], cfg, ("run.seed", "task", "episode", "gains", "learn", "safe"))
     if changed:
         raise cfgm.ConfigError("--resume: the config differs from the log's: " + "; ".join(changed))
     same_backend = old_header["device"]["platform"] == header["device"]["platform"]
@@ -299,7 +291,7 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
         def on_round(rnd: driver.Round):
             state = rnd.states[0]
             k = min(rnd.x[0].shape[1], config.budget - rnd.first_row[0])
-            key_now = _key_list(state.key[0])
+            key_now = [int(v) for v in np.asarray(jax.random.key_data(state.key[0])).ravel()]  # raw or typed
             xs = rnd.x[0][0, :k]
             obs = jax.tree_util.tree_map(lambda a: a[0], rnd.obs[0])
             for j, r in enumerate(r for r in logged if r["round"] == rnd.index):

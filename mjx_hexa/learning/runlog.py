@@ -98,8 +98,7 @@ class RunLog:
         self._f = os.fdopen(os.open(path, flags, 0o644), "a", encoding="utf-8")
 
     def append(self, record: dict) -> None:
-        line = json.dumps(record, allow_nan=False, separators=(",", ":"))
-        self._f.write(line + "\n")
+        self._f.write(json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n")
         self._f.flush()
         os.fsync(self._f.fileno())
 
@@ -125,16 +124,13 @@ def read(path: str) -> tuple[dict, list[dict]]:
       CorruptLogError: any other damage.
     """
     with open(path, "rb") as f:
-        data = f.read()
-    lines = data.split(b"\n")
-    ends_with_newline = data.endswith(b"\n")
-    if ends_with_newline:
-        lines = lines[:-1]
+        *lines, tail = f.read().split(b"\n")  # tail: the text after the last newline
+    lines += [tail] if tail else []
     records, offset = [], 0
     for line_no, raw in enumerate(lines, start=1):
         last = line_no == len(lines)
         try:
-            if last and not ends_with_newline:
+            if last and tail:
                 raise ValueError("no terminating newline")
             rec = json.loads(raw.decode("utf-8"))
             if not isinstance(rec, dict) or "type" not in rec:
