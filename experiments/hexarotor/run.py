@@ -21,6 +21,7 @@ import os
 import shutil
 import sys
 import time
+import zlib
 
 from mjx_hexa.app.cli import UsageError, load_mujoco  # imports nothing of MuJoCo
 
@@ -67,23 +68,18 @@ def episode_spec(cfg: StudyConfig):
     return mh.spec_for(mh.stack_tasks(tasks), phases=cfg.preset)
 
 
-def run_keys(cfg: StudyConfig, cells, cell_idx, seed_idx):
-    """One key per run from (study seed, cell name, seed index): the same cell and seed start from
-    the same initial design in every phase, so phases compare paired runs."""
-    import zlib
-
-    base = jax.random.PRNGKey(cfg.seed)
-    ids = np.array([zlib.crc32("/".join(cells[c]).encode()) % (2**31) for c in cell_idx])
-    return jax.vmap(lambda c, s: jax.random.fold_in(jax.random.fold_in(base, c), s))(
-        jnp.asarray(ids), jnp.asarray(seed_idx))
-
-
-def runs_for(cells, tasks, seeds):
-    """Runs = cells x seeds (seed fastest). Returns (cell index per run, seed per run, Task (R,))."""
+def runs_for(cfg: StudyConfig, cells, tasks, seeds):
+    """Runs = cells x seeds (seed fastest). Returns (cell index per run, seed per run, Task (R,), PRNG
+    key per run). A run's key comes from (study seed, cell name, seed index): the same cell and seed
+    start from the same initial design in every phase, so phases compare paired runs."""
     cell_idx = np.repeat(np.arange(len(cells)), seeds)
     seed_idx = np.tile(np.arange(seeds), len(cells))
-    batch = mh.stack_tasks([tasks[i] for i in cell_idx])
-    return cell_idx, seed_idx, jax.tree_util.tree_map(jnp.asarray, batch)
+    batch = jax.tree_util.tree_map(jnp.asarray, mh.stack_tasks([tasks[i] for i in cell_idx]))
+    base = jax.random.PRNGKey(cfg.seed)
+    ids = np.array([zlib.crc32("/".join(cells[c]).encode()) % (2**31) for c in cell_idx])
+    keys = jax.vmap(lambda c, s: jax.random.fold_in(jax.random.fold_in(base, c), s))(
+        jnp.asarray(ids), jnp.asarray(seed_idx))
+    return cell_idx, seed_idx, batch, keys
 
 
 # The compact dtypes of a method's history in the phases' NPZ files.
@@ -100,8 +96,8 @@ def save_methods(path, methods, result, extra=None):
     """Compact NPZ: per method the history (X, y, failed, E_t, reason, obs_round)."""
     arrays = {}
     for m, state, hist in zip(methods, result.states, result.history):
-        arrays.update(history_arrays(m.name, X=state.X, y=state.y, failed=state.failed, obs_round=state.obs_round,
-                                     tracking_error_m=hist.aux["tracking_error_m"],
+        arrays.update(history_arrays(m.name, X=state.X, y=state.y, failed=state.failed,
+                                     obs_round=state.obs_round, tracking_error_m=hist.aux["tracking_error_m"],
                                      failure_reason=hist.aux["failure_reason"],
                                      peak_force_n=hist.aux["peak_contact_force_n"]))
     arrays.update({k: np.asarray(v) for k, v in (extra or {}).items()})
@@ -193,8 +189,7 @@ def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
     """The lock-step runs (cells x seeds, `runs_for`) of a phase's methods through the driver; every
     round is stored in out/rounds/<tag> so that a phase cut short resumes at its last finished round
     (a replay). Returns (driver.Run, cell index per run, seed per run, Task (R,))."""
-    cell_idx, seed_idx, run_tasks = runs_for(cells, tasks, cfg.seeds)
-    keys = run_keys(cfg, cells, cell_idx, seed_idx)
+    cell_idx, seed_idx, run_tasks, keys = runs_for(cfg, cells, tasks, cfg.seeds)
     store = runlog.RoundLog(os.path.join(out, "rounds", tag),
                             meta=dict(config=cfg.to_dict(), methods=[m.name for m in methods],
                                       runs=int(keys.shape[0])))
@@ -248,7 +243,7 @@ def phase_protocol(cfg, scene, spec, out):
 
 def phase_batch(cfg, scene, spec, out):
     cells, tasks = task_grid(cfg, cfg.batch_surfaces)
-    cell_idx, seed_idx, _ = runs_for(cells, tasks, cfg.seeds)
+    cell_idx, seed_idx, _, _ = runs_for(cfg, cells, tasks, cfg.seeds)
     res = dict(cells=cells, variants=[])
     arrays = dict(cell_idx=cell_idx, seed_idx=seed_idx)
     for q, rounds in zip(cfg.batch_q, cfg.batch_rounds):
@@ -350,10 +345,9 @@ def phase_gradient(cfg, scene, spec, out):
         grad, val = jax.jacfwd(lambda zi: (reward_fn(sc, zi, task),) * 2, has_aux=True)(z)
         return jnp.where(jnp.isfinite(grad), grad, 0.0), val
 
-    task_b = jax.tree_util.tree_map(jnp.asarray, mh.stack_tasks(tasks))
+    _, _, task_b, keys = runs_for(cfg, cells, tasks, 1)  # one run per cell, seed 0
     z_default = jnp.log(jnp.asarray(space.project(DEFAULT_GAINS), F64))
     z_defaults = jnp.broadcast_to(z_default, (len(cells), z_default.shape[0]))
-    keys = run_keys(cfg, cells, np.arange(len(cells)), np.zeros(len(cells), int))
     res = dict(cells=cells, steps=steps, pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma)
 
     def timed(grad_fn, sc, z0):
@@ -399,8 +393,8 @@ def phase_cmaes(cfg, scene, spec, out):
     from mjx_hexa.learning import evolution
 
     cells, tasks = task_grid(cfg)
-    cell_idx, seed_idx, run_tasks = runs_for(cells, tasks, cfg.seeds)
-    keys = np.asarray(run_keys(cfg, cells, cell_idx, seed_idx))
+    cell_idx, seed_idx, run_tasks, keys = runs_for(cfg, cells, tasks, cfg.seeds)
+    keys = np.asarray(keys)
     res = dict(cells=cells, sigma0=cfg.cmaes_sigma0, variants=[])
     arrays = dict(cell_idx=cell_idx, seed_idx=seed_idx)
     for sp in cfg.cmaes_spaces:
@@ -434,11 +428,11 @@ def main(argv=None):
     ap.add_argument("--phases", default=",".join(PHASES))
     ap.add_argument("--force", action="store_true", help="re-run phases whose results exist")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a config field (TOML value syntax; a bare word is a string)")
+                    help="override a config field (TOML value syntax)")
     args = ap.parse_args(argv)
     compile_cache.enable()
     try:
-        overrides = dict(parse_override(item, sectioned=False) for item in args.set)
+        overrides = dict(parse_override(item, flat=True) for item in args.set)
         phases = [p.strip() for p in args.phases.split(",") if p.strip()]
         for p in phases:
             if p not in PHASES:

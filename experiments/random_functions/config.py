@@ -118,7 +118,8 @@ class StudyConfig(study_config.StudyConfig):
             cells: dict[tuple, list] = {}
             for a in self.acquisitions:
                 for o in self.optimizers:
-                    cells[(a, o, self.sweep_n_init)] = [(p, self.sweep_design) for p in getattr(self, f"{a}_params")]
+                    params = getattr(self, f"{a}_params")
+                    cells[(a, o, self.sweep_n_init)] = [(p, self.sweep_design) for p in params]
             for n in self.init_n_inits:
                 for dsg in self.init_designs:
                     key = (self.init_acquisition, self.init_optimizer, n)

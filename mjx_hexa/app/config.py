@@ -96,6 +96,8 @@ def _checked(field: str, v, kind: str, choices=None, lo=None, hi=None):
 
 
 def _check_value(field: str, v):
+    if field in _CHECKS:  # the keys that are not of one type
+        return _CHECKS[field](v)
     if v is None:
         return None
     v = _checked(field, v, _kind(field), _CHOICES.get(field), *_RANGES.get(field, (None, None)))
@@ -129,6 +131,10 @@ def _check_gain_list(field, v):
     return list(_checked(field, v, "tuple", None, *GAIN_BOUNDS))
 
 
+_CHECKS = {"task.surface": _check_surface, "gains.base": _check_gains_base,
+           "gains.values": lambda v: None if v is None else _check_gain_list("gains.values", v)}
+
+
 def validate(cfg: dict) -> dict:
     """Check every section and key of a config dict; returns a normalised copy (defaults filled).
 
@@ -147,12 +153,6 @@ def validate(cfg: dict) -> dict:
                 raise ConfigError(f"{field}: unknown key; allowed in [{sec}]: {sorted(DEFAULTS[sec])}")
             if (sec == "learn" and key in BO_KEYS) or (sec == "safe" and key in SAFE_KEYS):
                 out[sec][key] = v  # checked below, by BOConfig / SafeSearchConfig
-            elif field == "task.surface":
-                out[sec][key] = _check_surface(v)
-            elif field == "gains.base":
-                out[sec][key] = _check_gains_base(v)
-            elif field == "gains.values":
-                out[sec][key] = None if v is None else _check_gain_list(field, v)
             else:
                 out[sec][key] = _check_value(field, v)
     for sec, keys, check in (("learn", BO_KEYS, functools.partial(bo.check_settings, exclude=BO_NOT_IN_CONFIG)),
@@ -195,19 +195,19 @@ def load(path: str | None = None, overrides: list[str] | dict | None = None) -> 
     return validate(data)
 
 
-def parse_override(item: str, sectioned: bool = True) -> tuple[str, Any]:
-    """'learn.budget=8' -> ('learn.budget', 8) (sectioned=False: 'budget=8', the studies' flat keys);
-    a value that is not TOML is taken as a string."""
+def parse_override(item: str, flat: bool = False) -> tuple[str, Any]:
+    """'learn.budget=8' -> ('learn.budget', 8); a value that is not TOML is taken as a string.
+    flat=True: the studies' flat keys ('budget=8'), whose values must be TOML."""
     key, sep, raw = item.partition("=")
-    key = key.strip()
-    if not sep or not key or (sectioned and "." not in key):
-        raise ConfigError(f"--set: expected {'SECTION.KEY' if sectioned else 'KEY'}=VALUE, got {item!r}")
-    raw = raw.strip()
+    key, raw = key.strip(), raw.strip()
+    if not sep or not key or (not flat and "." not in key):
+        raise ConfigError(f"--set: expected {'KEY' if flat else 'SECTION.KEY'}=VALUE, got {item!r}")
     try:
-        value = tomllib.loads(f"v = {raw}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw
-    return key, value
+        return key, tomllib.loads(f"v = {raw}")["v"]
+    except tomllib.TOMLDecodeError as e:
+        if flat:
+            raise ConfigError(f"--set {key}: malformed TOML value {raw!r} ({e})") from None
+        return key, raw
 
 
 def apply_overrides(data: dict, overrides) -> dict:

@@ -70,13 +70,11 @@ def build_spec(cfg: dict, task: Task, record_every: int = 0) -> EpisodeSpec:
 
 
 def base_gains(cfg: dict) -> np.ndarray:
+    """The 12 gains of [gains] (values, else base: "default", "expert" or 12 numbers), a new array."""
     g = cfg["gains"]
-    if g["values"] is not None:
-        return np.asarray(g["values"], np.float64)
-    base = g["base"]
-    if isinstance(base, str):
-        return (DEFAULT_GAINS if base == "default" else EXPERT_GAINS).astype(np.float64).copy()
-    return np.asarray(base, np.float64)
+    named = dict(default=DEFAULT_GAINS, expert=EXPERT_GAINS)
+    base = named[g["base"]] if isinstance(g["base"], str) else g["base"]
+    return np.array(base if g["values"] is None else g["values"], np.float64)
 
 
 def build_space(cfg: dict) -> SearchSpace:
@@ -117,11 +115,9 @@ def airframe_record(scene=None, options: RolloutOptions = RolloutOptions()) -> d
 
 
 def task_record(cfg: dict, task: Task) -> dict:
-    d = {f.name: float(np.asarray(getattr(task, f.name))) for f in dataclasses.fields(Task)
-         if f.name != "shape_id"}
-    d["shape"] = SHAPES[int(np.asarray(task.shape_id))]
-    d["surface"] = cfg["task"]["surface"]
-    return d
+    values = {f.name: float(np.asarray(getattr(task, f.name))) for f in dataclasses.fields(Task)
+              if f.name != "shape_id"}
+    return dict(values, shape=SHAPES[int(np.asarray(task.shape_id))], surface=cfg["task"]["surface"])
 
 
 def _finite_or_none(v):
