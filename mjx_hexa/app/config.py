@@ -181,14 +181,12 @@ def load(path: str | None = None, overrides: list[str] | dict | None = None) -> 
     data: dict = {}
     if path is not None:
         try:
-            with open(path, encoding="utf-8") as f:
-                text = f.read()
+            with open(path, "rb") as f:
+                data = tomllib.load(f)
         except OSError as e:
             raise ConfigError(f"config: cannot read {path}: {e.strerror}") from None
         except UnicodeDecodeError:
             raise ConfigError(f"config {path}: malformed TOML: not UTF-8 text") from None
-        try:
-            data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as e:
             raise ConfigError(f"config {path}: malformed TOML: {e}") from None
     apply_overrides(data, overrides or {})
