@@ -34,7 +34,7 @@ MODULES = [
     ("gp_jax", ["float64", "BOConfig", "BOState", "init", "ask", "propose", "next_candidates", "tell",
                 "run_bo", "run_random_search", "best_observation", "best_so_far", "metrics",
                 "model_mask", "FieldError"]),
-    ("gp_jax.bo", ["settings", "check_settings", "check_type"]),
+    ("gp_jax.bo", ["settings", "check_settings", "check_type", "setting"]),
     ("gp_jax.fit", ["fit_gp", "FitInfo"]),
     ("gp_jax.safety", ["fit_safety_model", "probability_safe", "SafetyModel"]),
     ("gp_jax.safe_search", ["SafeSearchConfig", "propose_safe", "run_safe_bo"]),

@@ -116,11 +116,8 @@ def run_cell(cfg: cfgm.StudyConfig, cell: cfgm.Cell, hills: fns.Hills,
     timing = {"compile_s": time.perf_counter() - t0, "num_runs": R, "calls": calls, "runs_per_call": per_call}
     if compile_only:
         return {}, timing
-    outs = []
     t1 = time.perf_counter()
-    for i in range(calls):
-        out = compiled(*sl(i))
-        outs.append(jax.tree_util.tree_map(np.asarray, jax.block_until_ready(out)))
+    outs = [jax.tree_util.tree_map(np.asarray, jax.block_until_ready(compiled(*sl(i)))) for i in range(calls)]
     t_run = time.perf_counter() - t1
     arrays = {
         k: np.concatenate([o[k] for o in outs])[:R].reshape((V, F) + outs[0][k].shape[1:]).astype(np.float32)
