@@ -31,6 +31,12 @@ BATCH_METHODS = ("kriging_believer", "constant_liar", "thompson")
 CONDITIONINGS = ("none", "logistic")
 
 
+def setting(default=dataclasses.MISSING, **limits):
+    """A config field: its default and `check_type`'s choices / lo / hi / above, e.g.
+    `budget: int = setting(50, lo=1)` (BOConfig's fields, the studies' fields)."""
+    return dataclasses.field(default=default, metadata=limits)
+
+
 @dataclasses.dataclass(frozen=True)
 class BOConfig:
     """Static settings of a BO run (everything that fixes shapes or code paths).
@@ -53,54 +59,50 @@ class BOConfig:
     fit_learning_rate on the softplus-raw leaves; it can stop short of the optimum.
     """
 
-    dims: int
-    budget: int = 50
+    dims: int = setting(lo=1)
+    budget: int = setting(50, lo=1)
     n_init: int = 10
-    q: int = 1
-    acquisition: str = "pi"
-    acq_param: float = 0.001
-    optimizer: str = "global"
-    batch_method: str = "kriging_believer"
-    kernel: str = "matern52"
-    mean_kind: str = "constant"
-    design: str = "lhs"
-    conditioning: str = "none"
-    logistic_l: float = 0.5
+    q: int = setting(1, lo=1)
+    acquisition: str = setting("pi", choices=acqm.ACQUISITIONS)
+    acq_param: float = setting(0.001, lo=0)
+    optimizer: str = setting("global", choices=OPTIMIZERS)
+    batch_method: str = setting("kriging_believer", choices=BATCH_METHODS)
+    kernel: str = setting("matern52", choices=kern.KERNELS)
+    mean_kind: str = setting("constant", choices=gpm.MEAN_KINDS)
+    design: str = setting("lhs", choices=designm.DESIGNS)
+    conditioning: str = setting("none", choices=CONDITIONINGS)
+    logistic_l: float = setting(0.5, above=0)
     failure_value: float = -100.0
-    noise_floor: float = gpm.NOISE_FLOOR
-    fit_restarts: int = 8
-    fit_steps: int = 100
-    fit_learning_rate: float = 0.05
-    fit_optimizer: str = "lbfgs"
+    noise_floor: float = setting(gpm.NOISE_FLOOR, above=0)
+    fit_restarts: int = setting(8, lo=1)
+    fit_steps: int = setting(100, lo=0)
+    fit_learning_rate: float = setting(0.05, above=0)
+    fit_optimizer: str = setting("lbfgs", choices=fitm.OPTIMIZERS)
     fit_warm_start: bool = False
-    fit_gtol: float = 1e-5
-    fit_ftol: float = 2.2e-9
+    fit_gtol: float = setting(1e-5, lo=0)
+    fit_ftol: float = setting(2.2e-9, lo=0)
     fit_lengthscale_bounds: tuple = fitm.LENGTHSCALE_BOUNDS
     fit_variance_bounds: tuple = fitm.VARIANCE_BOUNDS
     fit_noise_bounds: tuple = fitm.NOISE_BOUNDS
-    lengthscale_prior: str = "none"
+    lengthscale_prior: str = setting("none", choices=fitm.PRIORS)
     prior_params: tuple = (0.0, 1.0)
-    num_raw_samples: int = 4096
-    num_restarts: int = 16
-    num_steps: int = 50
-    box_frac: float = 0.1
-    num_samples_per_box: int = 2000
-    num_restarts_per_box: int = 5
-    thompson_features: int = 1024
-    thompson_candidates: int = 2048
-    chunk_size: int | None = None
+    num_raw_samples: int = setting(4096, lo=1)
+    num_restarts: int = setting(16, lo=1)
+    num_steps: int = setting(50, lo=0)
+    box_frac: float = setting(0.1, above=0, hi=1)
+    num_samples_per_box: int = setting(2000, lo=1)
+    num_restarts_per_box: int = setting(5, lo=1)
+    thompson_features: int = setting(1024, lo=1)
+    thompson_candidates: int = setting(2048, lo=1)
+    chunk_size: int | None = setting(None, lo=1)
 
     def __post_init__(self):
         """The one validation of BO settings (also of the CLI's [learn] and the studies' TOML keys):
-        types first (ints stay ints, numbers become floats, lists become tuples), then values.
-        Raises validation.FieldError naming the field."""
+        each field's type (ints stay ints, numbers become floats, lists become tuples) and its
+        `setting` choices or limits (`check_type`), then the checks that join fields. Raises
+        validation.FieldError naming the field."""
         for f in dataclasses.fields(self):
-            object.__setattr__(self, f.name, check_type(f.name, getattr(self, f.name), f.type))
-        for name, allowed in _CHOICES.items():
-            validation.check_choice(getattr(self, name), name, allowed)
-        for name, lo in _AT_LEAST.items():
-            if getattr(self, name) is not None and not getattr(self, name) >= lo:
-                raise validation.FieldError(name, f"must be >= {lo}, got {getattr(self, name)}")
+            object.__setattr__(self, f.name, check_type(f.name, getattr(self, f.name), f.type, **f.metadata))
         for name in ("fit_lengthscale_bounds", "fit_variance_bounds", "fit_noise_bounds"):
             b = getattr(self, name)
             if len(b) != 2 or not 0.0 < b[0] <= b[1]:
@@ -110,10 +112,6 @@ class BOConfig:
         if self.num_restarts > self.num_raw_samples:
             raise validation.FieldError("num_restarts", f"must be <= num_raw_samples = "
                                         f"{self.num_raw_samples}, got {self.num_restarts}")
-        for name in ("logistic_l", "noise_floor", "fit_learning_rate", "box_frac"):
-            if not getattr(self, name) > 0 or (name == "box_frac" and self.box_frac > 1):
-                raise validation.FieldError(name, f"must be > 0{' and <= 1' * (name == 'box_frac')}, "
-                                            f"got {getattr(self, name)}")
         if len(self.prior_params) != 2:
             raise validation.FieldError("prior_params", f"must be 2 numbers, got {self.prior_params}")
 
@@ -123,39 +121,38 @@ class BOConfig:
         return math.ceil((self.budget - self.n_init) / self.q)
 
 
-_CHOICES = dict(acquisition=acqm.ACQUISITIONS, optimizer=OPTIMIZERS, batch_method=BATCH_METHODS,
-                kernel=kern.KERNELS, mean_kind=gpm.MEAN_KINDS, design=designm.DESIGNS,
-                conditioning=CONDITIONINGS, lengthscale_prior=fitm.PRIORS, fit_optimizer=fitm.OPTIMIZERS)
-# Lowest allowed values (dims and budget first: n_init is checked against budget after them).
-_AT_LEAST = {name: lo for lo, names in (
-    (1, ("dims", "budget", "q", "fit_restarts", "num_raw_samples", "num_restarts", "num_samples_per_box",
-         "num_restarts_per_box", "thompson_features", "thompson_candidates", "chunk_size")),
-    (0, ("fit_steps", "num_steps", "acq_param", "fit_gtol", "fit_ftol"))) for name in names}
-
-
-def check_type(name, v, kind: str):
-    """v as the annotated type `kind` of BOConfig field `name` (numbers, str, bool, tuple of
-    numbers, or any of them "| None"), or FieldError. The one type check of config values: the
-    CLI config's own keys use it too."""
+def check_type(name, v, kind: str, choices=None, lo=None, hi=None, above=None):
+    """v as the annotated type `kind` of field `name` (int, float, str, bool, tuple[T, ...] of one of
+    them, a bare tuple holding numbers, or any of them "| None"), one of `choices` and inside
+    [lo, hi] (above: an excluded lower bound) where given, elementwise for a tuple; or FieldError.
+    The one check of config values: BOConfig's fields, the CLI config's keys and the studies' fields."""
     if v is None and kind.endswith(" | None"):
         return v
     kind = kind.removesuffix(" | None")
     if kind.startswith("tuple"):
         if not isinstance(v, (tuple, list)):
             raise validation.FieldError(name, f"must be a list, got {v!r}")
-        return tuple(check_type(f"{name}[{i}]", x, "float") for i, x in enumerate(v))
+        item = kind.removeprefix("tuple[").removesuffix(", ...]") if kind != "tuple" else "float"
+        return tuple(check_type(f"{name}[{i}]", x, item, choices, lo, hi, above) for i, x in enumerate(v))
     if kind in ("bool", "str"):
         if not isinstance(v, (bool, np.bool_) if kind == "bool" else str):
             raise validation.FieldError(name, f"must be {'true or false' if kind == 'bool' else 'a string'}, "
                                         f"got {v!r}")
-        return bool(v) if kind == "bool" else v
-    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
+        v = bool(v) if kind == "bool" else v
+    elif isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)):
         raise validation.FieldError(name, f"must be a number, got {v!r}")
-    if not math.isfinite(v):
+    elif not math.isfinite(v):
         raise validation.FieldError(name, f"must be finite, got {v!r}")
-    if kind == "int" and not float(v).is_integer():
+    elif kind == "int" and not float(v).is_integer():
         raise validation.FieldError(name, f"must be an integer, got {v!r}")
-    return int(v) if kind == "int" else float(v)
+    else:
+        v = int(v) if kind == "int" else float(v)
+    if choices is not None:
+        validation.check_choice(v, name, choices)
+    if (lo is not None and v < lo) or (above is not None and v <= above) or (hi is not None and v > hi):
+        limits = [f"{op} {b}" for op, b in ((">=", lo), (">", above), ("<=", hi)) if b is not None]
+        raise validation.FieldError(name, f"must be {' and '.join(limits)}, got {v!r}")
+    return v
 
 
 def settings(exclude=("dims",)) -> dict:

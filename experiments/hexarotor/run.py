@@ -21,6 +21,7 @@ import os
 import shutil
 import sys
 import time
+import zlib
 
 from mjx_hexa.app.cli import UsageError, load_mujoco  # imports nothing of MuJoCo
 
@@ -40,6 +41,7 @@ import gp_jax  # noqa: E402
 import mjx_hexa as mh  # noqa: E402
 from experiments.hexarotor.config import StudyConfig, load_config  # noqa: E402
 from mjx_hexa.app import compile_cache, interrupts, outdir  # noqa: E402
+from mjx_hexa.app.config import parse_override  # noqa: E402
 from mjx_hexa.learning import driver, runlog  # noqa: E402
 from mjx_hexa.learning.objective import GainObjective, Robust  # noqa: E402
 from mjx_hexa.sim.gains import DEFAULT_GAINS, EXPERT_GAINS, GAIN_BOUNDS, search_space  # noqa: E402
@@ -60,44 +62,45 @@ def task_grid(cfg: StudyConfig, surfaces=None):
     return cells, [mh.make_task(sh, s, preset=cfg.preset) for sh, s in cells]
 
 
-def episode_spec(cfg: StudyConfig, record_every=0):
+def episode_spec(cfg: StudyConfig):
+    """The episodes of every phase: long enough for the paths of all the study's tasks."""
     _, tasks = task_grid(cfg)
-    return mh.spec_for(mh.stack_tasks(tasks), phases=cfg.preset, record_every=record_every)
+    return mh.spec_for(mh.stack_tasks(tasks), phases=cfg.preset)
 
 
-def run_keys(cfg: StudyConfig, cells, cell_idx, seed_idx):
-    """One key per run from (study seed, cell name, seed index): the same cell and seed start from
-    the same initial design in every phase, so phases compare paired runs."""
-    import zlib
-
-    base = jax.random.PRNGKey(cfg.seed)
-    ids = np.array([zlib.crc32("/".join(cells[c]).encode()) % (2**31) for c in cell_idx])
-    return jax.vmap(lambda c, s: jax.random.fold_in(jax.random.fold_in(base, c), s))(
-        jnp.asarray(ids), jnp.asarray(seed_idx))
-
-
-def runs_for(cells, tasks, seeds):
-    """Runs = cells x seeds (seed fastest). Returns (cell index per run, seed per run, Task (R,))."""
+def runs_for(cfg: StudyConfig, cells, tasks, seeds):
+    """Runs = cells x seeds (seed fastest). Returns (cell index per run, seed per run, Task (R,), PRNG
+    key per run). A run's key comes from (study seed, cell name, seed index): the same cell and seed
+    start from the same initial design in every phase, so phases compare paired runs."""
     cell_idx = np.repeat(np.arange(len(cells)), seeds)
     seed_idx = np.tile(np.arange(seeds), len(cells))
-    batch = mh.stack_tasks([tasks[i] for i in cell_idx])
-    return cell_idx, seed_idx, jax.tree_util.tree_map(jnp.asarray, batch)
+    batch = jax.tree_util.tree_map(jnp.asarray, mh.stack_tasks([tasks[i] for i in cell_idx]))
+    base = jax.random.PRNGKey(cfg.seed)
+    ids = np.array([zlib.crc32("/".join(cells[c]).encode()) % (2**31) for c in cell_idx])
+    keys = jax.vmap(lambda c, s: jax.random.fold_in(jax.random.fold_in(base, c), s))(
+        jnp.asarray(ids), jnp.asarray(seed_idx))
+    return cell_idx, seed_idx, batch, keys
+
+
+# The compact dtypes of a method's history in the phases' NPZ files.
+HISTORY_DTYPES = dict(X=np.float32, y=np.float32, failed=bool, obs_round=np.int16, tracking_error_m=np.float32,
+                      failure_reason=np.int8, peak_force_n=np.float32)
+
+
+def history_arrays(prefix, **history):
+    """NPZ entries "<prefix>/<name>" of a method's history (runs, budget), in HISTORY_DTYPES."""
+    return {f"{prefix}/{k}": np.asarray(v, HISTORY_DTYPES[k]) for k, v in history.items()}
 
 
 def save_methods(path, methods, result, extra=None):
     """Compact NPZ: per method the history (X, y, failed, E_t, reason, obs_round)."""
     arrays = {}
     for m, state, hist in zip(methods, result.states, result.history):
-        p = m.name
-        arrays[f"{p}/X"] = np.asarray(state.X, np.float32)
-        arrays[f"{p}/y"] = np.asarray(state.y, np.float32)
-        arrays[f"{p}/failed"] = np.asarray(state.failed)
-        arrays[f"{p}/obs_round"] = np.asarray(state.obs_round, np.int16)
-        arrays[f"{p}/tracking_error_m"] = np.asarray(hist.aux["tracking_error_m"], np.float32)
-        arrays[f"{p}/failure_reason"] = np.asarray(hist.aux["failure_reason"], np.int8)
-        arrays[f"{p}/peak_force_n"] = np.asarray(hist.aux["peak_contact_force_n"], np.float32)
-    for k, v in (extra or {}).items():
-        arrays[k] = np.asarray(v)
+        arrays.update(history_arrays(m.name, X=state.X, y=state.y, failed=state.failed,
+                                     obs_round=state.obs_round, tracking_error_m=hist.aux["tracking_error_m"],
+                                     failure_reason=hist.aux["failure_reason"],
+                                     peak_force_n=hist.aux["peak_contact_force_n"]))
+    arrays.update({k: np.asarray(v) for k, v in (extra or {}).items()})
     np.savez_compressed(path, **arrays)
 
 
@@ -131,25 +134,27 @@ def traces(m):
                 contact_force_n=t["contact_force_n"].astype(np.float32))
 
 
-def method(cfg, name, space, spec, config, kind="bo", robust_frictions=None):
-    """A study method: BO (random search, or the safe learner) of `space` on the study's objective,
-    the default gains first in its initial design; robust_frictions: score each candidate over
-    these surfaces."""
+def method(cfg, name, spec, ablation="local+logistic", kind="bo", robust_frictions=None, **bo_settings):
+    """A study method named "<space>:<label>": BO (random search, or the safe learner) of that search
+    space on the study's objective, with the ablation's BOConfig (bo_settings: q, budget) and the
+    default gains first in its initial design; robust_frictions: score each candidate over these
+    surfaces."""
+    space = search_space(name.split(":")[0])
     objective = GainObjective(space, spec, mh.RolloutOptions(), cfg.episode_chunk_size)
     if robust_frictions is not None:
         objective = Robust(objective, tuple(float(mu) for mu in robust_frictions))
     first = tuple(map(tuple, space.project(DEFAULT_GAINS)[None]))
-    return driver.Method(name, config, objective, kind=kind, initial_points=first,
-                         safe=cfg.safe_config() if kind == "safe" else None)
+    return driver.Method(name, cfg.bo_config(space.dim, ablation, **bo_settings), objective, kind=kind,
+                         initial_points=first, safe=cfg.safe_config() if kind == "safe" else None)
 
 
 # ----------------------------------------------------------------------------- phases
-def phase_baselines(cfg, scene, out):
+def phase_baselines(cfg, scene, spec, out):
     cells, tasks = task_grid(cfg)
     n = len(cells)
     gains = np.concatenate([np.tile(DEFAULT_GAINS, (n, 1)), np.tile(EXPERT_GAINS, (n, 1))])
     t0 = time.perf_counter()
-    m = evaluate_gains(scene, episode_spec(cfg), gains, mh.stack_tasks(tasks * 2), record_every=25)
+    m = evaluate_gains(scene, spec, gains, mh.stack_tasks(tasks * 2), record_every=25)
     res = dict(cells=cells, wall_s=time.perf_counter() - t0, default=scores(m, slice(None, n)),
                expert=scores(m, slice(n, None)))
     np.savez_compressed(os.path.join(out, "baseline_traces.npz"), **traces(m))
@@ -157,21 +162,12 @@ def phase_baselines(cfg, scene, out):
 
 
 def protocol_methods(cfg, spec):
-    methods = []
-    for sp in cfg.spaces:
-        space = search_space(sp)
-        for abl in cfg.ablations:
-            methods.append(method(cfg, f"{sp}:{abl}", space, spec, cfg.bo_config(space.dim, abl)))
+    methods = [method(cfg, f"{sp}:{abl}", spec, abl) for sp in cfg.spaces for abl in cfg.ablations]
     if cfg.learn_12d:
-        s12 = search_space("12d")
-        methods.append(method(cfg, "12d:local+logistic", s12, spec, cfg.bo_config(12, "local+logistic")))
+        methods.append(method(cfg, "12d:local+logistic", spec))
     if cfg.random_search:
-        s4 = search_space("4d")
-        methods.append(method(cfg, "4d:random", s4, spec, cfg.bo_config(4, "neither"), kind="random"))
-    for sp in cfg.safe_spaces:
-        space = search_space(sp)
-        methods.append(method(cfg, f"{sp}:safe", space, spec, cfg.bo_config(space.dim, "local+logistic"),
-                              kind="safe"))
+        methods.append(method(cfg, "4d:random", spec, "neither", kind="random"))
+    methods += [method(cfg, f"{sp}:safe", spec, kind="safe") for sp in cfg.safe_spaces]
     return tuple(methods)
 
 
@@ -179,12 +175,21 @@ def protocol_methods(cfg, spec):
 _LIVE: list = []
 
 
+def report_round(rnd):
+    """After a round (a driver or CMA-ES Round): a line every 5 rounds, the live report, and a safe
+    point for Ctrl-C."""
+    if rnd.index in (1, rnd.num_rounds) or rnd.index % 5 == 0:
+        log(f"  round {rnd.index}/{rnd.num_rounds} ({rnd.seconds:.1f} s)")
+    for live in _LIVE:
+        live.round(rnd.index, rnd.num_rounds, rnd.seconds)
+    interrupts.check()
+
+
 def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
     """The lock-step runs (cells x seeds, `runs_for`) of a phase's methods through the driver; every
     round is stored in out/rounds/<tag> so that a phase cut short resumes at its last finished round
     (a replay). Returns (driver.Run, cell index per run, seed per run, Task (R,))."""
-    cell_idx, seed_idx, run_tasks = runs_for(cells, tasks, cfg.seeds)
-    keys = run_keys(cfg, cells, cell_idx, seed_idx)
+    cell_idx, seed_idx, run_tasks, keys = runs_for(cfg, cells, tasks, cfg.seeds)
     store = runlog.RoundLog(os.path.join(out, "rounds", tag),
                             meta=dict(config=cfg.to_dict(), methods=[m.name for m in methods],
                                       runs=int(keys.shape[0])))
@@ -194,19 +199,14 @@ def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
 
     def on_round(rnd):
         store.append(rnd)
-        if rnd.index in (1, rnd.num_rounds) or rnd.index % 5 == 0:
-            log(f"  round {rnd.index}/{rnd.num_rounds} ({rnd.seconds:.1f} s)")
-        for live in _LIVE:
-            live.round(rnd.index, rnd.num_rounds, rnd.seconds)
-        interrupts.check()  # a safe point after each stored round: a rerun replays up to here
+        report_round(rnd)  # a safe point after each stored round: a rerun replays up to here
 
     result = driver.run(methods, scene, run_tasks, keys, on_round=on_round, replay=replay)
     return result, cell_idx, seed_idx, run_tasks
 
 
-def phase_protocol(cfg, scene, out):
+def phase_protocol(cfg, scene, spec, out):
     cells, tasks = task_grid(cfg)
-    spec = episode_spec(cfg)
     methods = protocol_methods(cfg, spec)
     log(f"protocol: {len(methods)} methods x {len(cells) * cfg.seeds} runs x {cfg.budget} episodes, "
         f"{methods[0].config.num_rounds + 1} lock-step rounds of "
@@ -241,16 +241,14 @@ def phase_protocol(cfg, scene, out):
     return summary
 
 
-def phase_batch(cfg, scene, out):
+def phase_batch(cfg, scene, spec, out):
     cells, tasks = task_grid(cfg, cfg.batch_surfaces)
-    spec = episode_spec(cfg)
-    cell_idx, seed_idx, _ = runs_for(cells, tasks, cfg.seeds)
-    space = search_space("4d")
+    cell_idx, seed_idx, _, _ = runs_for(cfg, cells, tasks, cfg.seeds)
     res = dict(cells=cells, variants=[])
     arrays = dict(cell_idx=cell_idx, seed_idx=seed_idx)
     for q, rounds in zip(cfg.batch_q, cfg.batch_rounds):
         budget = cfg.n_init + q * rounds
-        m = method(cfg, f"4d:q{q}", space, spec, cfg.bo_config(4, "local+logistic", q=q, budget=budget))
+        m = method(cfg, f"4d:q{q}", spec, q=q, budget=budget)
         log(f"batch: q = {q}, {rounds} rounds, {budget} episodes per run, {len(cell_idx)} runs")
         result = learn_runs(cfg, scene, (m,), cells, tasks, out, f"batch-q{q}")[0]
         state, hist = result.states[0], result.history[0]
@@ -260,21 +258,18 @@ def phase_batch(cfg, scene, out):
                                     best_x=b["x"].tolist(),
                                     best_tracking_error_m=b["tracking_error_m"].tolist(),
                                     failures=np.asarray(state.failed).sum(1).tolist()))
-        arrays[f"q{q}/y"] = np.asarray(state.y, np.float32)
-        arrays[f"q{q}/obs_round"] = np.asarray(state.obs_round, np.int16)
-        arrays[f"q{q}/tracking_error_m"] = np.asarray(hist.aux["tracking_error_m"], np.float32)
+        arrays.update(history_arrays(f"q{q}", y=state.y, obs_round=state.obs_round,
+                                     tracking_error_m=hist.aux["tracking_error_m"]))
     np.savez_compressed(os.path.join(out, "batch.npz"), **arrays)
     return res
 
 
-def phase_robust(cfg, scene, out):
+def phase_robust(cfg, scene, spec, out):
     cells = [(sh, "all") for sh in cfg.shapes]
     tasks = [mh.make_task(sh, cfg.surfaces[0], preset=cfg.preset) for sh in cfg.shapes]
-    spec = episode_spec(cfg)
     frictions = [mh.FRICTION_PRESETS[s] for s in cfg.surfaces]
-    space = search_space("4d")
-    m = method(cfg, "4d:robust", space, spec, cfg.bo_config(4, "local+logistic"),
-               robust_frictions=frictions)
+    m = method(cfg, "4d:robust", spec, robust_frictions=frictions)
+    space = m.objective.space
     log(f"robust: mean reward over {len(cfg.surfaces)} surfaces, {len(cells) * cfg.seeds} runs")
     result, cell_idx, seed_idx, _ = learn_runs(cfg, scene, (m,), cells, tasks, out, "robust")
     state = result.states[0]
@@ -298,8 +293,10 @@ def phase_robust(cfg, scene, out):
                 best_mean_reward=b["reward"].tolist(), evaluations=evals)
 
 
-def _bo_starts(cfg, cells, protocol_summary, out):
+def _bo_starts(cfg, cells, out):
     """Best 4-D BO point (seed 0) per cell, from the protocol or from the batch phase's q = 1 runs."""
+    path = os.path.join(out, "protocol.json")
+    protocol_summary = json.load(open(path)) if os.path.exists(path) else None
     main = protocol_summary["methods"][0] if protocol_summary else None
     if main is not None and main.startswith("4d"):
         pcells = [tuple(c) for c in protocol_summary["cells"]]
@@ -316,13 +313,12 @@ def _bo_starts(cfg, cells, protocol_summary, out):
     return None, None
 
 
-def phase_gradient(cfg, scene, out, protocol_summary):
+def phase_gradient(cfg, scene, spec, out):
     """Gradient ascent on the 4-D learned values in log space with optax Adam, at equal episode budgets:
     smoothed (antithetic, 2 * pairs + 1 episodes a step) and exact forward mode through the converged
     solver (float64, 1 episode and 4 tangents a step), both on the study's objective. Hybrid: BO's best point (protocol, 4d:local+logistic) polished by
     smoothed steps."""
     cells, tasks = task_grid(cfg, cfg.batch_surfaces)
-    spec = episode_spec(cfg)
     space = search_space("4d")
     lo, hi = space.bounds
     objective = GainObjective(space, spec, mh.RolloutOptions())
@@ -335,73 +331,70 @@ def phase_gradient(cfg, scene, out, protocol_summary):
         x = jnp.clip(jnp.exp(z), lo, hi)[None, None]
         return objective(sc, x, jax.tree_util.tree_map(lambda a: a[None], task)).y[0, 0]
 
-    def smoothed_step(carry, key, sc, task):
-        z, st = carry
+    def smoothed_grad(z, key, sc, task):
+        """The antithetic estimate of the gradient at z, and the reward at z."""
         eps = jax.random.normal(key, (cfg.gradient_pairs, z.shape[0]), z.dtype)
         zz = jnp.concatenate([z + cfg.gradient_sigma * eps, z - cfg.gradient_sigma * eps, z[None]])
         vals = jax.vmap(lambda zi: reward_fn(sc, zi.astype(jnp.float32), task))(zz)
         n = cfg.gradient_pairs
-        grad = jnp.mean(0.5 * (vals[:n] - vals[n:2 * n])[:, None] * eps, 0) / cfg.gradient_sigma
-        upd, st = opt.update(-grad, st, z)
-        return (optax.apply_updates(z, upd), st), vals[-1]
+        return jnp.mean(0.5 * (vals[:n] - vals[n:2 * n])[:, None] * eps, 0) / cfg.gradient_sigma, vals[-1]
 
-    def exact_step(carry, _, sc, task):
-        z, st = carry
+    def exact_grad(z, _, sc, task):
         # Forward mode: the converged solver's while loop is not reverse-differentiable, and the
         # 4 learned values need only 4 tangents (mjx_hexa/sim/gradients.py).
         grad, val = jax.jacfwd(lambda zi: (reward_fn(sc, zi, task),) * 2, has_aux=True)(z)
-        grad = jnp.where(jnp.isfinite(grad), grad, 0.0)
-        upd, st = opt.update(-grad, st, z)
-        return (optax.apply_updates(z, upd), st), val
+        return jnp.where(jnp.isfinite(grad), grad, 0.0), val
 
-    def runs(step_fn):
-        """jit of a vmap over (z0, task, key) of `steps` steps; the scene is an argument, not a constant."""
-        def one(sc, z0, task, key):
-            keys = jax.random.split(key, steps)
-            (z, _), vals = jax.lax.scan(lambda c, k: step_fn(c, k, sc, task), (z0, opt.init(z0)), keys)
-            return z, vals
-        return jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))
-
-    task_b = jax.tree_util.tree_map(jnp.asarray, mh.stack_tasks(tasks))
+    _, _, task_b, keys = runs_for(cfg, cells, tasks, 1)  # one run per cell, seed 0
     z_default = jnp.log(jnp.asarray(space.project(DEFAULT_GAINS), F64))
     z_defaults = jnp.broadcast_to(z_default, (len(cells), z_default.shape[0]))
-    keys = run_keys(cfg, cells, np.arange(len(cells)), np.zeros(len(cells), int))
     res = dict(cells=cells, steps=steps, pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma)
-    def timed(step_fn, sc, z0):
+
+    def timed(grad_fn, sc, z0):
+        """`steps` Adam steps along grad_fn from each z0 on its task: one jit of a vmap over (z0, task,
+        key), the scene an argument, not a constant. Returns (last z, rewards and wall time)."""
+        def one(sc, z0, task, key):
+            def step(carry, k):
+                z, st = carry
+                grad, val = grad_fn(z, k, sc, task)
+                upd, st = opt.update(-grad, st, z)
+                return (optax.apply_updates(z, upd), st), val
+
+            (z, _), vals = jax.lax.scan(step, (z0, opt.init(z0)), jax.random.split(key, steps))
+            return z, vals
+
         t0 = time.perf_counter()
-        z, vals = runs(step_fn)(sc, z0, task_b, keys)
+        z, vals = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))(sc, z0, task_b, keys)
         return z, dict(rewards=np.asarray(vals).tolist(), wall_s=time.perf_counter() - t0)
 
-    z_s, r = timed(smoothed_step, scene, z_defaults)
+    last = {}  # each method's last iterate
+    last["smoothed"], r = timed(smoothed_grad, scene, z_defaults)
     res["smoothed"] = dict(episodes_per_step=2 * cfg.gradient_pairs + 1, **r)
-    z_e, r = timed(exact_step, scene64, z_defaults)
+    last["exact"], r = timed(exact_grad, scene64, z_defaults)
     res["exact"] = dict(episodes_per_step=1, **r)
     # Hybrid: polish BO's best (first seed of the protocol's main method on the same cells, or of the
     # batch phase's sequential q = 1 variant when the protocol did not run).
-    x0, r0 = _bo_starts(cfg, cells, protocol_summary, out)
+    x0, r0 = _bo_starts(cfg, cells, out)
     if x0 is not None:
-        z_h, r = timed(smoothed_step, scene, jnp.log(jnp.asarray(np.asarray(x0), F64)))
+        last["hybrid"], r = timed(smoothed_grad, scene, jnp.log(jnp.asarray(np.asarray(x0), F64)))
         res["hybrid"] = dict(start_reward=r0, **r)
-    # Final E_t of each method's last iterate.
-    finals = {}
-    for name, z in (("smoothed", z_s), ("exact", z_e)) + ((("hybrid", z_h),) if "hybrid" in res else ()):
+    res["final"] = {}  # the reward and E_t of each method's last iterate
+    for name, z in last.items():
         g = np.asarray(space.expand(jnp.clip(jnp.exp(z), lo, hi)))
         mm = evaluate_gains(scene, spec, g, mh.stack_tasks(tasks), learned_mask=space.learned_mask())
-        finals[name] = dict(reward=mm.reward.tolist(), tracking_error_m=mm.tracking_error_m.tolist())
-    res["final"] = finals
+        res["final"][name] = dict(reward=mm.reward.tolist(), tracking_error_m=mm.tracking_error_m.tolist())
     return res
 
 
-def phase_cmaes(cfg, scene, out):
+def phase_cmaes(cfg, scene, spec, out):
     """CMA-ES baseline (pycma, `mjx_hexa.learning.evolution`) on the protocol's runs (cells x seeds,
     the same keys), started at the default gains, one variant per (space, popsize, rounds): e.g.
     10 x 5 = the protocol's 50 episodes, 16 x 41 = its 41 rounds. A phase cut short starts again."""
     from mjx_hexa.learning import evolution
 
     cells, tasks = task_grid(cfg)
-    spec = episode_spec(cfg)
-    cell_idx, seed_idx, run_tasks = runs_for(cells, tasks, cfg.seeds)
-    keys = np.asarray(run_keys(cfg, cells, cell_idx, seed_idx))
+    cell_idx, seed_idx, run_tasks, keys = runs_for(cfg, cells, tasks, cfg.seeds)
+    keys = np.asarray(keys)
     res = dict(cells=cells, sigma0=cfg.cmaes_sigma0, variants=[])
     arrays = dict(cell_idx=cell_idx, seed_idx=seed_idx)
     for sp in cfg.cmaes_spaces:
@@ -411,16 +404,8 @@ def phase_cmaes(cfg, scene, out):
         for popsize, rounds in zip(cfg.cmaes_popsize, cfg.cmaes_rounds):
             name = f"{sp}:cmaes-p{popsize}x{rounds}"
             log(f"cmaes: {name}, {len(cell_idx)} runs x {popsize * rounds} episodes")
-
-            def on_round(rnd):
-                if rnd.index in (1, rnd.num_rounds) or rnd.index % 5 == 0:
-                    log(f"  round {rnd.index}/{rnd.num_rounds} ({rnd.seconds:.1f} s)")
-                for live in _LIVE:
-                    live.round(rnd.index, rnd.num_rounds, rnd.seconds)
-                interrupts.check()
-
             es = evolution.run(evolution.CMAESConfig(popsize, rounds, cfg.cmaes_sigma0), objective, scene,
-                               run_tasks, keys, x0, on_round=on_round)
+                               run_tasks, keys, x0, on_round=report_round)
             et = np.asarray(es.history.aux["tracking_error_m"])
             failed = np.asarray(es.history.failed)
             best = np.argmax(np.where(failed, -np.inf, es.history.y), 1)
@@ -431,9 +416,7 @@ def phase_cmaes(cfg, scene, out):
                 best_x=es.best_x.tolist(),
                 best_tracking_error_m=np.where(failed[r, best], np.nan, et[r, best]).tolist(),
                 failures=failed.sum(1).tolist()))
-            arrays[f"{name}/y"] = np.asarray(es.history.y, np.float32)
-            arrays[f"{name}/failed"] = failed
-            arrays[f"{name}/tracking_error_m"] = et.astype(np.float32)
+            arrays.update(history_arrays(name, y=es.history.y, failed=failed, tracking_error_m=et))
     np.savez_compressed(os.path.join(out, "cmaes.npz"), **arrays)
     return res
 
@@ -448,18 +431,8 @@ def main(argv=None):
                     help="override a config field (TOML value syntax)")
     args = ap.parse_args(argv)
     compile_cache.enable()
-    import tomllib
-
-    overrides = {}
     try:
-        for item in args.set:
-            k, sep, v = item.partition("=")
-            if not sep or not k.strip():
-                raise ValueError(f"--set: expected KEY=VALUE, got {item!r}")
-            try:
-                overrides[k.strip()] = tomllib.loads(f"v = {v}")["v"]
-            except tomllib.TOMLDecodeError as e:
-                raise ValueError(f"--set {k.strip()}: malformed TOML value {v.strip()!r} ({e})") from None
+        overrides = dict(parse_override(item, flat=True) for item in args.set)
         phases = [p.strip() for p in args.phases.split(",") if p.strip()]
         for p in phases:
             if p not in PHASES:
@@ -470,16 +443,16 @@ def main(argv=None):
         print(f"error: {e}", file=sys.stderr)
         return 2
     with open(os.path.join(out, "config.json"), "w") as f:
-        params = HexaParams()  # the studies' scenes are make_scene()'s: the default physics
-        physics = dict(solver_iterations=params.solver_iterations, motor_dyntype=params.motor_dyntype,
-                       solver_ls_iterations=params.solver_ls_iterations)
+        # the studies' scenes are make_scene()'s: the default physics
+        physics = {k: getattr(HexaParams(), k)
+                   for k in ("solver_iterations", "motor_dyntype", "solver_ls_iterations")}
         json.dump(dict(cfg.to_dict(), device=runlog.device_info(), physics=physics), f, indent=1)
     with gp_jax.float64():  # BO and the float64 gradient scene; the MJX episodes stay float32
         return _run_phases(cfg, phases, out, args.force)
 
 
 def _run_phases(cfg, phases, out, force):
-    scene = mh.make_scene()
+    scene, spec = mh.make_scene(), episode_spec(cfg)
     log(f"study {cfg.name!r}, phases {','.join(phases)}, on {runlog.device_info()['device_kind']}, "
         f"results in {out} (live view: {os.path.join(out, 'report.html')})")
     from mjx_hexa.app.report import StudyProgress
@@ -497,12 +470,7 @@ def _run_phases(cfg, phases, out, force):
         _LIVE[0].phase(p)
         log(f"{p}: running (the first round compiles)")
         t0 = time.perf_counter()
-        if p == "gradient":
-            prot = os.path.join(out, "protocol.json")
-            prot = json.load(open(prot)) if os.path.exists(prot) else None
-            res = phase_gradient(cfg, scene, out, prot)
-        else:
-            res = globals()[f"phase_{p}"](cfg, scene, out)
+        res = globals()[f"phase_{p}"](cfg, scene, spec, out)
         res["phase_wall_s"] = time.perf_counter() - t0
         runlog.atomic_write(path, json.dumps(res))
         log(f"{p}: {res['phase_wall_s']:.1f} s")

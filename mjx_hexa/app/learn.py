@@ -17,13 +17,12 @@ import os
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from gp_jax import bo, safe_search
 
 from ..learning import driver, runlock, runlog
-from ..learning.objective import GainObjective, Observation
+from ..learning.objective import AUX_FIELDS, GainObjective, Observation
 from ..learning.runlog import atomic_write, device_info
 from ..sim.failure import FAILURE_NAMES
 from ..sim.gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
@@ -37,11 +36,8 @@ from . import config as cfgm
 from . import interrupts, outdir, progress
 
 LOG_NAME = "log.jsonl"
-# Keys of a log record that legitimately differ between two runs of the same config.
-TIMING_KEYS = ("elapsed_s",)
-METRIC_KEYS = ("tracking_error_m", "rotation_error_rad", "peak_contact_force_n", "mean_contact_force_n",
-               "contact_fraction", "saturation_fraction", "failure_time_s", "safety_margin",
-               "longest_no_contact_s", "longest_saturation_s", "peak_tilt_rad")
+# The episode figures an evaluation record holds (its "failure_reason" is logged by name).
+METRIC_KEYS = tuple(k for k in AUX_FIELDS if k != "failure_reason")
 
 
 # --------------------------------------------------------------------------- config -> objects
@@ -74,13 +70,11 @@ def build_spec(cfg: dict, task: Task, record_every: int = 0) -> EpisodeSpec:
 
 
 def base_gains(cfg: dict) -> np.ndarray:
+    """The 12 gains of [gains] (values, else base: "default", "expert" or 12 numbers), a new array."""
     g = cfg["gains"]
-    if g["values"] is not None:
-        return np.asarray(g["values"], np.float64)
-    base = g["base"]
-    if isinstance(base, str):
-        return (DEFAULT_GAINS if base == "default" else EXPERT_GAINS).astype(np.float64).copy()
-    return np.asarray(base, np.float64)
+    named = dict(default=DEFAULT_GAINS, expert=EXPERT_GAINS)
+    base = named[g["base"]] if isinstance(g["base"], str) else g["base"]
+    return np.array(base if g["values"] is None else g["values"], np.float64)
 
 
 def build_space(cfg: dict) -> SearchSpace:
@@ -101,8 +95,7 @@ def build_method(cfg: dict, config: bo.BOConfig, objective, initial_points) -> d
     """The run's learner: plain BO, or the safe method when safe.enabled ([safe]'s SafeSearchConfig)."""
     if not cfg["safe"]["enabled"]:
         return driver.Method("learn", config, objective, initial_points=initial_points)
-    safe = safe_search.SafeSearchConfig(**{k: tuple(v) if isinstance(v, list) else v
-                                           for k, v in cfg["safe"].items() if k != "enabled"})
+    safe = safe_search.SafeSearchConfig(**{k: v for k, v in cfg["safe"].items() if k != "enabled"})
     return driver.Method("learn", config, objective, kind="safe", initial_points=initial_points, safe=safe)
 
 
@@ -122,11 +115,9 @@ def airframe_record(scene=None, options: RolloutOptions = RolloutOptions()) -> d
 
 
 def task_record(cfg: dict, task: Task) -> dict:
-    d = {f.name: float(np.asarray(getattr(task, f.name))) for f in dataclasses.fields(Task)
-         if f.name != "shape_id"}
-    d["shape"] = SHAPES[int(np.asarray(task.shape_id))]
-    d["surface"] = cfg["task"]["surface"]
-    return d
+    values = {f.name: float(np.asarray(getattr(task, f.name))) for f in dataclasses.fields(Task)
+              if f.name != "shape_id"}
+    return dict(values, shape=SHAPES[int(np.asarray(task.shape_id))], surface=cfg["task"]["surface"])
 
 
 def _finite_or_none(v):
@@ -163,11 +154,6 @@ class LearnResult:
     summary: dict
 
 
-def _key_list(key) -> list[int]:
-    return [int(v) for v in np.asarray(jax.random.key_data(key) if jnp.issubdtype(
-        key.dtype, jax.dtypes.prng_key) else key).ravel()]
-
-
 def _replay(logged: list[dict], config: bo.BOConfig) -> list:
     """The complete rounds of a log as driver replay entries ((x, Observation) of one method)."""
     rounds, count = [], 0
@@ -195,9 +181,7 @@ def _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo):
             raise FileExistsError(f"run.out: {log_path} exists; pass --resume to continue it or "
                                   "choose another run.out") from None
     old_header, logged, deduplicated = _read_for_resume(log_path, repair_log, echo)
-    changed = cfgm.diff(old_header["config"], cfg, sections=("task", "episode", "gains", "learn", "safe"))
-    if old_header["config"]["run"]["seed"] != cfg["run"]["seed"]:
-        changed.append(f"run.seed: {old_header['config']['run']['seed']} != {cfg['run']['seed']}")
+    changed = cfgm.diff(old_header["config"], cfg, ("run.seed", "task", "episode", "gains", "learn", "safe"))
     if changed:
         raise cfgm.ConfigError("--resume: the config differs from the log's: " + "; ".join(changed))
     same_backend = old_header["device"]["platform"] == header["device"]["platform"]
@@ -276,113 +260,106 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
     if resume and not os.path.exists(log_path):
         raise cfgm.ConfigError(f"--resume: no log at {log_path}")
     outdir.prepare(out_dir)
-    with runlock.hold(out_dir):
-        return _run(cfg, out_dir, log_path, task, space, config, objective, resume, repair_log,
-                    show_progress, scene, echo, on_progress)
-
-
-def _run(cfg, out_dir, log_path, task, space, config, objective, resume, repair_log, show_progress,
-         scene, echo, on_progress) -> LearnResult:
-    """`learn` once its inputs are checked and the run folder is locked."""
-    scene = make_scene() if scene is None else scene
-    robot = airframe_record(scene)
-    header = dict(config=cfg, device=device_info(), space=space.name, dims=space.dim,
-                  gain_names_learned=list(space.names), **robot)
-    log, logged, check_replay = _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo)
-    atomic_write(os.path.join(out_dir, "config.toml"), cfgm.to_toml(cfg))
-    atomic_write(os.path.join(out_dir, "config.json"), json.dumps(cfg, indent=1))
-    if on_progress is not None:  # the report exists from the start (0 evaluations, compiling)
-        on_progress(out_dir, False)
-
-    first = None
-    if cfg["learn"]["first_point_default"]:
-        lo, hi = space.lower_upper()
-        first = tuple(map(tuple, np.clip(space.project(np.asarray(space.base)), lo, hi)[None]))
-    method = build_method(cfg, config, objective, first)
-    expand, base = space.expansion()
-    t_record = task_record(cfg, task)
-    on = progress.enabled(show_progress)
-    pbar = progress.bar(config.budget, initial=min(len(logged), config.budget), desc="learn", on=on)
-    # Per-round lines only with the bar: under CI or a non-TTY the run stays quiet (the log has it all).
-    say = pbar.write if on else (lambda s: None)
-    records = list(logged)
-
-    def on_round(rnd: driver.Round):
-        state = rnd.states[0]
-        k = min(rnd.x[0].shape[1], config.budget - rnd.first_row[0])
-        key_now = _key_list(state.key[0])
-        xs = rnd.x[0][0, :k]
-        obs = jax.tree_util.tree_map(lambda a: a[0], rnd.obs[0])
-        for j, r in enumerate(r for r in logged if r["round"] == rnd.index):
-            if r["rng_key"] != key_now:
-                raise runlog.CorruptLogError(
-                    f"{log_path}: evaluation {r['index']}: its PRNG key does not match the replay "
-                    "(a different seed or program wrote this log)")
-            if not rnd.replayed and not np.array_equal(np.asarray(r["x"], np.float64), xs[j]):
-                raise runlog.CorruptLogError(
-                    f"{log_path}: evaluation {r['index']}: logged point {r['x']} != replayed "
-                    f"{xs[j].tolist()} (log written by another backend or program version)")
-        if rnd.replayed:
-            interrupts.check()  # a safe point: every finished evaluation is in the log
-            return
-        start = rnd.first_row[0]
-        new = observation_records(obs, k)
-        for j in range(len(records) - start, k):  # a partly logged round keeps its logged lines
-            gains = base + xs[j] @ expand.T
-            full = dict(type="eval", index=start + j, round=rnd.index, slot=j,
-                        x=[float(v) for v in xs[j]], gains=[float(v) for v in gains],
-                        task=t_record, **new[j], rng_key=key_now, elapsed_s=rnd.seconds / k)
-            if method.kind == "safe":  # P(safe) it was proposed with (None: the initial design)
-                full["p_safe"] = _finite_or_none(np.asarray(state.p_safe)[0, start + j])
-            log.append(full)
-            records.append(full)
-            pbar.update(1)
-        y = np.asarray(state.y[0])[np.asarray(state.mask[0])]
-        nf = int(np.sum(np.asarray(state.failed[0]) & np.asarray(state.mask[0])))
-        best = float(np.max(y))
-        pbar.set_postfix_str(f"best {best:.3f}, failures {nf}")
-        say(f"round {rnd.index:3d}: {k} eval{'s' if k != 1 else ''}, reward "
-            f"{max(float(v) for v in obs.y[:k]):9.4f}, best so far {best:9.4f}, "
-            f"failures {nf}/{int(state.count[0])}")
-        if on_progress is not None:
+    with runlock.acquire(out_dir):  # the run folder is locked from here to the end
+        scene = make_scene() if scene is None else scene
+        robot = airframe_record(scene)
+        header = dict(config=cfg, device=device_info(), space=space.name, dims=space.dim,
+                      gain_names_learned=list(space.names), **robot)
+        log, logged, check_replay = _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo)
+        atomic_write(os.path.join(out_dir, "config.toml"), cfgm.to_toml(cfg))
+        atomic_write(os.path.join(out_dir, "config.json"), json.dumps(cfg, indent=1))
+        if on_progress is not None:  # the report exists from the start (0 evaluations, compiling)
             on_progress(out_dir, False)
-        interrupts.check()  # a safe point: the round in flight is logged
 
-    tasks = broadcast_task(task, 1)
-    keys = jax.random.PRNGKey(cfg["run"]["seed"])[None]
-    t0 = time.perf_counter()
-    try:
-        # A round of few episodes runs where a step has the least latency (the CPU, on a GPU host).
-        device = Placement(cfg["evaluate"]["cpu_max_batch"]).device_for(max(config.n_init, config.q))
-        result = driver.run([method], scene, tasks, keys, on_round=on_round, device=device,
-                            replay=_replay(logged, config), check_replay=check_replay)
-    except driver.ReplayMismatch as err:  # a logged point this run would not have asked
-        raise runlog.CorruptLogError(f"{log_path}: {err}") from None
-    finally:
-        pbar.close()
-        log.close()
+        first = None
+        if cfg["learn"]["first_point_default"]:
+            lo, hi = space.lower_upper()
+            first = tuple(map(tuple, np.clip(space.project(np.asarray(space.base)), lo, hi)[None]))
+        method = build_method(cfg, config, objective, first)
+        expand, base = space.expansion()
+        t_record = task_record(cfg, task)
+        on = progress.enabled(show_progress)
+        pbar = progress.bar(config.budget, initial=min(len(logged), config.budget), desc="learn", on=on)
+        # Per-round lines only with the bar: under CI or a non-TTY the run stays quiet (the log has it all).
+        say = pbar.write if on else (lambda s: None)
+        records = list(logged)
 
-    state = jax.tree_util.tree_map(lambda a: a[0], result.states[0])
-    with_y = np.where(state.mask, state.y, -np.inf)
-    ib = int(np.argmax(with_y))
-    summary = dict(
-        evaluations=int(state.count), rounds=result.rounds + 1, best_index=ib,
-        best_reward=float(state.y[ib]), best_x=[float(v) for v in state.X[ib]],
-        best_gains=records[ib]["gains"], learned=list(space.names),
-        failures=int(np.sum(state.failed & state.mask)),
-        best_so_far=[float(v) for v in np.maximum.accumulate(with_y)],
-        y=[float(v) for v in state.y], resumed_from=len(logged),
-        best_tracking_error_m=records[ib]["metrics"]["tracking_error_m"],
-        wall_s=time.perf_counter() - t0, device=device_info(), **robot)
-    atomic_write(os.path.join(out_dir, "result.json"), json.dumps(summary, indent=1))
-    if on_progress is not None:
-        on_progress(out_dir, True)
-    return LearnResult(state=state, records=records, summary=summary)
+        def on_round(rnd: driver.Round):
+            state = rnd.states[0]
+            k = min(rnd.x[0].shape[1], config.budget - rnd.first_row[0])
+            key_now = [int(v) for v in np.asarray(jax.random.key_data(state.key[0])).ravel()]  # raw or typed
+            xs = rnd.x[0][0, :k]
+            obs = jax.tree_util.tree_map(lambda a: a[0], rnd.obs[0])
+            for j, r in enumerate(r for r in logged if r["round"] == rnd.index):
+                if r["rng_key"] != key_now:
+                    raise runlog.CorruptLogError(
+                        f"{log_path}: evaluation {r['index']}: its PRNG key does not match the replay "
+                        "(a different seed or program wrote this log)")
+                if not rnd.replayed and not np.array_equal(np.asarray(r["x"], np.float64), xs[j]):
+                    raise runlog.CorruptLogError(
+                        f"{log_path}: evaluation {r['index']}: logged point {r['x']} != replayed "
+                        f"{xs[j].tolist()} (log written by another backend or program version)")
+            if rnd.replayed:
+                interrupts.check()  # a safe point: every finished evaluation is in the log
+                return
+            start = rnd.first_row[0]
+            new = observation_records(obs, k)
+            for j in range(len(records) - start, k):  # a partly logged round keeps its logged lines
+                gains = base + xs[j] @ expand.T
+                full = dict(type="eval", index=start + j, round=rnd.index, slot=j,
+                            x=[float(v) for v in xs[j]], gains=[float(v) for v in gains],
+                            task=t_record, **new[j], rng_key=key_now, elapsed_s=rnd.seconds / k)
+                if method.kind == "safe":  # P(safe) it was proposed with (None: the initial design)
+                    full["p_safe"] = _finite_or_none(np.asarray(state.p_safe)[0, start + j])
+                log.append(full)
+                records.append(full)
+                pbar.update(1)
+            y = np.asarray(state.y[0])[np.asarray(state.mask[0])]
+            nf = int(np.sum(np.asarray(state.failed[0]) & np.asarray(state.mask[0])))
+            best = float(np.max(y))
+            pbar.set_postfix_str(f"best {best:.3f}, failures {nf}")
+            say(f"round {rnd.index:3d}: {k} eval{'s' if k != 1 else ''}, reward "
+                f"{max(float(v) for v in obs.y[:k]):9.4f}, best so far {best:9.4f}, "
+                f"failures {nf}/{int(state.count[0])}")
+            if on_progress is not None:
+                on_progress(out_dir, False)
+            interrupts.check()  # a safe point: the round in flight is logged
+
+        tasks = broadcast_task(task, 1)
+        keys = jax.random.PRNGKey(cfg["run"]["seed"])[None]
+        t0 = time.perf_counter()
+        try:
+            # A round of few episodes runs where a step has the least latency (the CPU, on a GPU host).
+            device = Placement(cfg["evaluate"]["cpu_max_batch"]).device_for(max(config.n_init, config.q))
+            result = driver.run([method], scene, tasks, keys, on_round=on_round, device=device,
+                                replay=_replay(logged, config), check_replay=check_replay)
+        except driver.ReplayMismatch as err:  # a logged point this run would not have asked
+            raise runlog.CorruptLogError(f"{log_path}: {err}") from None
+        finally:
+            pbar.close()
+            log.close()
+
+        state = jax.tree_util.tree_map(lambda a: a[0], result.states[0])
+        with_y = np.where(state.mask, state.y, -np.inf)
+        ib = int(np.argmax(with_y))
+        summary = dict(
+            evaluations=int(state.count), rounds=result.rounds + 1, best_index=ib,
+            best_reward=float(state.y[ib]), best_x=[float(v) for v in state.X[ib]],
+            best_gains=records[ib]["gains"], learned=list(space.names),
+            failures=int(np.sum(state.failed & state.mask)),
+            best_so_far=[float(v) for v in np.maximum.accumulate(with_y)],
+            y=[float(v) for v in state.y], resumed_from=len(logged),
+            best_tracking_error_m=records[ib]["metrics"]["tracking_error_m"],
+            wall_s=time.perf_counter() - t0, device=device_info(), **robot)
+        atomic_write(os.path.join(out_dir, "result.json"), json.dumps(summary, indent=1))
+        if on_progress is not None:
+            on_progress(out_dir, True)
+        return LearnResult(state=state, records=records, summary=summary)
 
 
 def history(records: list[dict]) -> list[dict]:
     """Log records without their timing fields: what two runs of one config must agree on."""
-    return [{k: v for k, v in r.items() if k not in TIMING_KEYS} for r in records]
+    return [runlog.history_record(r) for r in records]
 
 
 def read_history(out_dir: str) -> list[dict]:

@@ -25,6 +25,7 @@ import numpy as np
 from .objective import Observation
 
 FORMAT_VERSION = 1
+TIMING_KEYS = ("elapsed_s",)  # fields of an evaluation record that differ between two runs of one config
 DEDUP_BACKUP = ".dup.bak"  # suffix of the copy `repair_duplicates` keeps of the log it rewrites
 
 
@@ -97,19 +98,12 @@ class RunLog:
         self._f = os.fdopen(os.open(path, flags, 0o644), "a", encoding="utf-8")
 
     def append(self, record: dict) -> None:
-        line = json.dumps(record, allow_nan=False, separators=(",", ":"))
-        self._f.write(line + "\n")
+        self._f.write(json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n")
         self._f.flush()
         os.fsync(self._f.fileno())
 
     def close(self):
         self._f.close()
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 def create(path: str, header: dict) -> RunLog:
@@ -130,16 +124,13 @@ def read(path: str) -> tuple[dict, list[dict]]:
       CorruptLogError: any other damage.
     """
     with open(path, "rb") as f:
-        data = f.read()
-    lines = data.split(b"\n")
-    ends_with_newline = data.endswith(b"\n")
-    if ends_with_newline:
-        lines = lines[:-1]
+        *lines, tail = f.read().split(b"\n")  # tail: the text after the last newline
+    lines += [tail] if tail else []
     records, offset = [], 0
     for line_no, raw in enumerate(lines, start=1):
         last = line_no == len(lines)
         try:
-            if last and not ends_with_newline:
+            if last and tail:
                 raise ValueError("no terminating newline")
             rec = json.loads(raw.decode("utf-8"))
             if not isinstance(rec, dict) or "type" not in rec:
@@ -203,8 +194,9 @@ def read_header(path: str) -> dict:
     return header
 
 
-def _history_key(rec):
-    return {k: v for k, v in rec.items() if k != "elapsed_s"}
+def history_record(rec: dict) -> dict:
+    """A log record without its timing fields: what two runs of one config must agree on."""
+    return {k: v for k, v in rec.items() if k not in TIMING_KEYS}
 
 
 def repair_duplicates(err: DuplicateEvaluationsError) -> tuple[str, int]:
@@ -218,7 +210,7 @@ def repair_duplicates(err: DuplicateEvaluationsError) -> tuple[str, int]:
         lines = [(line, json.loads(line.decode("utf-8"))) for line in f.read().split(b"\n") if line]
     kept, dropped = _first_copies(lines, record=lambda line: line[1])
     by_index = {rec.get("index"): rec for _, rec in kept if rec.get("type") == "eval"}
-    differing = sum(_history_key(rec) != _history_key(by_index[rec["index"]]) for _, rec in dropped)
+    differing = sum(history_record(rec) != history_record(by_index[rec["index"]]) for _, rec in dropped)
     dup_path = err.path + ".duplicates"
     with open(dup_path, "wb") as f:
         f.write(b"".join(line + b"\n" for line, _ in dropped))
