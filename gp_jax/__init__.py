@@ -6,17 +6,24 @@ keeps its own dtype), or enable `jax_enable_x64` for a whole program. The entry 
 error when called in 32-bit mode.
 """
 
+import contextlib
+
 import jax
 
 
-def float64():
+@contextlib.contextmanager
+def float64(blas_threads: int | None = 1):
     """Context manager: JAX's 64-bit mode for the block (`jax.enable_x64(True)`), which gp_jax needs
-    both while tracing and while calling its (jitted) functions."""
-    return jax.enable_x64(True)
+    both while tracing and while calling its (jitted) functions; and scipy's BLAS, which jaxlib's
+    CPU linear algebra calls, on `blas_threads` threads (None: as it is), restored on exit
+    (`linalg.limit_blas_threads`: its own thread pool makes a GP's small solves 30-100 times slower
+    on a busy CPU)."""
+    with jax.enable_x64(True), linalg.limit_blas_threads(blas_threads):
+        yield
 
 
 # coordinates, safe_search, safe_test_functions, safety: safe BO (issue 13).
-from . import coordinates, lbfgs, safe_search, safe_test_functions, safety, test_functions  # noqa: E402
+from . import coordinates, lbfgs, linalg, safe_search, safe_test_functions, safety, test_functions  # noqa: E402
 from .acquisition import (  # noqa: E402
     ACQUISITIONS,
     acquisition_from_moments,

@@ -6,9 +6,18 @@ calls in flight at once, on a pool of two threads (a 2-core machine), wait for e
 forever: the hang of a vmapped GP fit (issue 15). A batch of one runs inline, without the pool,
 so under vmap these functions factor one matrix at a time on CPU (`lax.map`) and stay batched
 on other platforms. Derivatives are those of `jnp.linalg.cholesky` / `triangular_solve`.
+
+The BLAS those kernels call (scipy's OpenBLAS) runs its own thread pool beside XLA's: from a
+32 x 32 triangular solve up it splits every call over all cores, and on a loaded 2-core machine a
+50 x 50 solve then takes 8-17 ms instead of 0.1-0.4 ms (`benchmarks/bench_blas_threads.py`).
+`limit_blas_threads` (entered by `gp_jax.float64()`) keeps it on one thread for a block; the
+results are the same to the bit.
 """
 
 from __future__ import annotations
+
+import contextlib
+import os
 
 import jax
 import jax.numpy as jnp
@@ -71,3 +80,36 @@ def _inverse_vmap(axis_size, in_batched, L):
 
 lower_triangular_inverse = _with_plain_derivatives(_lower_triangular_inverse, _plain_inverse)
 lower_triangular_inverse.__doc__ = """L^-1 for a lower-triangular L: (n, n)."""
+
+
+_SCIPY_BLAS = []  # the threadpoolctl controller of scipy's own BLAS, once found
+
+
+def _scipy_blas():
+    """threadpoolctl's controller of the BLAS libraries shipped inside scipy (what jaxlib's CPU
+    LAPACK kernels call), or None when scipy brings none of its own (a system BLAS)."""
+    if not _SCIPY_BLAS:
+        import scipy
+        import scipy.linalg.cython_blas  # noqa: F401  (loads the BLAS, as jaxlib's kernels do)
+        import threadpoolctl
+
+        root = os.path.dirname(os.path.realpath(scipy.__file__))
+        ctl = threadpoolctl.ThreadpoolController()
+        paths = [i["filepath"] for i in ctl.info() if i["user_api"] == "blas"
+                 and os.path.realpath(i["filepath"]).startswith((root + os.sep, root + ".libs" + os.sep))]
+        _SCIPY_BLAS.append(ctl.select(filepath=paths) if paths else None)
+    return _SCIPY_BLAS[0]
+
+
+@contextlib.contextmanager
+def limit_blas_threads(num_threads: int | None = 1):
+    """Context manager: scipy's BLAS (the one jaxlib's CPU LAPACK kernels call) uses at most
+    `num_threads` threads in the block, restored on exit; None changes nothing. For the small
+    matrices of a GP its threads only compete with XLA's for the cores (module docstring).
+    Programs that enable jax_enable_x64 themselves instead of `gp_jax.float64()` may enter it."""
+    blas = None if num_threads is None else _scipy_blas()
+    if blas is None:
+        yield
+        return
+    with blas.limit(limits=num_threads):
+        yield

@@ -179,3 +179,27 @@ def test_prepare_data_scales_to_unit_cube_and_standardises():
     np.testing.assert_allclose(ys[~mask], 0)
     np.testing.assert_allclose(s.from_unit(Xu), X, rtol=1e-12)
     np.testing.assert_allclose(s.unstandardize(ys)[mask], y[mask], rtol=1e-12)
+
+
+def test_float64_keeps_scipys_blas_on_one_thread_and_restores_it():
+    # jaxlib's CPU LAPACK kernels call scipy's BLAS; its own thread pool made a 50 x 50 triangular
+    # solve 30-100x slower on a busy 2-core CPU (gp_jax/linalg.py). Inside float64(): one thread,
+    # the same bits; outside: the setting it had before.
+    from gp_jax import linalg
+
+    blas = linalg._scipy_blas()
+    if blas is None:
+        pytest.skip("scipy uses a system BLAS here, which gp_jax leaves alone")
+    threads = lambda: [lib["num_threads"] for lib in blas.info()]  # noqa: E731
+    L = jnp.linalg.cholesky(jnp.eye(50) * 2.0 + 0.1)
+    inv = jax.jit(linalg.lower_triangular_inverse)
+    with blas.limit(limits=2):
+        outside = threads()
+        with gj.float64(blas_threads=None):
+            assert threads() == outside
+            many = np.asarray(inv(L))
+        with gj.float64():
+            assert threads() == [1] * len(outside)
+            one = np.asarray(inv(L))
+        assert threads() == outside
+    np.testing.assert_array_equal(one, many)
