@@ -123,12 +123,25 @@ def _ask(methods, states):
 
 def _simulate(methods, data, xs):
     """Observations of every method's candidates: one joint batch of episodes when the objectives
-    are the simulator's (GainObjective, Robust), else each objective called on its own."""
+    are the simulator's (GainObjective, Robust), else each objective called on its own. Through
+    `_simulate_jit` (inlined into the round programs) when the methods are hashable, so that JAX
+    traces the simulator once per batch shape and methods, not once per use in `_compile`."""
+    try:
+        hash(methods)
+    except TypeError:  # an objective that is not hashable: traced at every use
+        return _simulate_batch(methods, data, xs)
+    return _simulate_jit(methods, data, xs)
+
+
+def _simulate_batch(methods, data, xs):
     scene, tasks = data
     objectives = tuple(m.objective for m in methods)
     if len(objectives) > 1 and all(hasattr(o, "episodes") for o in objectives):
         return evaluate_jointly(scene, objectives, xs, tasks)
     return tuple(o(scene, x, tasks) for o, x in zip(objectives, xs))
+
+
+_simulate_jit = jax.jit(_simulate_batch, static_argnums=0)
 
 
 def _tell_round(methods, data, states, xs, logged, use_logged):
