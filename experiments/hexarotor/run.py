@@ -258,7 +258,7 @@ def phase_batch(cfg, scene, spec, out):
                                     best_x=b["x"].tolist(),
                                     best_tracking_error_m=b["tracking_error_m"].tolist(),
                                     failures=np.asarray(state.failed).sum(1).tolist()))
-        arrays.update(history_arrays(f"q{q}", y=state.y, obs_round=state.obs_round,
+        arrays.update(history_arrays(f"q{q}", y=state.y, failed=state.failed, obs_round=state.obs_round,
                                      tracking_error_m=hist.aux["tracking_error_m"]))
     np.savez_compressed(os.path.join(out, "batch.npz"), **arrays)
     return res

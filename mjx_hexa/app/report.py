@@ -18,6 +18,7 @@ import numpy as np
 from ..sim.failure import FAILURE_NAMES
 from ..sim.gains import GAIN_NAMES, search_space
 from ..sim.model import HexaParams
+from ..sim.rewards import FAILURE_REWARD
 from . import config as cfgm
 from . import figures
 from .export import UNITS, best_of, controller_of, physical_gains
@@ -223,7 +224,8 @@ def _study_curves(st: Study):
     if bat is not None:
         for q in sorted({int(k.split("/")[0][1:]) for k in bat if k.startswith("q")}):
             y = np.asarray(bat[f"q{q}/y"], float)
-            fail = y <= -100.0 + 1e-6
+            # folders written before batch.npz held the flags: a failed episode scored FAILURE_REWARD
+            fail = np.asarray(bat[f"q{q}/failed"]) if f"q{q}/failed" in bat else y <= FAILURE_REWARD + 1e-6
             bsf = np.maximum.accumulate(np.where(fail, -np.inf, y), axis=1)
             series.append(dict(label=f"batch q = {q}: median best so far", x=np.arange(y.shape[1]),
                                y=np.median(np.where(np.isfinite(bsf), bsf, np.nan), axis=0),

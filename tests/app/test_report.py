@@ -132,3 +132,21 @@ def test_study_runs_are_labelled_per_seed():
     assert labels[0] == ["circle", "silver", "seed 0"] and labels[3] == ["square", "silver", "seed 0"]
     assert len(labels) == 6 and labels[5] == ["square", "silver", "seed 2"]
     assert _run_labels(cells, 2) == cells
+
+
+def test_batch_curves_take_failures_from_the_flags_not_the_score():
+    """A batch history with failure flags: the failed episode is left out of the best-so-far curve
+    and marked, whatever its reward; without flags (older folders) the failure reward marks it."""
+    from types import SimpleNamespace
+
+    from mjx_hexa.app.report import _study_curves
+
+    y = np.array([[-9.0, -5.0, -7.0]])
+    flagged = SimpleNamespace(phases={}, arrays={"batch": {"q2/y": y, "q2/failed": np.array([[False, True, False]])}})
+    series, failures, _ = _study_curves(flagged)
+    np.testing.assert_array_equal(series[0]["y"], [-9.0, -9.0, -7.0])
+    assert [list(idx) for _, idx in failures] == [[1]]
+    old = SimpleNamespace(phases={}, arrays={"batch": {"q2/y": np.array([[-9.0, -100.0, -7.0]])}})
+    series, failures, _ = _study_curves(old)
+    np.testing.assert_array_equal(series[0]["y"], [-9.0, -9.0, -7.0])
+    assert [list(idx) for _, idx in failures] == [[1]]
