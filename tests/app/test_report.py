@@ -8,8 +8,7 @@ import shutil
 import numpy as np
 import pytest
 
-from mjx_hexa.app import cli
-from mjx_hexa.app import LiveReport, NotARunError, render_report, write_report
+from mjx_hexa.app import LiveReport, NotARunError, cli, render_report, write_report
 from mjx_hexa.app.rundir import read_log_lenient
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
