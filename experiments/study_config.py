@@ -77,6 +77,8 @@ class StudyConfig:
                     data = tomllib.load(f)
                 except tomllib.TOMLDecodeError as e:
                     raise ValueError(f"config {path}: malformed TOML: {e}") from None
+                except UnicodeDecodeError:
+                    raise ValueError(f"config {path}: malformed TOML: not UTF-8 text") from None
         data.update({k: v for k, v in (overrides or {}).items() if v is not None})
         return cls.from_dict(data)
 

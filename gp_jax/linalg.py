@@ -7,9 +7,9 @@ forever: the hang of a vmapped GP fit (issue 15). A batch of one runs inline, wi
 so under vmap these functions factor one matrix at a time on CPU (`lax.map`) and stay batched
 on other platforms. Derivatives are those of `jnp.linalg.cholesky` / `triangular_solve`.
 
-The BLAS those kernels call (scipy's OpenBLAS) runs its own thread pool beside XLA's: from a
-32 x 32 triangular solve up it splits every call over all cores, and on a loaded 2-core machine a
-50 x 50 solve then takes 8-17 ms instead of 0.1-0.4 ms (`benchmarks/bench_blas_threads.py`).
+The BLAS those kernels call (scipy's OpenBLAS) runs its own thread pool beside XLA's: on a loaded
+2-core machine a 32 x 32 or 40 x 40 triangular inverse took 16 ms with it and 0.04-0.05 ms on one
+thread, a vmapped n = 50 LML step 320 ms against 3.9 ms (docs/bench/blas_threads.json).
 `limit_blas_threads` (entered by `gp_jax.float64()`) keeps it on one thread for a block; the
 results are the same to the bit.
 """
@@ -106,7 +106,14 @@ def limit_blas_threads(num_threads: int | None = 1):
     """Context manager: scipy's BLAS (the one jaxlib's CPU LAPACK kernels call) uses at most
     `num_threads` threads in the block, restored on exit; None changes nothing. For the small
     matrices of a GP its threads only compete with XLA's for the cores (module docstring).
-    Programs that enable jax_enable_x64 themselves instead of `gp_jax.float64()` may enter it."""
+    Programs that enable jax_enable_x64 themselves instead of `gp_jax.float64()` may enter it.
+
+    The BLAS setting is process-wide and each block restores what it found: nested blocks of one
+    thread are fine, blocks that overlap in several threads are not supported (the one that exits
+    last would leave the limit of another)."""
+    if num_threads is not None and (isinstance(num_threads, bool) or not isinstance(num_threads, int)
+                                    or num_threads < 1):
+        raise ValueError(f"blas_threads: must be an integer >= 1 or None, got {num_threads!r}")
     blas = None if num_threads is None else _scipy_blas()
     if blas is None:
         yield

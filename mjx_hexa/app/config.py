@@ -228,7 +228,9 @@ def to_toml(cfg: dict) -> str:
         lines.append(f"\n[{sec}]")
         for k, v in table.items():
             # JSON's booleans, finite numbers, strings and arrays are written as TOML writes them
-            lines.append(f"# {k} = (not set)" if v is None else f"{k} = {json.dumps(v, allow_nan=False)}")
+            # (non-ASCII text as itself: JSON's surrogate-pair escapes are not valid TOML)
+            lines.append(f"# {k} = (not set)" if v is None else
+                         f"{k} = {json.dumps(v, allow_nan=False, ensure_ascii=False)}".replace("\x7f", "\\u007f"))
     return "\n".join(lines) + "\n"
 
 

@@ -125,7 +125,10 @@ def _simulate(methods, data, xs):
     """Observations of every method's candidates: one joint batch of episodes when the objectives
     are the simulator's (GainObjective, Robust), else each objective called on its own. Through
     `_simulate_jit` (inlined into the round programs) when the methods are hashable, so that JAX
-    traces the simulator once per batch shape and methods, not once per use in `_compile`."""
+    traces the simulator once per batch shape and methods, not once per use in `_compile`. The
+    trace is reused for methods that compare equal, so an objective must hash and compare by value
+    (the frozen dataclasses GainObjective and Robust do); one hashed by identity whose behaviour
+    depends on mutable attributes would get a stale trace."""
     try:
         hash(methods)
     except TypeError:  # an objective that is not hashable: traced at every use

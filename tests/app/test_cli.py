@@ -52,6 +52,11 @@ def test_resolved_config_round_trips(tmp_path):
     path = tmp_path / "resolved.toml"
     path.write_text(cfgm.to_toml(cfg))
     assert cfgm.load(str(path)) == cfg
+    # text outside the Basic Multilingual Plane, and a DEL, survive (JSON would escape the former
+    # as a surrogate pair, which TOML refuses)
+    cfg = cfgm.load(TINY, ['run.out="runs/\U0001F681 \u00e9t\u00e9\\u007f"'])
+    path.write_text(cfgm.to_toml(cfg), encoding="utf-8")
+    assert cfgm.load(str(path)) == cfg and cfg["run"]["out"] == "runs/\U0001F681 \u00e9t\u00e9\x7f"
 
 
 def test_flags_override_the_file(tmp_path):

@@ -125,3 +125,10 @@ def test_incumbent_error_follows_the_best_unfailed_episode():
     et = plot.incumbent_error(npz, "m")
     assert np.isnan(et[0, 0])
     np.testing.assert_allclose(et[0, 1:], [0.05, 0.05, 0.05, 0.03])
+
+
+def test_a_config_that_is_not_utf8_names_the_file(tmp_path):
+    path = tmp_path / "latin1.toml"
+    path.write_bytes('name = "caf\u00e9"\n'.encode("latin-1"))
+    with pytest.raises(ValueError, match=f"config {path}: malformed TOML: not UTF-8 text"):
+        cfgm.load_config(str(path))

@@ -182,7 +182,7 @@ def test_prepare_data_scales_to_unit_cube_and_standardises():
 
 
 def test_float64_keeps_scipys_blas_on_one_thread_and_restores_it():
-    # jaxlib's CPU LAPACK kernels call scipy's BLAS; its own thread pool made a 50 x 50 triangular
+    # jaxlib's CPU LAPACK kernels call scipy's BLAS; its own thread pool made a 32-40 row triangular
     # solve 30-100x slower on a busy 2-core CPU (gp_jax/linalg.py). Inside float64(): one thread,
     # the same bits; outside: the setting it had before.
     from gp_jax import linalg
@@ -191,7 +191,8 @@ def test_float64_keeps_scipys_blas_on_one_thread_and_restores_it():
     if blas is None:
         pytest.skip("scipy uses a system BLAS here, which gp_jax leaves alone")
     threads = lambda: [lib["num_threads"] for lib in blas.info()]  # noqa: E731
-    L = jnp.linalg.cholesky(jnp.eye(50) * 2.0 + 0.1)
+    with gj.float64():  # the GP's dtype, at a size where the pool took over (docs/bench/blas_threads.json)
+        L = jnp.linalg.cholesky(jnp.eye(40, dtype=jnp.float64) * 2.0 + 0.1)
     inv = jax.jit(linalg.lower_triangular_inverse)
     with blas.limit(limits=2):
         outside = threads()
@@ -203,3 +204,11 @@ def test_float64_keeps_scipys_blas_on_one_thread_and_restores_it():
             one = np.asarray(inv(L))
         assert threads() == outside
     np.testing.assert_array_equal(one, many)
+
+
+
+def test_blas_threads_must_be_a_positive_integer():
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="blas_threads: must be an integer >= 1 or None"):
+            with gj.float64(blas_threads=bad):
+                pass
