@@ -16,8 +16,8 @@ def float64(blas_threads: int | None = 1):
     """Context manager: JAX's 64-bit mode for the block (`jax.enable_x64(True)`), which gp_jax needs
     both while tracing and while calling its (jitted) functions; and scipy's BLAS, which jaxlib's
     CPU linear algebra calls, on `blas_threads` threads (None: as it is), restored on exit
-    (`linalg.limit_blas_threads`: its own thread pool makes a GP's small solves 30-100 times slower
-    on a busy CPU)."""
+    (`linalg.limit_blas_threads`: on a busy 2-core CPU its own thread pool made a vmapped n = 50 LML
+    step 80 times slower, docs/bench/blas_threads.json)."""
     with jax.enable_x64(True), linalg.limit_blas_threads(blas_threads):
         yield
 

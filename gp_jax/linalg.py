@@ -17,6 +17,7 @@ results are the same to the bit.
 from __future__ import annotations
 
 import contextlib
+import functools
 import os
 
 import jax
@@ -82,23 +83,19 @@ lower_triangular_inverse = _with_plain_derivatives(_lower_triangular_inverse, _p
 lower_triangular_inverse.__doc__ = """L^-1 for a lower-triangular L: (n, n)."""
 
 
-_SCIPY_BLAS = []  # the threadpoolctl controller of scipy's own BLAS, once found
-
-
+@functools.cache
 def _scipy_blas():
     """threadpoolctl's controller of the BLAS libraries shipped inside scipy (what jaxlib's CPU
-    LAPACK kernels call), or None when scipy brings none of its own (a system BLAS)."""
-    if not _SCIPY_BLAS:
-        import scipy
-        import scipy.linalg.cython_blas  # noqa: F401  (loads the BLAS, as jaxlib's kernels do)
-        import threadpoolctl
+    LAPACK kernels call), or None when scipy brings none of its own (a system BLAS); found once."""
+    import scipy
+    import scipy.linalg.cython_blas  # noqa: F401  (loads the BLAS, as jaxlib's kernels do)
+    import threadpoolctl
 
-        root = os.path.dirname(os.path.realpath(scipy.__file__))
-        ctl = threadpoolctl.ThreadpoolController()
-        paths = [i["filepath"] for i in ctl.info() if i["user_api"] == "blas"
-                 and os.path.realpath(i["filepath"]).startswith((root + os.sep, root + ".libs" + os.sep))]
-        _SCIPY_BLAS.append(ctl.select(filepath=paths) if paths else None)
-    return _SCIPY_BLAS[0]
+    root = os.path.dirname(os.path.realpath(scipy.__file__))
+    ctl = threadpoolctl.ThreadpoolController()
+    paths = [i["filepath"] for i in ctl.info() if i["user_api"] == "blas"
+             and os.path.realpath(i["filepath"]).startswith((root + os.sep, root + ".libs" + os.sep))]
+    return ctl.select(filepath=paths) if paths else None
 
 
 @contextlib.contextmanager

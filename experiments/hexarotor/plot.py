@@ -211,17 +211,19 @@ def incumbent_error(npz, m):
     """(runs, n) E_t (m) of the best gains found after each episode, NaN while every episode failed."""
     y = np.where(npz[f"{m}/failed"], -np.inf, npz[f"{m}/y"])
     et = npz[f"{m}/tracking_error_m"].astype(float)
-    best = np.maximum.accumulate(y, axis=1)
+    best = best_so_far(y)
     idx = np.maximum.accumulate(np.where(y >= best, np.arange(y.shape[1]), 0), axis=1)
     out = np.take_along_axis(et, idx, axis=1)
     return np.where(np.isfinite(best), out, np.nan)
 
 
 def search_cost(res, npz, base, figdir):
-    """Failed episodes, and E_t of the incumbent gains, against episodes and against rounds, per
-    method (mean over all runs, 95% CI); summary rows for the 12-D vs 4-D and fast-start checks."""
+    """Failed episodes per run (mean, 95% CI over runs), and the mean E_t of the incumbent gains
+    over runs, against episodes and against rounds, per method; summary rows for the 12-D vs 4-D
+    and fast-start checks."""
     plt = _plt()
     methods = res["methods"]
+    incumbent = {m: incumbent_error(npz, m) for m in methods}
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.4))
     for m in methods:
         failed = npz[f"{m}/failed"]
@@ -229,8 +231,7 @@ def search_cost(res, npz, base, figdir):
         mu, ci = mean_ci(np.cumsum(failed, axis=1))
         (line,) = axes[0].plot(n, mu, label=m)
         axes[0].fill_between(n, mu - ci, mu + ci, alpha=0.12, color=line.get_color())
-        et = incumbent_error(npz, m)
-        mu_e = np.nanmean(et, axis=0) * 100
+        mu_e = np.nanmean(incumbent[m], axis=0) * 100
         axes[1].plot(n, mu_e, color=line.get_color(), label=m)
         rounds = npz[f"{m}/obs_round"].astype(int)  # the round of each episode (0: initial design)
         last = [int(np.max(np.where(rounds[0] <= r)[0])) for r in range(int(rounds.max()) + 1)]
@@ -253,24 +254,23 @@ def search_cost(res, npz, base, figdir):
     p = os.path.join(figdir, "search_cost.png")
     fig.savefig(p, dpi=120)
     plt.close(fig)
-    cells = [tuple(c) for c in res["cells"]]
     cell_idx = npz["cell_idx"]
+    variants = len(res["cells"])
+
+    def per_variant(a, mean=np.nanmean):  # (runs,) -> (variants,): the mean over each variant's seeds
+        return np.array([mean(a[cell_idx == i]) for i in range(variants)])
+
     summary = {}
     if base:  # fast start: does the incumbent after 10 episodes halve the default gains' E_t?
-        default = np.asarray(base["default"]["tracking_error_m"], float)
+        half = 0.5 * np.asarray(base["default"]["tracking_error_m"], float)
         summary["fast_start_10_episodes"] = {
-            m: dict(variants_halved=int(sum(np.nanmean(incumbent_error(npz, m)[cell_idx == i, 9])
-                                            <= default[i] / 2 for i in range(len(cells)))),
-                    variants=len(cells))
-            for m in methods if npz[f"{m}/y"].shape[1] >= 10}
+            m: dict(variants_halved=int(np.sum(per_variant(incumbent[m][:, 9]) <= half)), variants=variants)
+            for m in methods if incumbent[m].shape[1] >= 10}
     four = methods[0]
-    final = {m: np.asarray(res["best"][m]["tracking_error_m"], float) for m in methods}
+    final = {m: per_variant(np.asarray(res["best"][m]["tracking_error_m"], float), np.mean) for m in methods}
     summary["vs_" + four + "_per_variant"] = {
-        m: dict(at_or_below=int(sum(final[m][cell_idx == i].mean() <= final[four][cell_idx == i].mean()
-                                    for i in range(len(cells)))),
-                within_10_percent=int(sum(final[m][cell_idx == i].mean() <= 1.1 * final[four][cell_idx == i].mean()
-                                          for i in range(len(cells)))),
-                variants=len(cells))
+        m: dict(at_or_below=int(np.sum(final[m] <= final[four])),
+                within_10_percent=int(np.sum(final[m] <= 1.1 * final[four])), variants=variants)
         for m in methods if m != four}
     return p, summary
 

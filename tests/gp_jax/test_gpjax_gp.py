@@ -183,7 +183,7 @@ def test_prepare_data_scales_to_unit_cube_and_standardises():
 
 def test_float64_keeps_scipys_blas_on_one_thread_and_restores_it():
     # jaxlib's CPU LAPACK kernels call scipy's BLAS; its own thread pool made a 32-40 row triangular
-    # solve 30-100x slower on a busy 2-core CPU (gp_jax/linalg.py). Inside float64(): one thread,
+    # inverse 16 ms instead of 0.04-0.05 ms on a busy 2-core CPU (docs/bench/blas_threads.json). Inside float64(): one thread,
     # the same bits; outside: the setting it had before.
     from gp_jax import linalg
 
