@@ -9,6 +9,7 @@ import subprocess
 import sys
 import time
 
+import numpy as np
 import pytest
 
 from mjx_hexa.app import cli, learn
@@ -55,10 +56,11 @@ def reference_run(tmp_path_factory):
     p = subprocess.run(_cmd("--out", out), env=_env(), capture_output=True, text=True, timeout=300,
                        cwd=ROOT)
     assert p.returncode == 0, p.stderr[-2000:]
+    assert "report.html, best_trace.npz" in p.stdout
     return out
 
 
-def test_kill9_then_resume_equals_uninterrupted_run(reference_run, tmp_path):
+def test_kill9_then_resume_equals_uninterrupted_run(reference_run, tmp_path, capsys):
     out = str(tmp_path / "crash")
     log_path = os.path.join(out, learn.LOG_NAME)
     proc = subprocess.Popen([sys.executable, "-c", SLOW_CLI, "learn", "-c", TINY, "-q", "--out", out],
@@ -73,10 +75,9 @@ def test_kill9_then_resume_equals_uninterrupted_run(reference_run, tmp_path):
     _, before = runlog.read(log_path)  # every line written before the kill is complete
     assert 4 <= len(before) < BUDGET
 
-    p = subprocess.run([sys.executable, "-m", "mjx_hexa", "learn", "--out", out, "--resume", "-q"],
-                       env=_env(), capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert p.returncode == 0, p.stderr[-2000:]
-    assert f"({len(before)} from the log)" in p.stdout
+    # The resume runs in this process (its programs are traced once per file): the crash was real.
+    assert cli.main(["learn", "--out", out, "--resume", "-q", "--progress", "never"]) == 0
+    assert f"({len(before)} from the log)" in capsys.readouterr().out
 
     resumed = learn.read_history(out)
     # Nothing lost, nothing repeated: indices 0..budget-1 once each, and the pre-kill lines kept.
@@ -89,7 +90,8 @@ def test_kill9_then_resume_equals_uninterrupted_run(reference_run, tmp_path):
     assert a["y"] == b["y"] and a["best_x"] == b["best_x"]
 
 
-def test_sigint_stops_after_the_evaluation_in_flight_and_resume_completes(reference_run, tmp_path):
+def test_sigint_stops_after_the_evaluation_in_flight_and_resume_completes(reference_run, tmp_path,
+                                                                           capsys):
     """Ctrl-C: exit 130 within seconds, every logged line complete, the hint names the resume
     command, and the resumed history equals an uninterrupted run's."""
     out = str(tmp_path / "sigint")
@@ -111,9 +113,7 @@ def test_sigint_stops_after_the_evaluation_in_flight_and_resume_completes(refere
     assert 4 <= len(before) < BUDGET
     assert not os.path.exists(os.path.join(out, "result.json"))
 
-    p = subprocess.run([sys.executable, "-m", "mjx_hexa", "learn", "--out", out, "--resume", "-q"],
-                       env=_env(), capture_output=True, text=True, timeout=300, cwd=ROOT)
-    assert p.returncode == 0, p.stderr[-2000:]
+    assert cli.main(["learn", "--out", out, "--resume", "-q", "--progress", "never"]) == 0
     assert learn.read_history(out) == learn.read_history(reference_run)
 
 
@@ -207,3 +207,24 @@ def test_logged_rewards_are_the_simulators(reference_run):
     np.testing.assert_allclose(np.asarray(m.reward), rewards, rtol=1e-5)
     assert [bool(v) for v in np.asarray(m.failed)] == [r["failed"] for r in records]
 
+
+
+def test_learn_writes_the_final_report_and_the_best_episode(reference_run):
+    """What `learn` adds to the log: result.json, the recorded episode of the best gains and the
+    finished live report."""
+    with open(os.path.join(reference_run, "result.json")) as f:
+        res = json.load(f)
+    with np.load(os.path.join(reference_run, "best_trace.npz")) as z:
+        tr = {k: z[k] for k in z.files}
+    assert int(tr["evaluation"]) == res["best_index"]
+    np.testing.assert_array_equal(tr["gains"], res["best_gains"])
+    # The recorded re-simulation is the logged episode: same E_t (another program: float noise).
+    np.testing.assert_allclose(float(tr["tracking_error_m"]), res["best_tracking_error_m"], rtol=1e-3)
+    assert tr["tracing"].sum() > 10 and tr["tool_pos"].shape == tr["surface_pos"].shape
+    assert res["controller"] == dict(mass_kg=1.84, inertia_kgm2=[0.05097, 0.05027, 0.09434],
+                                     parameterisation="source")
+    page = open(os.path.join(reference_run, "report.html")).read()
+    assert 'id="status">finished' in page and 'http-equiv="refresh"' not in page
+    for fig in ("fig-learning-curve", "fig-drawn-shape", "fig-contact-force", "fig-gains-tried"):
+        assert f'<figure id="{fig}">' in page
+    assert '<span id="n-evals">8</span> / 8' in page

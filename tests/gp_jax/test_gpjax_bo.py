@@ -91,7 +91,7 @@ def test_local_bo_proposals_stay_in_boxes_around_observations():
     state = bo.init(cfg, f.bounds, jax.random.PRNGKey(0))
     X0 = bo.initial_points(cfg, state)
     state = bo.tell(cfg, state, X0, f(X0))
-    x = np.asarray(bo.ask(cfg, state, jax.random.PRNGKey(1)))
+    x = np.asarray(jax.jit(functools.partial(bo.ask, cfg))(state, jax.random.PRNGKey(1)))
     half = 0.05 * (f.bounds[1] - f.bounds[0])
     assert x.shape == (1, 2)
     assert np.any(np.all(np.abs(x - np.asarray(X0)) <= half + 1e-9, axis=1))
@@ -119,8 +119,9 @@ def test_failure_hook_and_logistic_conditioning():
     assert int(m["num_failures"]) == 3 and float(m["worst_seen"]) == -100.0
     np.testing.assert_allclose(m["best_so_far"][:5], [-3, -3, -1, -1, -1])
     np.testing.assert_allclose(m["mean_seen"], np.mean([-3, -100, -1, -100, -100]))
-    # The GP can be fitted and asked on that state: no NaN reaches it.
-    x = bo.ask(cfg, state, jax.random.PRNGKey(1))
+    # The GP can be fitted and asked on that state: no NaN reaches it. (ask is jitted here: eagerly,
+    # each of its few hundred operations would compile on its own.)
+    x = jax.jit(functools.partial(bo.ask, cfg))(state, jax.random.PRNGKey(1))
     assert np.all(np.isfinite(x)) and np.all((x >= 0) & (x <= 1))
 
 
