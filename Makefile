@@ -43,13 +43,8 @@ demo: $(STAMP)
 # workers, one test file per worker at a time (--dist loadfile keeps each file's module and session
 # fixtures in one process). TEST_WORKERS=0 runs it in this process. Timings: docs/testing.md.
 TEST_WORKERS ?= 2
-# The suite spends more time compiling than running: `make test` builds its programs without
-# LLVM's expensive optimisation passes (same tests passing; backend optimisation level 0 would
-# save more but changes float64 arithmetic enough to fail a gradient check, docs/testing.md).
-# TEST_XLA_FLAGS= runs it with XLA's defaults.
-TEST_XLA_FLAGS ?= --xla_llvm_disable_expensive_passes=true
 test: $(STAMP) gl-deps browser-deps
-	XLA_FLAGS="$(TEST_XLA_FLAGS) $(XLA_FLAGS)" $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
