@@ -53,6 +53,13 @@ def figures_in(dom):
     return out
 
 
+def figure_markup(dom, fid):
+    """The markup inside <figure id=fid> of the rendered DOM."""
+    m = re.search(rf'<figure id="{fid}">(.*?)</figure>', dom, re.S)
+    assert m, f"no figure {fid}"
+    return m.group(1)
+
+
 def keep_for_docs(img, name):
     """Crop the white space under the page and write it to $MJX_HEXA_DOCS_SCREENSHOTS/name."""
     folder = os.environ.get("MJX_HEXA_DOCS_SCREENSHOTS")
@@ -136,7 +143,11 @@ def test_live_view_follows_a_running_learn(chromium, tmp_path, fake_objective, m
     _wait(lambda: _count(open(page).read()) > n1, 120, "a new evaluation")
     second = dump_dom(chromium, page)
     assert _count(second) > n1 and 'http-equiv="refresh"' in second
-    assert figures_in(second)["fig-learning-curve"] > figures_in(first)["fig-learning-curve"] - 5
+    # The learning curve is redrawn with the new evaluation, and drawn in full: axes, ticks, the
+    # curve (its element count moves with the ticks matplotlib picks, 60-75 here; a figure that
+    # failed to render has none).
+    assert figure_markup(second, "fig-learning-curve") != figure_markup(first, "fig-learning-curve")
+    assert figures_in(second)["fig-learning-curve"] >= 20
     th.join(timeout=300)
     assert not th.is_alive() and not errors, errors
     last = dump_dom(chromium, page)

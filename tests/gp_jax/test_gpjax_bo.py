@@ -201,14 +201,15 @@ def test_propose_keeps_the_fit_and_warm_start_starts_from_it():
         cfg = bo.BOConfig(**base, fit_warm_start=warm)
         s = bo.tell(cfg, bo.init(cfg, f.bounds, key), X0, f(jnp.asarray(X0)))
         s = dataclasses.replace(s, gp_params=custom)
-        x, s2 = jax.jit(functools.partial(bo.propose, cfg))(s, key)
+        # one program for both (eagerly, ask's few hundred operations would each compile)
+        (x, s2), x_ask = jax.jit(lambda s_, k_, c=cfg: (bo.propose(c, s_, k_), bo.ask(c, s_, k_)))(s, key)
         # Zero fit steps from one start: the fit is its starting point, the stored state's
         # hyperparameters (warm) or the fixed default (cold); only gp_params changes.
         want = custom if warm else gj_fit.default_init(2, "matern52")
         for a, b in zip(leaves(s2.gp_params), leaves(want)):
             np.testing.assert_allclose(a, b, rtol=1e-12)
         np.testing.assert_array_equal(s2.X, s.X)
-        np.testing.assert_allclose(x, bo.ask(cfg, s, key), atol=1e-12)
+        np.testing.assert_array_equal(x, x_ask)
     # Inside run_bo the stored fit moves away from the default once there are fit steps.
     cfg = bo.BOConfig(**dict(base, fit_steps=20), fit_warm_start=True)
     s = jax.jit(lambda k: bo.run_bo(cfg, f, f.bounds, k))(key)

@@ -34,11 +34,8 @@ def observed(scene):
 
     @jax.jit
     def run(sc, x4, x2, tasks, tasks_lo, tasks_hi):
-        # the three 4-D batches as one call (each call site is one more rollout for XLA to compile)
-        three = o4(sc, jnp.concatenate([x4] * 3), jax.tree_util.tree_map(
-            lambda *a: jnp.concatenate(a), tasks, tasks_lo, tasks_hi))
-        single, lo, hi = (jax.tree_util.tree_map(lambda a, i=i: a[2 * i: 2 * i + 2], three) for i in range(3))
-        return dict(single=single, robust=robust(sc, x4, tasks), lo=lo, hi=hi,
+        return dict(single=o4(sc, x4, tasks), robust=robust(sc, x4, tasks),
+                    lo=o4(sc, x4, tasks_lo), hi=o4(sc, x4, tasks_hi),
                     joint=evaluate_jointly(sc, (o2, o4), (x2, x4), tasks), alone2=o2(sc, x2, tasks))
 
     out = run(scene, X4, X2, _tasks(0.4, 1.4), _tasks(0.4, 0.4), _tasks(1.4, 1.4))
