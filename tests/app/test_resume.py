@@ -208,7 +208,6 @@ def test_logged_rewards_are_the_simulators(reference_run):
     assert [bool(v) for v in np.asarray(m.failed)] == [r["failed"] for r in records]
 
 
-
 def test_learn_writes_the_final_report_and_the_best_episode(reference_run):
     """What `learn` adds to the log: result.json, the recorded episode of the best gains and the
     finished live report."""
