@@ -16,7 +16,6 @@ before and after is recorded. The results of both settings are compared bit for 
 import argparse
 import json
 import os
-import platform
 import statistics
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ import numpy as np
 import gp_jax
 from gp_jax import fit, linalg
 from gp_jax import gp as gpm
+from mjx_hexa.learning.runlog import device_info
 
 
 def median_ms(f, *args, repeats):
@@ -78,8 +78,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=50)
     ap.add_argument("--bo", action="store_true", help="also time the Branin BO test's run_bo")
     args = ap.parse_args()
-    result = dict(device=str(jax.devices()[0]), cpu_count=os.cpu_count(), jax=jax.__version__,
-                  numpy=np.__version__, python=platform.python_version(), load_before=os.getloadavg(),
+    result = dict(device=device_info(), numpy=np.__version__, load_before=os.getloadavg(),
                   triangular_inverse={}, repeats=args.repeats)
     with gp_jax.float64(blas_threads=None):
         inv = jax.jit(linalg.lower_triangular_inverse)

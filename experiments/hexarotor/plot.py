@@ -222,6 +222,8 @@ def search_cost(res, npz, base, figdir):
     over runs, against episodes and against rounds, per method; summary rows for the 12-D vs 4-D
     and fast-start checks."""
     plt = _plt()
+    from matplotlib.ticker import FormatStrFormatter
+
     methods = res["methods"]
     incumbent = {m: incumbent_error(npz, m) for m in methods}
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.4))
@@ -242,8 +244,6 @@ def search_cost(res, npz, base, figdir):
     for ax, xl in zip(axes, ("episodes n", "episodes n", "rounds (0: initial design)")):
         ax.set_xlabel(xl)
         ax.grid(alpha=0.3)
-    from matplotlib.ticker import FormatStrFormatter
-
     for ax in axes[1:]:
         ax.set_yscale("log")
         ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))

@@ -187,8 +187,6 @@ def test_same_seed_same_history_in_process(reference_run, tmp_path):
 def test_logged_rewards_are_the_simulators(reference_run):
     """The log and result.json of a run agree with the simulator: each logged gain set, simulated
     again with `mh.evaluate`, gets its logged reward, and the best is the best of the log."""
-    import numpy as np
-
     import mjx_hexa as mh
     from mjx_hexa.app import config as cfgm
 

@@ -118,10 +118,10 @@ def test_incumbent_error_follows_the_best_unfailed_episode():
     episode with the highest reward among the unfailed ones (a failed episode never becomes it)."""
     from experiments.hexarotor import plot
 
-    npz = {"m/y": np.array([[-100.0, -5.0, -100.0, -7.0, -3.0]]),
+    # episode 2 failed with the highest reward: it must still never become the incumbent
+    npz = {"m/y": np.array([[-100.0, -5.0, 10.0, -7.0, -3.0]]),
            "m/failed": np.array([[True, False, True, False, False]]),
            "m/tracking_error_m": np.array([[0.9, 0.05, 0.01, 0.02, 0.03]])}
-    npz["m/y"][0, 2] = 10.0  # a failed episode with a high reward must still be ignored
     et = plot.incumbent_error(npz, "m")
     assert np.isnan(et[0, 0])
     np.testing.assert_allclose(et[0, 1:], [0.05, 0.05, 0.05, 0.03])

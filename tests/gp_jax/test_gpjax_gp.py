@@ -183,8 +183,8 @@ def test_prepare_data_scales_to_unit_cube_and_standardises():
 
 def test_float64_keeps_scipys_blas_on_one_thread_and_restores_it():
     # jaxlib's CPU LAPACK kernels call scipy's BLAS; its own thread pool made a 32-40 row triangular
-    # inverse 16 ms instead of 0.04-0.05 ms on a busy 2-core CPU (docs/bench/blas_threads.json). Inside float64(): one thread,
-    # the same bits; outside: the setting it had before.
+    # inverse 16 ms instead of 0.04-0.05 ms on a busy 2-core CPU (docs/bench/blas_threads.json).
+    # Inside float64(): one thread, the same bits; outside: the setting it had before.
     from gp_jax import linalg
 
     blas = linalg._scipy_blas()
@@ -204,7 +204,6 @@ def test_float64_keeps_scipys_blas_on_one_thread_and_restores_it():
             one = np.asarray(inv(L))
         assert threads() == outside
     np.testing.assert_array_equal(one, many)
-
 
 
 def test_blas_threads_must_be_a_positive_integer():
