@@ -28,17 +28,19 @@ def _tasks(*mus):
 
 @pytest.fixture(scope="module")
 def observed(scene):
-    """One jitted call: the 4-D objective, its robust wrapper, and a joint 2-D + 4-D batch."""
+    """The 4-D objective on three task batches, its robust wrapper, and a joint 2-D + 4-D batch. Each
+    objective is jitted on its own: the three 4-D batches of one shape share one compiled program
+    (one jit of all six calls compiled six rollouts: 47 s of XLA compile against 23 s for these four
+    programs, cold, alone on the 2-core CPU)."""
     o4, o2 = GainObjective(S4, SPEC), GainObjective(S2, SPEC)
     robust = Robust(o4, FRICTIONS)
-
-    @jax.jit
-    def run(sc, x4, x2, tasks, tasks_lo, tasks_hi):
-        return dict(single=o4(sc, x4, tasks), robust=robust(sc, x4, tasks),
-                    lo=o4(sc, x4, tasks_lo), hi=o4(sc, x4, tasks_hi),
-                    joint=evaluate_jointly(sc, (o2, o4), (x2, x4), tasks), alone2=o2(sc, x2, tasks))
-
-    out = run(scene, X4, X2, _tasks(0.4, 1.4), _tasks(0.4, 0.4), _tasks(1.4, 1.4))
+    four = jax.jit(lambda sc, x, tasks: o4(sc, x, tasks))
+    out = dict(single=four(scene, X4, _tasks(0.4, 1.4)), lo=four(scene, X4, _tasks(0.4, 0.4)),
+               hi=four(scene, X4, _tasks(1.4, 1.4)),
+               robust=jax.jit(lambda sc, x, tasks: robust(sc, x, tasks))(scene, X4, _tasks(0.4, 1.4)),
+               joint=jax.jit(lambda sc, x2, x4, tasks: evaluate_jointly(sc, (o2, o4), (x2, x4), tasks))(
+                   scene, X2, X4, _tasks(0.4, 1.4)),
+               alone2=jax.jit(lambda sc, x, tasks: o2(sc, x, tasks))(scene, X2, _tasks(0.4, 1.4)))
     return jax.tree_util.tree_map(np.asarray, out)
 
 
