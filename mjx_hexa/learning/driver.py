@@ -105,20 +105,18 @@ class ReplayMismatch(ValueError):
 # ----------------------------------------------------------------------------- one round (pure)
 def _ask(methods, states):
     """Every method's next candidates, vmapped over runs: (xs, states with new keys and fits)."""
-    xs, out = [], []
-    for m, s in zip(methods, states):
-        if m.kind == "random":
-            ks = jax.vmap(jax.random.split)(s.key)
-            b = jnp.asarray(m.objective.bounds, F64)
-            x = jax.vmap(lambda k, b=b, q=m.config.q: designm.uniform(k, q, b))(ks[:, 1])
-            s = dataclasses.replace(s, key=ks[:, 0])
-        elif m.kind == "safe":
-            x, s = jax.vmap(functools.partial(safe_search.next_safe_candidates, m.config, m.safe))(s)
-        else:
-            x, s = jax.vmap(functools.partial(bo.next_candidates, m.config))(s)
-        xs.append(x)
-        out.append(s)
-    return tuple(xs), tuple(out)
+    return tuple(zip(*(_ask_one(m, s) for m, s in zip(methods, states))))
+
+
+def _ask_one(m, s):
+    if m.kind == "random":
+        ks = jax.vmap(jax.random.split)(s.key)
+        b = jnp.asarray(m.objective.bounds, F64)
+        x = jax.vmap(lambda k: designm.uniform(k, m.config.q, b))(ks[:, 1])
+        return x, dataclasses.replace(s, key=ks[:, 0])
+    if m.kind == "safe":
+        return jax.vmap(functools.partial(safe_search.next_safe_candidates, m.config, m.safe))(s)
+    return jax.vmap(functools.partial(bo.next_candidates, m.config))(s)
 
 
 def _simulate(methods, data, xs):
@@ -166,8 +164,9 @@ def _tell(m, s, x, o):
         s, x, o.y, o.failed, o.aux[MARGIN_FIELD])
 
 
-def _init(m, bounds, key):
+def _init(m, key):
     """The initial state of one run of method m (bo.init; safe_search.init_safe for kind 'safe')."""
+    bounds = jnp.asarray(m.objective.bounds, F64)
     first = None if m.initial_points is None else jnp.asarray(m.initial_points, F64)
     if m.kind == "safe":
         return safe_search.init_safe(m.config, m.safe, bounds, key, first)
@@ -217,8 +216,7 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
         if device is not None:
             scene, tasks, keys = jax.device_put((scene, tasks, jnp.asarray(keys)), device)
         data = (scene, tasks)
-        states = tuple(jax.vmap(lambda k, m=m: _init(m, jnp.asarray(m.objective.bounds, F64), k))(
-            jnp.asarray(keys)) for m in methods)
+        states = tuple(jax.vmap(functools.partial(_init, m))(jnp.asarray(keys)) for m in methods)
         t0 = time.perf_counter()
         programs, templates = _compile(methods, data, states)
         compile_s, t_run = time.perf_counter() - t0, time.perf_counter()
@@ -274,23 +272,19 @@ def _logged(methods, entry, template, first, i):
         pad = [(0, 0), (0, like.shape[1] - a.shape[1])] + [(0, 0)] * (a.ndim - 2)
         return jnp.asarray(np.pad(a, pad))
 
-    def nan_aux(o, t):
-        """The logged aux, its missing fields (an older log, or one that keeps only some) NaN."""
-        nan = lambda leaf: np.full(np.shape(o.y), np.nan if jnp.issubdtype(  # noqa: E731
-            leaf.dtype, jnp.floating) else 0, leaf.dtype)
-        logged = getattr(o, "aux", None) or {}
+    def fill(have, want, shape):
+        """The logged aux `have` with the fields of `want` it lacks (an older log, or one that
+        keeps only some) as NaN (0 for an integer field)."""
+        if isinstance(want, dict):
+            have = have if isinstance(have, dict) else {}
+            return {k: fill(have.get(k), v, shape) for k, v in want.items()}
+        if have is not None:
+            return have
+        return np.full(shape, np.nan if jnp.issubdtype(want.dtype, jnp.floating) else 0, want.dtype)
 
-        def fill(have, want):
-            if isinstance(want, dict):
-                have = have if isinstance(have, dict) else {}
-                return {k: fill(have.get(k), v) for k, v in want.items()}
-            return nan(want) if have is None else have
-
-        return fill(logged, t.aux)
-
-    told = (tuple(x for x, _ in entry),
-            tuple(Observation(o.y, o.failed, nan_aux(o, t)) for (_, o), t in zip(entry, template[1])))
-    return jax.tree_util.tree_map(fit, told, template)
+    obs = tuple(Observation(o.y, o.failed, fill(getattr(o, "aux", None), t.aux, np.shape(o.y)))
+                for (_, o), t in zip(entry, template[1]))
+    return jax.tree_util.tree_map(fit, (tuple(x for x, _ in entry), obs), template)
 
 
 def _check_replayed_x(methods, xs, entry, i):

@@ -28,9 +28,9 @@ AUX_FIELDS = ("tracking_error_m", "rotation_error_rad", "failure_reason", "failu
               "saturation_fraction", "safety_margin", "longest_no_contact_s", "longest_saturation_s",
               "peak_tilt_rad")
 # How Robust folds a field over surfaces: the worst case (max; min for the margin), else the mean.
-_WORST_OVER_SURFACES = ("failure_reason", "peak_contact_force_n", "longest_no_contact_s",
-                        "longest_saturation_s", "peak_tilt_rad")
-_LEAST_OVER_SURFACES = ("safety_margin",)
+_FOLD_OVER_SURFACES = {**dict.fromkeys(("failure_reason", "peak_contact_force_n", "longest_no_contact_s",
+                                        "longest_saturation_s", "peak_tilt_rad"), jnp.max),
+                       "safety_margin": jnp.min}
 
 
 @jax.tree_util.register_dataclass
@@ -115,13 +115,8 @@ class Robust:
 
     def observe(self, m: Metrics, shape) -> Observation:
         per_surface = self.objective.observe(m, tuple(shape) + (len(self.frictions),))
-
-        def worst(k, a):
-            if k in _LEAST_OVER_SURFACES:
-                return jnp.min(a, -1)
-            return jnp.max(a, -1) if k in _WORST_OVER_SURFACES else jnp.mean(a, -1)
-
-        aux = {k: worst(k, v) for k, v in per_surface.aux.items() if k != "terms"}
+        aux = {k: _FOLD_OVER_SURFACES.get(k, jnp.mean)(v, -1) for k, v in per_surface.aux.items()
+               if k != "terms"}
         aux["terms"] = {k: jnp.mean(v, -1) for k, v in per_surface.aux["terms"].items()}
         return Observation(y=jnp.mean(per_surface.y, -1), failed=jnp.any(per_surface.failed, -1), aux=aux)
 

@@ -212,8 +212,7 @@ def repair_duplicates(err: DuplicateEvaluationsError) -> tuple[str, int]:
     by_index = {rec.get("index"): rec for _, rec in kept if rec.get("type") == "eval"}
     differing = sum(history_record(rec) != history_record(by_index[rec["index"]]) for _, rec in dropped)
     dup_path = err.path + ".duplicates"
-    with open(dup_path, "wb") as f:
-        f.write(b"".join(line + b"\n" for line, _ in dropped))
+    atomic_write(dup_path, b"".join(line + b"\n" for line, _ in dropped))
     atomic_write(err.path, b"".join(line + b"\n" for line, _ in kept))
     return dup_path, differing
 
@@ -224,15 +223,10 @@ def repair_truncated_tail(err: TruncatedLogError) -> str:
     The original file is first copied to `<log>.bak`. Returns the path of the saved tail."""
     shutil.copyfile(err.path, err.path + ".bak")
     with open(err.path, "rb") as f:
-        f.seek(err.good_bytes)
-        tail = f.read()
+        data = f.read()
     tail_path = err.path + ".bad-tail"
-    with open(tail_path, "wb") as f:
-        f.write(tail)
-    with open(err.path, "r+b") as f:
-        f.truncate(err.good_bytes)
-        f.flush()
-        os.fsync(f.fileno())
+    atomic_write(tail_path, data[err.good_bytes:])
+    atomic_write(err.path, data[: err.good_bytes])
     return tail_path
 
 
