@@ -34,6 +34,12 @@ BO_NOT_IN_CONFIG = ("dims", "failure_value")
 BO_KEYS = tuple(bo.settings(exclude=BO_NOT_IN_CONFIG))
 SAFE_KEYS = tuple(safe_search.settings())
 
+
+def _lists(settings: dict) -> dict:
+    """Settings as TOML and JSON hold them: tuples as lists."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in settings.items()}
+
+
 # Every key the tool reads, with its default. None means "not set" (left out of the written TOML).
 # A key's type is its default's; of a key whose default is None, float if it has a range (`_RANGES`),
 # a string if it has choices (`_CHOICES`), else a list.
@@ -47,11 +53,9 @@ DEFAULTS: dict[str, dict[str, Any]] = {
                     control_decimation=1, max_no_contact_s=None, max_saturation_s=None),
     "gains": dict(base="default", values=None),
     "learn": dict(space="4d", bounds=None, first_point_default=True,
-                  **{k: list(v) if isinstance(v, tuple) else v
-                     for k, v in bo.settings(exclude=BO_NOT_IN_CONFIG).items()}),
+                  **_lists(bo.settings(exclude=BO_NOT_IN_CONFIG))),
     # enabled: learn with the safe method (GP on the reward and on the episode's safety margin).
-    "safe": dict(enabled=False, **{k: list(v) if isinstance(v, tuple) else v
-                                   for k, v in safe_search.settings().items()}),
+    "safe": dict(enabled=False, **_lists(safe_search.settings())),
     # cpu_max_batch: rounds of at most this many episodes run on the CPU backend when the default
     # backend is an accelerator (sim.placement; 0: never).
     "evaluate": dict(chunk_size=1024, max_batch=1_000_000, figure=True, cpu_max_batch=16),
@@ -161,8 +165,7 @@ def validate(cfg: dict) -> dict:
             checked = check({k: out[sec][k] for k in keys})
         except FieldError as e:
             raise ConfigError(f"{sec}.{e.field}: {e.reason}") from None
-        for k, v in checked.items():  # normalised values (numbers as floats, lists for tuples)
-            out[sec][k] = list(v) if isinstance(v, tuple) else v
+        out[sec].update(_lists(checked))  # normalised values (numbers as floats, lists for tuples)
     b = out["learn"]["bounds"]
     lo, hi = GAIN_BOUNDS
     if b is not None and (len(b) != 2 or not lo <= b[0] < b[1] <= hi):

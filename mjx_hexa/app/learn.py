@@ -80,10 +80,8 @@ def base_gains(cfg: dict) -> np.ndarray:
 def build_space(cfg: dict) -> SearchSpace:
     """The learned gains of learn.space, with [gains] as the fixed values and learn.bounds."""
     space = search_space(cfg["learn"]["space"])
-    space = dataclasses.replace(space, base=tuple(float(x) for x in base_gains(cfg)))
-    if cfg["learn"]["bounds"] is not None:
-        space = dataclasses.replace(space, bounds=tuple(cfg["learn"]["bounds"]))
-    return space
+    bounds = space.bounds if cfg["learn"]["bounds"] is None else tuple(cfg["learn"]["bounds"])
+    return dataclasses.replace(space, base=tuple(float(x) for x in base_gains(cfg)), bounds=bounds)
 
 
 def build_bo_config(cfg: dict, dims: int) -> bo.BOConfig:
@@ -131,11 +129,10 @@ def observation_records(obs: Observation, n: int) -> list[dict]:
     out = []
     for i in range(n):
         reward = float(obs.y[i])
-        failed = bool(obs.failed[i])
         code = int(obs.aux["failure_reason"][i])
-        reason = FAILURE_NAMES.get(code, f"code{code}")
-        if not math.isfinite(reward):  # never hand a NaN to the GP: flag it as a failure
-            failed, reason = True, "nonfinite_reward"
+        finite = math.isfinite(reward)  # never hand a NaN to the GP: flag it as a failure
+        failed = bool(obs.failed[i]) or not finite
+        reason = FAILURE_NAMES.get(code, f"code{code}") if finite else "nonfinite_reward"
         # an objective of the user's may leave out metrics (e.g. the safety margins): None then
         metrics = {k: _finite_or_none(obs.aux[k][i]) if k in obs.aux else None for k in METRIC_KEYS}
         metrics["terms"] = {k: _finite_or_none(v[i]) for k, v in obs.aux["terms"].items()}
@@ -173,7 +170,7 @@ def _replay(logged: list[dict], config: bo.BOConfig) -> list:
 
 def _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo):
     """(RunLog, logged evaluation records, whether the replay must be checked against the log): a
-    new log (created exclusively), or the checked log of a run to resume."""
+    new log (created exclusively), or the checked log of a run to resume. echo: where warnings go."""
     if not resume:
         try:
             return runlog.create(log_path, header), [], True
@@ -185,7 +182,7 @@ def _open_log(cfg, header, log_path, out_dir, resume, repair_log, echo):
     if changed:
         raise cfgm.ConfigError("--resume: the config differs from the log's: " + "; ".join(changed))
     same_backend = old_header["device"]["platform"] == header["device"]["platform"]
-    if not same_backend and echo:
+    if not same_backend:
         echo(f"warning: log written on {old_header['device']['platform']}, resuming on "
              f"{header['device']['platform']}: later rounds will not match an uninterrupted run")
     # After duplicates were cut, every kept point must equal its replay, whatever the backend.
@@ -197,27 +194,21 @@ def _read_for_resume(log_path, repair_log, echo):
     moved aside and evaluations logged twice are cut to their first copy (each repair announced on
     echo); deduplicated says whether the latter happened."""
     deduplicated = False
-    for _ in range(2):
+    for _ in range(2 if repair_log else 0):  # a repair each; without repair_log the read below raises
         try:
             return (*runlog.read(log_path), deduplicated)
         except runlog.TruncatedLogError as err:
-            if not repair_log:
-                raise
             tail = runlog.repair_truncated_tail(err)
-            if echo:
-                echo(f"warning: {err.path} line {err.line_no} was truncated; moved it to {tail} "
-                     f"(original kept as {err.path}.bak)")
+            echo(f"warning: {err.path} line {err.line_no} was truncated; moved it to {tail} "
+                 f"(original kept as {err.path}.bak)")
         except runlog.DuplicateEvaluationsError as err:
-            if not repair_log:
-                raise
             dup_path, differing = runlog.repair_duplicates(err)
             deduplicated = True
-            if echo:
-                echo(f"warning: {err.path}: {len(err.duplicates)} evaluations were logged twice; kept "
-                     f"the first copy of each, moved the later copies to {dup_path} ({differing} of "
-                     f"them differ from the kept copy beyond timing; original kept as "
-                     f"{err.path}{runlog.DEDUP_BACKUP}); every kept point is checked against "
-                     "its replay")
+            echo(f"warning: {err.path}: {len(err.duplicates)} evaluations were logged twice; kept "
+                 f"the first copy of each, moved the later copies to {dup_path} ({differing} of "
+                 f"them differ from the kept copy beyond timing; original kept as "
+                 f"{err.path}{runlog.DEDUP_BACKUP}); every kept point is checked against "
+                 "its replay")
     return (*runlog.read(log_path), deduplicated)
 
 
@@ -251,6 +242,7 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
       FileExistsError (a log exists and resume is False), interrupts.Interrupted.
     """
     out_dir = cfg["run"]["out"] if out_dir is None else out_dir
+    echo = echo or (lambda s: None)
     task = build_task(cfg)
     spec = build_spec(cfg, task)
     space = build_space(cfg)
@@ -271,11 +263,8 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
         if on_progress is not None:  # the report exists from the start (0 evaluations, compiling)
             on_progress(out_dir, False)
 
-        first = None
-        if cfg["learn"]["first_point_default"]:
-            lo, hi = space.lower_upper()
-            first = tuple(map(tuple, np.clip(space.project(np.asarray(space.base)), lo, hi)[None]))
-        method = build_method(cfg, config, objective, first)
+        first = tuple(map(tuple, np.clip(space.project(np.asarray(space.base)), *space.lower_upper())[None]))
+        method = build_method(cfg, config, objective, first if cfg["learn"]["first_point_default"] else None)
         expand, base = space.expansion()
         t_record = task_record(cfg, task)
         on = progress.enabled(show_progress)
@@ -365,5 +354,4 @@ def history(records: list[dict]) -> list[dict]:
 
 def read_history(out_dir: str) -> list[dict]:
     """`history` of the log in out_dir (checked by `runlog.read`)."""
-    _, evals = runlog.read(os.path.join(out_dir, LOG_NAME))
-    return history(evals)
+    return history(runlog.read(os.path.join(out_dir, LOG_NAME))[1])
