@@ -173,6 +173,7 @@ def check_settings(values, exclude=("dims",)) -> dict:
     return {name: getattr(config, name) for name in allowed}
 
 
+@jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class BOState:
     """All of a run's history in fixed-size buffers (size budget).
@@ -208,11 +209,6 @@ class BOState:
     num_fit_failures: jax.Array
 
 
-jax.tree_util.register_dataclass(
-    BOState, data_fields=[f.name for f in dataclasses.fields(BOState)], meta_fields=[]
-)
-
-
 def init(config: BOConfig, bounds, key, initial_points=None, acq_param=None) -> BOState:
     """Empty state whose first n_init rows of X hold the initial design.
 
@@ -225,11 +221,10 @@ def init(config: BOConfig, bounds, key, initial_points=None, acq_param=None) -> 
     kd, key = jax.random.split(key)
     X0 = designm.initial_design(kd, config.design, config.n_init, bounds, initial_points)
     B, d = config.budget, config.dims
-    X = jnp.zeros((B, d), _F64).at[: config.n_init].set(X0)
-    X = X.at[config.n_init :].set(jnp.broadcast_to(0.5 * (bounds[0] + bounds[1]), (B - config.n_init, d)))
-    ap = config.acq_param if acq_param is None else acq_param
+    # rows past the initial design hold the box centre until told
+    centre = jnp.broadcast_to(0.5 * (bounds[0] + bounds[1]), (B - config.n_init, d))
     return BOState(
-        X=X,
+        X=jnp.concatenate([jnp.asarray(X0, _F64), centre]),
         y_raw=jnp.zeros((B,), _F64),
         y=jnp.zeros((B,), _F64),
         y_model=jnp.zeros((B,), _F64),
@@ -240,7 +235,7 @@ def init(config: BOConfig, bounds, key, initial_points=None, acq_param=None) -> 
         round=jnp.zeros((), jnp.int32),
         key=key,
         bounds=bounds,
-        acq_param=jnp.asarray(ap, _F64),
+        acq_param=jnp.asarray(config.acq_param if acq_param is None else acq_param, _F64),
         r0=jnp.zeros((), _F64),
         gp_params=fitm.default_init(d, config.kernel, config.mean_kind, config.noise_floor),
         fit_info=fitm.FitInfo.empty(),
@@ -387,8 +382,7 @@ def propose(config: BOConfig, state: BOState, key):
         post = gpm.posterior(params, Xu, ys, gm)
         y_best = jnp.max(jnp.where(gm, ys, -jnp.inf))
         acq = acqm.make_acquisition(config.acquisition, post, y_best, state.acq_param)
-        u, _ = maximize(ka, acq, Xu, gm)
-        U = u[None, :]
+        U = maximize(ka, acq, Xu, gm)[0][None, :]
     elif config.batch_method == "thompson":
         U = batchm.propose_batch_thompson(
             ka, params, Xu, ys, gm, config.q,
@@ -436,7 +430,6 @@ def run_bo(config: BOConfig, objective, bounds, key, initial_points=None, acq_pa
     Returns the final BOState (the full history).
     """
     validation.check_float64("bo.run_bo")
-    validation.check_bounds(bounds, config.dims)
     state = init(config, bounds, key, initial_points, acq_param)
     X0 = state.X[: config.n_init]
     y0, f0 = _evaluate(objective, X0)
@@ -454,7 +447,6 @@ def run_bo(config: BOConfig, objective, bounds, key, initial_points=None, acq_pa
 def run_random_search(config: BOConfig, objective, bounds, key) -> BOState:
     """Baseline with the same bookkeeping: config.budget uniform points, one round."""
     validation.check_float64("bo.run_random_search")
-    validation.check_bounds(bounds, config.dims)
     state = init(config, bounds, key)
     X = designm.uniform(jax.random.fold_in(key, 1), config.budget, bounds)
     y, f = _evaluate(objective, X)
@@ -469,8 +461,7 @@ def best_so_far(state: BOState):
 
 def mean_seen(state: BOState):
     """Mean of the observed y (a safety figure)."""
-    n = jnp.maximum(jnp.sum(state.mask), 1)
-    return jnp.sum(jnp.where(state.mask, state.y, 0.0)) / n
+    return jnp.sum(jnp.where(state.mask, state.y, 0.0)) / jnp.maximum(jnp.sum(state.mask), 1)
 
 
 def worst_seen(state: BOState):
