@@ -85,5 +85,4 @@ class StudyConfig:
     def to_dict(self) -> dict:
         """Flat, as in the TOML file: the study's fields and the BO settings side by side."""
         d = dataclasses.asdict(self)
-        settings = d.pop("bo")
-        return {**d, **settings}
+        return {k: v for k, v in d.items() if k != "bo"} | d["bo"]

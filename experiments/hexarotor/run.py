@@ -113,6 +113,12 @@ def best_of(state, hist):
                 tracking_error_m=np.asarray(hist.aux["tracking_error_m"])[r, i])
 
 
+def best_figures(reward, x, tracking_error_m, failed):
+    """JSON-ready figures of a variant's runs: the best reward, its point and E_t, and the failures."""
+    return dict(best_reward=reward.tolist(), best_x=x.tolist(), best_tracking_error_m=tracking_error_m.tolist(),
+                failures=np.asarray(failed).sum(1).tolist())
+
+
 def evaluate_gains(scene, spec, gains, tasks, record_every=0, learned_mask=None):
     """Re-simulate gains (B, 12); learned_mask makes the reward's gains term match the study's score."""
     s = dataclasses.replace(spec, record_every=record_every)
@@ -254,10 +260,8 @@ def phase_batch(cfg, scene, spec, out):
         state, hist = result.states[0], result.history[0]
         b = best_of(state, hist)
         res["variants"].append(dict(q=q, rounds=rounds, budget=budget, compile_s=result.compile_s,
-                                    run_s=result.run_s, best_reward=b["reward"].tolist(),
-                                    best_x=b["x"].tolist(),
-                                    best_tracking_error_m=b["tracking_error_m"].tolist(),
-                                    failures=np.asarray(state.failed).sum(1).tolist()))
+                                    run_s=result.run_s,
+                                    **best_figures(b["reward"], b["x"], b["tracking_error_m"], state.failed)))
         arrays.update(history_arrays(f"q{q}", y=state.y, failed=state.failed, obs_round=state.obs_round,
                                      tracking_error_m=hist.aux["tracking_error_m"]))
     np.savez_compressed(os.path.join(out, "batch.npz"), **arrays)
@@ -296,20 +300,18 @@ def phase_robust(cfg, scene, spec, out):
 def _bo_starts(cfg, cells, out):
     """Best 4-D BO point (seed 0) per cell, from the protocol or from the batch phase's q = 1 runs."""
     path = os.path.join(out, "protocol.json")
-    protocol_summary = json.load(open(path)) if os.path.exists(path) else None
-    main = protocol_summary["methods"][0] if protocol_summary else None
-    if main is not None and main.startswith("4d"):
-        pcells = [tuple(c) for c in protocol_summary["cells"]]
-        best = protocol_summary["best"][main]
+    protocol = json.load(open(path)) if os.path.exists(path) else None
+    if protocol and protocol["methods"][0].startswith("4d"):
+        pcells = [tuple(c) for c in protocol["cells"]]
+        best = protocol["best"][protocol["methods"][0]]
         idx = [pcells.index(tuple(c)) * cfg.seeds for c in cells]
         return [best["x"][i] for i in idx], [best["reward"][i] for i in idx]
     path = os.path.join(out, "batch.json")
-    if os.path.exists(path):
-        bat = json.load(open(path))
-        seq = [v for v in bat["variants"] if v["q"] == 1]
-        if seq and [tuple(c) for c in bat["cells"]] == [tuple(c) for c in cells]:
-            idx = [i * cfg.seeds for i in range(len(cells))]
-            return [seq[0]["best_x"][i] for i in idx], [seq[0]["best_reward"][i] for i in idx]
+    batch = json.load(open(path)) if os.path.exists(path) else None
+    seq = [v for v in batch["variants"] if v["q"] == 1] if batch else []
+    if seq and [tuple(c) for c in batch["cells"]] == [tuple(c) for c in cells]:
+        idx = [i * cfg.seeds for i in range(len(cells))]
+        return [seq[0]["best_x"][i] for i in idx], [seq[0]["best_reward"][i] for i in idx]
     return None, None
 
 
@@ -323,7 +325,6 @@ def phase_gradient(cfg, scene, spec, out):
     lo, hi = space.bounds
     objective = GainObjective(space, spec, mh.RolloutOptions())
     scene64 = mh.make_scene(dtype=jnp.float64)
-    steps = cfg.gradient_steps
     opt = optax.adam(cfg.gradient_lr)
 
     def reward_fn(sc, z, task):
@@ -348,11 +349,12 @@ def phase_gradient(cfg, scene, spec, out):
     _, _, task_b, keys = runs_for(cfg, cells, tasks, 1)  # one run per cell, seed 0
     z_default = jnp.log(jnp.asarray(space.project(DEFAULT_GAINS), F64))
     z_defaults = jnp.broadcast_to(z_default, (len(cells), z_default.shape[0]))
-    res = dict(cells=cells, steps=steps, pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma)
+    res = dict(cells=cells, steps=cfg.gradient_steps, pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma)
 
     def timed(grad_fn, sc, z0):
-        """`steps` Adam steps along grad_fn from each z0 on its task: one jit of a vmap over (z0, task,
-        key), the scene an argument, not a constant. Returns (last z, rewards and wall time)."""
+        """cfg.gradient_steps Adam steps along grad_fn from each z0 on its task: one jit of a vmap
+        over (z0, task, key), the scene an argument, not a constant. Returns (last z, rewards and
+        wall time)."""
         def one(sc, z0, task, key):
             def step(carry, k):
                 z, st = carry
@@ -360,7 +362,7 @@ def phase_gradient(cfg, scene, spec, out):
                 upd, st = opt.update(-grad, st, z)
                 return (optax.apply_updates(z, upd), st), val
 
-            (z, _), vals = jax.lax.scan(step, (z0, opt.init(z0)), jax.random.split(key, steps))
+            (z, _), vals = jax.lax.scan(step, (z0, opt.init(z0)), jax.random.split(key, cfg.gradient_steps))
             return z, vals
 
         t0 = time.perf_counter()
@@ -412,10 +414,8 @@ def phase_cmaes(cfg, scene, spec, out):
             r = np.arange(len(best))
             res["variants"].append(dict(
                 name=name, space=sp, popsize=popsize, rounds=rounds, episodes=popsize * rounds,
-                compile_s=es.compile_s, run_s=es.run_s, best_reward=es.best_y.tolist(),
-                best_x=es.best_x.tolist(),
-                best_tracking_error_m=np.where(failed[r, best], np.nan, et[r, best]).tolist(),
-                failures=failed.sum(1).tolist()))
+                compile_s=es.compile_s, run_s=es.run_s,
+                **best_figures(es.best_y, es.best_x, np.where(failed[r, best], np.nan, et[r, best]), failed)))
             arrays.update(history_arrays(name, y=es.history.y, failed=failed, tracking_error_m=et))
     np.savez_compressed(os.path.join(out, "cmaes.npz"), **arrays)
     return res

@@ -113,21 +113,15 @@ class StudyConfig(study_config.StudyConfig):
         values as variants. Init study (init_acquisition, init_param, init_optimizer): every
         design x n_init; variants with the sweep's static settings join that sweep cell.
         """
-        out = []
-        for d in self.dims:
-            cells: dict[tuple, list] = {}
-            for a in self.acquisitions:
-                for o in self.optimizers:
-                    params = getattr(self, f"{a}_params")
-                    cells[(a, o, self.sweep_n_init)] = [(p, self.sweep_design) for p in params]
-            for n in self.init_n_inits:
-                for dsg in self.init_designs:
-                    key = (self.init_acquisition, self.init_optimizer, n)
-                    v = (self.init_param, dsg)
-                    if v not in cells.setdefault(key, []):
-                        cells[key].append(v)
-            out += [Cell(a, o, n, d, tuple(v)) for (a, o, n), v in cells.items()]
-        return out
+        # (acquisition, optimizer, n_init) -> variants; the same for every dimension
+        cells = {(a, o, self.sweep_n_init): [(p, self.sweep_design) for p in getattr(self, f"{a}_params")]
+                 for a in self.acquisitions for o in self.optimizers}
+        for n in self.init_n_inits:
+            variants = cells.setdefault((self.init_acquisition, self.init_optimizer, n), [])
+            for dsg in self.init_designs:
+                if (self.init_param, dsg) not in variants:
+                    variants.append((self.init_param, dsg))
+        return [Cell(a, o, n, d, tuple(v)) for d in self.dims for (a, o, n), v in cells.items()]
 
 
 def load(path, **overrides) -> StudyConfig:
