@@ -234,16 +234,13 @@ def phase_protocol(cfg, scene, spec, out):
     np.savez_compressed(os.path.join(out, "learned_traces.npz"), **traces(rec),
                         gains=gains.astype(np.float32), cell_idx=cell_idx, seed_idx=seed_idx)
     summary["reevaluated_main"] = dict(method=main.name, **scores(rec))
-    # Cross-surface check: the main method's best gains of each (shape, surface) on every surface.
-    cross = []
-    for i, (sh, _) in enumerate(cells):
-        sel = np.where(cell_idx == i)[0]
-        g = gains[sel[np.argmax(best[0]["reward"][sel])]]
-        row_tasks = [mh.make_task(sh, s2, preset=cfg.preset) for s2 in cfg.surfaces]
-        mm = evaluate_gains(scene, spec, np.tile(g, (len(row_tasks), 1)), mh.stack_tasks(row_tasks),
-                            learned_mask=space.learned_mask())
-        cross.append(mm.tracking_error_m.tolist())
-    summary["cross_surface_tracking_error_m"] = cross
+    # Cross-surface check: the main method's best gains of each (shape, surface) on every surface,
+    # as one batch (a call per cell would wait out the GPU's per-step latency once per cell).
+    picks = [np.where(cell_idx == i)[0] for i in range(len(cells))]
+    g = np.repeat([gains[sel[np.argmax(best[0]["reward"][sel])]] for sel in picks], len(cfg.surfaces), axis=0)
+    row_tasks = [mh.make_task(sh, s2, preset=cfg.preset) for sh, _ in cells for s2 in cfg.surfaces]
+    mm = evaluate_gains(scene, spec, g, mh.stack_tasks(row_tasks), learned_mask=space.learned_mask())
+    summary["cross_surface_tracking_error_m"] = mm.tracking_error_m.reshape(len(cells), -1).tolist()
     return summary
 
 
