@@ -30,8 +30,7 @@ def _tasks(*mus):
 def observed(scene):
     """The 4-D objective on three task batches, its robust wrapper, and a joint 2-D + 4-D batch. Each
     objective is jitted on its own: the three 4-D batches of one shape share one compiled program
-    (one jit of all six calls compiled six rollouts: 47 s of XLA compile against 23 s for these four
-    programs, cold, alone on the 2-core CPU)."""
+    (one jit of all six calls compiled six rollouts: docs/testing.md, sixth session)."""
     o4, o2 = GainObjective(S4, SPEC), GainObjective(S2, SPEC)
     robust = Robust(o4, FRICTIONS)
     four = jax.jit(lambda sc, x, tasks: o4(sc, x, tasks))
