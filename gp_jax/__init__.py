@@ -17,7 +17,7 @@ def float64(blas_threads: int | None = 1):
     both while tracing and while calling its (jitted) functions; and scipy's BLAS, which jaxlib's
     CPU linear algebra calls, on `blas_threads` threads (None: as it is), restored on exit
     (`linalg.limit_blas_threads`: on a busy 2-core CPU its own thread pool made a vmapped n = 50 LML
-    step 80 times slower, docs/bench/blas_threads.json)."""
+    step 83 times slower, docs/bench/blas_threads.json)."""
     with jax.enable_x64(True), linalg.limit_blas_threads(blas_threads):
         yield
 
