@@ -236,12 +236,18 @@ def phase_protocol(cfg, scene, spec, out):
     summary["reevaluated_main"] = dict(method=main.name, **scores(rec))
     # Cross-surface check: the main method's best gains of each (shape, surface) on every surface,
     # as one batch (a call per cell would wait out the GPU's per-step latency once per cell).
-    picks = [np.where(cell_idx == i)[0] for i in range(len(cells))]
-    g = np.repeat([gains[sel[np.argmax(best[0]["reward"][sel])]] for sel in picks], len(cfg.surfaces), axis=0)
-    row_tasks = [mh.make_task(sh, s2, preset=cfg.preset) for sh, _ in cells for s2 in cfg.surfaces]
+    g, row_tasks = cross_surface_rows(cfg, cells, cell_idx, gains, best[0]["reward"])
     mm = evaluate_gains(scene, spec, g, mh.stack_tasks(row_tasks), learned_mask=space.learned_mask())
     summary["cross_surface_tracking_error_m"] = mm.tracking_error_m.reshape(len(cells), -1).tolist()
     return summary
+
+
+def cross_surface_rows(cfg, cells, cell_idx, gains, reward):
+    """The episodes of the cross-surface check, cell-major: for each cell its best run's gains (by
+    reward) on each of cfg.surfaces. Returns (gains (cells * surfaces, 12), [Task])."""
+    best = [sel[np.argmax(reward[sel])] for sel in (np.where(cell_idx == i)[0] for i in range(len(cells)))]
+    tasks = [mh.make_task(sh, s, preset=cfg.preset) for sh, _ in cells for s in cfg.surfaces]
+    return np.repeat(gains[best], len(cfg.surfaces), axis=0), tasks
 
 
 def phase_batch(cfg, scene, spec, out):

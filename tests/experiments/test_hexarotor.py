@@ -132,3 +132,17 @@ def test_a_config_that_is_not_utf8_names_the_file(tmp_path):
     path.write_bytes('name = "caf\u00e9"\n'.encode("latin-1"))
     with pytest.raises(ValueError, match=f"config {path}: malformed TOML: not UTF-8 text"):
         cfgm.load_config(str(path))
+
+
+def test_cross_surface_rows_are_each_cells_best_gains_on_every_surface():
+    cfg = cfgm.load_config("experiments/hexarotor/small.toml")
+    cells = [("circle", "glass"), ("square", "silver")]
+    cell_idx = np.array([0, 0, 1, 1])
+    gains = np.arange(4 * 12, dtype=float).reshape(4, 12)
+    g, tasks = runm.cross_surface_rows(cfg, cells, cell_idx, gains, np.array([1.0, 3.0, 5.0, 2.0]))
+    n = len(cfg.surfaces)
+    np.testing.assert_array_equal(g, np.repeat(gains[[1, 2]], n, axis=0))
+    assert len(tasks) == 2 * n
+    # cell-major: the first cell's shape on every surface, then the second's
+    assert [float(t.friction) for t in tasks[:n]] == [float(runm.mh.FRICTION_PRESETS[s]) for s in cfg.surfaces]
+    assert [int(t.shape_id) for t in tasks] == [0] * n + [1] * n
