@@ -6,6 +6,7 @@ import json
 import numpy as np
 import pytest
 
+import mjx_hexa as mh
 from experiments.hexarotor import config as cfgm
 from experiments.hexarotor import run as runm
 from gp_jax import bo
@@ -144,5 +145,5 @@ def test_cross_surface_rows_are_each_cells_best_gains_on_every_surface():
     np.testing.assert_array_equal(g, np.repeat(gains[[1, 2]], n, axis=0))
     assert len(tasks) == 2 * n
     # cell-major: the first cell's shape on every surface, then the second's
-    assert [float(t.friction) for t in tasks[:n]] == [float(runm.mh.FRICTION_PRESETS[s]) for s in cfg.surfaces]
+    assert [float(t.friction) for t in tasks[:n]] == [float(mh.FRICTION_PRESETS[s]) for s in cfg.surfaces]
     assert [int(t.shape_id) for t in tasks] == [0] * n + [1] * n
