@@ -15,6 +15,13 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 import pytest  # noqa: E402
 
+from mjx_hexa.app import compile_cache  # noqa: E402
+
+# The tests compile as the entry points do (XLA's CPU flag, mjx_hexa/app/compile_cache.py): the
+# same arithmetic as `mjx-hexa` on a CPU. Set before the first computation, inherited by the
+# subprocess tests.
+compile_cache.add_cpu_flag()
+
 
 @pytest.fixture(scope="session")
 def scene():

@@ -1,5 +1,8 @@
 """The entry points' persistent compilation cache: JAX_COMPILATION_CACHE_DIR wins, "" turns it off,
-unset means the user cache folder; library imports never touch it (tests/test_layers.py)."""
+unset means the user cache folder; library imports never touch it (tests/test_layers.py). And the
+CPU code-generation flag the entry points add to XLA_FLAGS."""
+
+import os
 
 import jax
 import pytest
@@ -28,3 +31,18 @@ def test_the_environment_wins_and_empty_turns_it_off(monkeypatch, tmp_path, rest
     monkeypatch.setenv(compile_cache.ENV, "")
     assert compile_cache.enable() is None
     assert jax.config.jax_compilation_cache_dir == before  # neither call changed the config
+
+
+def test_the_cpu_flag_is_added_once_and_a_users_setting_wins(monkeypatch, tmp_path):
+    monkeypatch.setenv(compile_cache.ENV, str(tmp_path))
+    monkeypatch.setenv("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+    compile_cache.enable()
+    compile_cache.enable()
+    assert os.environ["XLA_FLAGS"] == ("--xla_force_host_platform_device_count=2 "
+                                       "--xla_cpu_use_fusion_emitters=false")
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
+    compile_cache.enable()
+    assert os.environ["XLA_FLAGS"] == "--xla_cpu_use_fusion_emitters=true"
+    monkeypatch.delenv("XLA_FLAGS")
+    compile_cache.enable()
+    assert os.environ["XLA_FLAGS"] == compile_cache.CPU_FLAG

@@ -1,0 +1,152 @@
+"""XLA's CPU code generator with and without its fusion emitters (`compile_cache.CPU_FLAG`): the
+compile time and the wall time of `evaluate` at small batches, and whole `mjx-hexa learn` runs,
+each setting in its own fresh process with the persistent cache off. Writes JSON.
+
+  JAX_PLATFORMS=cpu python benchmarks/bench_cpu_codegen.py --out docs/bench/cpu_codegen.json
+
+"emitters" is XLA's default (`--xla_cpu_use_fusion_emitters=true`), "no_emitters" what the entry
+points use. The two settings alternate, `--repeats` times each, so that a change in the machine's
+load hits both. The results of the two settings are compared (rewards, failure flags, the learn
+runs' logged rewards and best gains).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+
+SETTINGS = {"emitters": "--xla_cpu_use_fusion_emitters=true",
+            "no_emitters": "--xla_cpu_use_fusion_emitters=false"}
+
+
+def child(batches: list[int], repeats: int) -> dict:
+    """In this process (XLA_FLAGS set by the parent): evaluate's compile and call times."""
+    import jax
+    import numpy as np
+
+    import mjx_hexa as mh
+    from benchmarks.bench_small_batch import episodes, time_mjx
+
+    compile_s = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda e, s, **k: compile_s.append(s) if e.endswith("backend_compile_duration") else None)
+    scene = mh.make_scene()
+    rows = []
+    for name, (task, spec) in episodes().items():
+        for b in batches:
+            before = len(compile_s)
+            r = time_mjx(scene, task, spec, b, repeats)
+            g = np.clip(mh.DEFAULT_GAINS * np.random.default_rng(b).uniform(0.9, 1.1, (b, 12)), 0.01, 50)
+            m = mh.evaluate(scene, g, task, spec)
+            r.update(episode=name, compile_s=sum(compile_s[before:]),
+                     reward=[float(v) for v in np.asarray(m.reward)],
+                     failed_flags=[bool(v) for v in np.asarray(m.failed)])
+            rows.append(r)
+    return dict(xla_flags=os.environ.get("XLA_FLAGS", ""), rows=rows)
+
+
+def run_child(flags: str, batches: str, repeats: int) -> dict:
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu", JAX_ENABLE_COMPILATION_CACHE="false")
+    p = subprocess.run([sys.executable, os.path.abspath(__file__), "--child", "--batches", batches,
+                        "--repeats", str(repeats)], env=env, capture_output=True, text=True, cwd=ROOT)
+    if p.returncode != 0:
+        raise RuntimeError(p.stderr[-3000:])
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def run_learn(flags: str, config: str) -> dict:
+    """One `mjx-hexa learn` in a fresh process, persistent cache off."""
+    env = dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu", JAX_COMPILATION_CACHE_DIR="")
+    with tempfile.TemporaryDirectory() as out:
+        t0 = time.perf_counter()
+        p = subprocess.run([sys.executable, "-m", "mjx_hexa", "learn", "-c", config, "--out", out, "-q",
+                            "--progress", "never"], env=env, capture_output=True, text=True, cwd=ROOT)
+        wall = time.perf_counter() - t0
+        if p.returncode != 0:
+            raise RuntimeError(p.stderr[-3000:])
+        with open(os.path.join(out, "result.json")) as f:
+            res = json.load(f)
+    return dict(config=config, xla_flags=flags, wall_s=wall, y=res["y"], best_x=res["best_x"],
+                best_tracking_error_m=res.get("best_tracking_error_m"))
+
+
+def compare(a: list[float], b: list[float]) -> dict:
+    import numpy as np
+
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return dict(identical=bool(np.array_equal(a, b)),
+                max_abs_difference=float(np.max(np.abs(a - b))) if a.size else 0.0)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--batches", default="1,8,64")
+    ap.add_argument("--repeats", type=int, default=3, help="timed calls per batch in each process")
+    ap.add_argument("--processes", type=int, default=2, help="fresh processes per setting (alternating)")
+    ap.add_argument("--learn-configs", default="mjx_hexa/configs/learn_fast.toml",
+                    help="comma-separated; '' for none")
+    ap.add_argument("--out", default="docs/bench/cpu_codegen.json")
+    ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.child:
+        print(json.dumps(child([int(b) for b in a.batches.split(",")], a.repeats)))
+        return
+
+    from benchmarks.profile_step import device_info, git_state
+
+    evals = {k: [] for k in SETTINGS}
+    learns = {k: [] for k in SETTINGS}
+    for i in range(a.processes):
+        for name, flags in SETTINGS.items():
+            evals[name].append(run_child(flags, a.batches, a.repeats))
+            for r in evals[name][-1]["rows"]:
+                print(f"[{i}] {name:11s} {r['episode']:9s} B={r['batch']:3d} compile {r['compile_s']:5.2f} s "
+                      f"call {r['call_s']:6.3f} s ({r['per_step_us']:6.1f} us per batched step)", flush=True)
+    configs = [c for c in a.learn_configs.split(",") if c]
+    for config in configs:
+        for name, flags in SETTINGS.items():
+            learns[name].append(run_learn(flags, config))
+            print(f"learn {config} {name}: {learns[name][-1]['wall_s']:.1f} s", flush=True)
+
+    def best(name, key, episode, batch):
+        return min(r[key] for p in evals[name] for r in p["rows"]
+                   if r["episode"] == episode and r["batch"] == batch)
+
+    table = []
+    for r in evals["emitters"][0]["rows"]:
+        ep, b = r["episode"], r["batch"]
+        other = next(o for o in evals["no_emitters"][0]["rows"] if o["episode"] == ep and o["batch"] == b)
+        row = dict(episode=ep, batch=b, steps_per_episode=r["steps_per_episode"],
+                   same_failed_flags=r["failed_flags"] == other["failed_flags"],
+                   reward=compare(r["reward"], other["reward"]))
+        for name in SETTINGS:
+            row[name] = dict(compile_s_min=best(name, "compile_s", ep, b), call_s_min=best(name, "call_s", ep, b),
+                             per_step_us_min=best(name, "per_step_us", ep, b))
+        row["call_ratio"] = row["emitters"]["call_s_min"] / row["no_emitters"]["call_s_min"]
+        row["compile_ratio"] = row["emitters"]["compile_s_min"] / row["no_emitters"]["compile_s_min"]
+        table.append(row)
+        print(f"{ep:9s} B={b:3d}: call {row['call_ratio']:.2f}x, compile {row['compile_ratio']:.2f}x faster "
+              f"without; rewards {row['reward']}", flush=True)
+    learn_rows = [dict(config=e["config"], emitters_wall_s=e["wall_s"], no_emitters_wall_s=n["wall_s"],
+                       ratio=e["wall_s"] / n["wall_s"], logged_rewards=compare(e["y"], n["y"]),
+                       same_best_x=e["best_x"] == n["best_x"])
+                  for e, n in zip(learns["emitters"], learns["no_emitters"])]
+    doc = dict(command="python " + " ".join([os.path.relpath(__file__, ROOT)] + (argv if argv is not None else sys.argv[1:])),
+               device=device_info(), git=git_state(), settings=SETTINGS, load_average=os.getloadavg(),
+               table=table, learn=learn_rows, processes=evals, learn_runs=learns)
+    os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
+    with open(a.out, "w") as f:
+        json.dump(doc, f, indent=1)
+    print("wrote", a.out)
+
+
+if __name__ == "__main__":
+    main()
