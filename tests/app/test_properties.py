@@ -156,9 +156,18 @@ def test_cli_usage_error_exits_2(capsys):
 
 
 # ----------------------------------------------------------------------------- huge batches
+@st.composite
+def batch_and_chunk(draw):
+    """A batch of up to 10^7 episodes and a chunk size that splits it into at most 10^4 chunks
+    (10^7 one-episode chunks would only time Python's list building)."""
+    chunk = draw(st.integers(1, 10**5))
+    return draw(st.integers(1, min(10**7, chunk * 10**4))), chunk
+
+
 @FEW
-@given(batch=st.integers(1, 10**7), chunk=st.integers(1, 10**5))
-def test_chunk_plan_covers_the_batch_in_bounded_chunks(batch, chunk):
+@given(batch_and_chunk())
+def test_chunk_plan_covers_the_batch_in_bounded_chunks(case):
+    batch, chunk = case
     plan = chunk_plan(batch, chunk)
     assert plan[0][0] == 0 and plan[-1][1] == batch
     assert all(a == b for (_, a), (b, _) in zip(plan[:-1], plan[1:]))
