@@ -3,6 +3,8 @@ compile time and the wall time of `evaluate` at small batches, and whole `mjx-he
 each setting in its own fresh process with the persistent cache off. Writes JSON.
 
   JAX_PLATFORMS=cpu python benchmarks/bench_cpu_codegen.py --out docs/bench/cpu_codegen.json
+  JAX_PLATFORMS=cpu python benchmarks/bench_cpu_codegen.py --processes 0 \
+      --learn-configs mjx_hexa/configs/learn_reference.toml --out docs/bench/cpu_codegen_learn_reference.json
 
 "emitters" is XLA's default (`--xla_cpu_use_fusion_emitters=true`), "no_emitters" what the entry
 points use. The two settings alternate, `--repeats` times each, so that a change in the machine's
@@ -121,7 +123,7 @@ def main(argv=None):
                    if r["episode"] == episode and r["batch"] == batch)
 
     table = []
-    for r in evals["emitters"][0]["rows"]:
+    for r in (evals["emitters"][0]["rows"] if a.processes else []):
         ep, b = r["episode"], r["batch"]
         other = next(o for o in evals["no_emitters"][0]["rows"] if o["episode"] == ep and o["batch"] == b)
         row = dict(episode=ep, batch=b, steps_per_episode=r["steps_per_episode"],
