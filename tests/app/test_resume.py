@@ -1,6 +1,8 @@
 """Checkpoint and resume of `mjx-hexa learn`: kill -9 (or Ctrl-C) a real subprocess, resume, compare
 histories."""
 
+import contextlib
+import io
 import json
 import os
 import shutil
@@ -38,10 +40,6 @@ def _env(**extra):
     return env
 
 
-def _cmd(*args):
-    return [sys.executable, "-m", "mjx_hexa", "learn", "-c", TINY, "-q", *args]
-
-
 def _lines(path):
     try:
         with open(path, "rb") as f:
@@ -52,11 +50,14 @@ def _lines(path):
 
 @pytest.fixture(scope="module")
 def reference_run(tmp_path_factory):
+    """The uninterrupted run, in this process: the resumes below reuse its traced programs, and the
+    kill -9 test compares it with the lines a separate process wrote (determinism across
+    processes)."""
     out = str(tmp_path_factory.mktemp("ref"))
-    p = subprocess.run(_cmd("--out", out), env=_env(), capture_output=True, text=True, timeout=300,
-                       cwd=ROOT)
-    assert p.returncode == 0, p.stderr[-2000:]
-    assert "report.html, best_trace.npz" in p.stdout
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert cli.main(["learn", "-c", TINY, "--out", out, "-q", "--progress", "never"]) == 0
+    assert "report.html, best_trace.npz" in printed.getvalue()
     return out
 
 
@@ -172,16 +173,15 @@ def test_existing_log_without_resume_is_refused(reference_run, capsys):
     assert rc == 2 and "--resume" in capsys.readouterr().err
 
 
-def test_same_seed_same_history_in_process(reference_run, tmp_path):
-    """Determinism on CPU: an in-process run equals the subprocess run; another seed differs."""
+def test_another_seed_gives_another_history(reference_run, tmp_path):
+    """The seed is data: seed 1 proposes other gains than the reference run's seed 0 (that the same
+    seed gives the same history, across processes too, is the kill -9 test's last check)."""
     from mjx_hexa.app import config as cfgm
 
-    cfg = cfgm.load(TINY, {"run.out": str(tmp_path / "a")})
-    a = learn.learn(cfg, show_progress="never", echo=None)
-    assert learn.history(a.records) == learn.read_history(reference_run)
     cfg1 = cfgm.load(TINY, {"run.out": str(tmp_path / "b"), "run.seed": 1})
     b = learn.learn(cfg1, show_progress="never", echo=None)
-    assert [r["x"] for r in b.records] != [r["x"] for r in a.records]
+    a = learn.read_history(reference_run)
+    assert [r["x"] for r in learn.history(b.records)] != [r["x"] for r in a]
 
 
 def test_logged_rewards_are_the_simulators(reference_run):
