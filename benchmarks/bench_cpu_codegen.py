@@ -141,6 +141,10 @@ def main(argv=None):
                        ratio=e["wall_s"] / n["wall_s"], logged_rewards=compare(e["y"], n["y"]),
                        same_best_x=e["best_x"] == n["best_x"])
                   for e, n in zip(learns["emitters"], learns["no_emitters"])]
+    for procs in evals.values():  # the comparison is in `table`; keep the timings, not the raw rewards
+        for proc in procs:
+            for r in proc["rows"]:
+                r.pop("reward"), r.pop("failed_flags")
     doc = dict(command="python " + " ".join([os.path.relpath(__file__, ROOT)] + (argv if argv is not None else sys.argv[1:])),
                device=device_info(), git=git_state(), settings=SETTINGS, load_average=os.getloadavg(),
                table=table, learn=learn_rows, processes=evals, learn_runs=learns)

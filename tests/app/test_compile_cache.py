@@ -46,3 +46,43 @@ def test_the_cpu_flag_is_added_once_and_a_users_setting_wins(monkeypatch, tmp_pa
     monkeypatch.delenv("XLA_FLAGS")
     compile_cache.enable()
     assert os.environ["XLA_FLAGS"] == compile_cache.CPU_FLAG
+
+
+# Each entry point's `enable` must run before its first JAX computation, or XLA has read
+# XLA_FLAGS already and the flag does nothing. A fresh process records, at each call, whether a
+# backend exists yet, then stops the entry point there.
+_BEFORE_FIRST_COMPUTATION = """
+import sys
+from jax._src import xla_bridge
+from mjx_hexa.app import compile_cache
+
+def spy():
+    print("initialised" if xla_bridge.backends_are_initialized() else "fresh", flush=True)
+    raise SystemExit(0)
+
+compile_cache.enable = spy
+from mjx_hexa.app import cli, demo
+from experiments.hexarotor import run as hexarotor
+from experiments.random_functions import run as random_functions
+for main, argv in ((cli.main, ["learn", "-c", "mjx_hexa/configs/tiny.toml", "-q"]),
+                   (demo.main, []),
+                   (hexarotor.main, ["--config", "tests/data/hexarotor_tiny.toml"]),
+                   (random_functions.main, ["--config", "experiments/random_functions/small.toml"])):
+    try:
+        main(argv)
+    except SystemExit:
+        pass
+"""
+
+
+def test_every_entry_point_adds_the_flag_before_its_first_computation():
+    import subprocess
+    import sys
+
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    env = dict(os.environ, JAX_PLATFORMS="cpu", PYTHONPATH=root)
+    p = subprocess.run([sys.executable, "-c", _BEFORE_FIRST_COMPUTATION], env=env, cwd=root,
+                       capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr[-2000:]
+    seen = [w for w in p.stdout.split() if w in ("fresh", "initialised")]  # (MJX prints a warp note)
+    assert seen == ["fresh"] * 4, p.stdout + p.stderr[-2000:]
