@@ -7,9 +7,11 @@ each setting in its own fresh process with the persistent cache off. Writes JSON
       --learn-configs mjx_hexa/configs/learn_reference.toml --out docs/bench/cpu_codegen_learn_reference.json
 
 "emitters" is XLA's default (`--xla_cpu_use_fusion_emitters=true`), "no_emitters" what the entry
-points use. The two settings alternate, `--repeats` times each, so that a change in the machine's
-load hits both. The results of the two settings are compared (rewards, failure flags, the learn
-runs' logged rewards and best gains).
+points use. The two settings alternate, `--processes` fresh processes each, so that a change in
+the machine's load hits both; the table gives each setting's best and median over its processes
+and the ratio of each pair of processes that ran one after the other. The results of the two
+settings are compared (rewards, failure flags, the learn runs' logged rewards, failed episodes and
+best gains).
 """
 
 from __future__ import annotations
@@ -25,6 +27,8 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
+# Attitude gains at the top of the box: the episode fails (tests/sim/test_rollout.py).
+DESTABILISING = [6, 6, 6, 50, 50, 50, 50, 50, 50, 8, 8, 8]
 SETTINGS = {"emitters": "--xla_cpu_use_fusion_emitters=true",
             "no_emitters": "--xla_cpu_use_fusion_emitters=false"}
 
@@ -35,7 +39,7 @@ def child(batches: list[int], repeats: int) -> dict:
     import numpy as np
 
     import mjx_hexa as mh
-    from benchmarks.bench_small_batch import episodes, time_mjx
+    from benchmarks.bench_small_batch import episodes, gains_for, time_mjx
 
     compile_s = []
     jax.monitoring.register_event_duration_secs_listener(
@@ -46,7 +50,9 @@ def child(batches: list[int], repeats: int) -> dict:
         for b in batches:
             before = len(compile_s)
             r = time_mjx(scene, task, spec, b, repeats)
-            g = np.clip(mh.DEFAULT_GAINS * np.random.default_rng(b).uniform(0.9, 1.1, (b, 12)), 0.01, 50)
+            g = gains_for(b)
+            if b > 1:  # one gain set that fails, so that the failure flags are compared too
+                g[-1] = DESTABILISING
             m = mh.evaluate(scene, g, task, spec)
             r.update(episode=name, compile_s=sum(compile_s[before:]),
                      reward=[float(v) for v in np.asarray(m.reward)],
@@ -76,14 +82,19 @@ def run_learn(flags: str, config: str) -> dict:
             raise RuntimeError(p.stderr[-3000:])
         with open(os.path.join(out, "result.json")) as f:
             res = json.load(f)
+    import mjx_hexa as mh
+
     return dict(config=config, xla_flags=flags, wall_s=wall, y=res["y"], best_x=res["best_x"],
-                best_tracking_error_m=res.get("best_tracking_error_m"))
+                best_tracking_error_m=res.get("best_tracking_error_m"),
+                failed_episodes=[i for i, v in enumerate(res["y"]) if v == mh.FAILURE_REWARD])
 
 
 def compare(a: list[float], b: list[float]) -> dict:
     import numpy as np
 
     a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape:
+        raise ValueError(f"cannot compare results of shapes {a.shape} and {b.shape}")
     return dict(identical=bool(np.array_equal(a, b)),
                 max_abs_difference=float(np.max(np.abs(a - b))) if a.size else 0.0)
 
@@ -104,6 +115,7 @@ def main(argv=None):
 
     from benchmarks.profile_step import device_info, git_state
 
+    load_at_start = os.getloadavg()
     evals = {k: [] for k in SETTINGS}
     learns = {k: [] for k in SETTINGS}
     for i in range(a.processes):
@@ -118,35 +130,46 @@ def main(argv=None):
             learns[name].append(run_learn(flags, config))
             print(f"learn {config} {name}: {learns[name][-1]['wall_s']:.1f} s", flush=True)
 
-    def best(name, key, episode, batch):
-        return min(r[key] for p in evals[name] for r in p["rows"]
-                   if r["episode"] == episode and r["batch"] == batch)
+    import numpy as np
+
+    def rows_of(name, episode, batch):
+        """The row of (episode, batch) in each process of one setting, in run order."""
+        return [next(r for r in p["rows"] if r["episode"] == episode and r["batch"] == batch)
+                for p in evals[name]]
 
     table = []
     for r in (evals["emitters"][0]["rows"] if a.processes else []):
         ep, b = r["episode"], r["batch"]
-        other = next(o for o in evals["no_emitters"][0]["rows"] if o["episode"] == ep and o["batch"] == b)
+        on, off = rows_of("emitters", ep, b), rows_of("no_emitters", ep, b)
         row = dict(episode=ep, batch=b, steps_per_episode=r["steps_per_episode"],
-                   same_failed_flags=r["failed_flags"] == other["failed_flags"],
-                   reward=compare(r["reward"], other["reward"]))
-        for name in SETTINGS:
-            row[name] = dict(compile_s_min=best(name, "compile_s", ep, b), call_s_min=best(name, "call_s", ep, b),
-                             per_step_us_min=best(name, "per_step_us", ep, b))
-        row["call_ratio"] = row["emitters"]["call_s_min"] / row["no_emitters"]["call_s_min"]
-        row["compile_ratio"] = row["emitters"]["compile_s_min"] / row["no_emitters"]["compile_s_min"]
+                   failed_episodes={"emitters": int(sum(on[0]["failed_flags"])),
+                                    "no_emitters": int(sum(off[0]["failed_flags"]))},
+                   same_failed_flags=on[0]["failed_flags"] == off[0]["failed_flags"],
+                   reward=compare(on[0]["reward"], off[0]["reward"]))
+        for name, rows in (("emitters", on), ("no_emitters", off)):
+            row[name] = {f"{k}_{stat}": float(fn([x[k] for x in rows]))
+                         for k in ("compile_s", "call_s", "per_step_us")
+                         for stat, fn in (("min", np.min), ("median", np.median))}
+        # Process i of one setting against process i of the other (they ran one after the other).
+        for k in ("call_s", "compile_s"):
+            row[f"{k.split('_')[0]}_ratio_per_process"] = [x[k] / y[k] for x, y in zip(on, off)]
         table.append(row)
-        print(f"{ep:9s} B={b:3d}: call {row['call_ratio']:.2f}x, compile {row['compile_ratio']:.2f}x faster "
-              f"without; rewards {row['reward']}", flush=True)
+        print(f"{ep:9s} B={b:3d}: default/off per process: call "
+              + ", ".join(f"{v:.2f}x" for v in row["call_ratio_per_process"]) + "; compile "
+              + ", ".join(f"{v:.2f}x" for v in row["compile_ratio_per_process"])
+              + f"; failed {row['failed_episodes']}; rewards {row['reward']}", flush=True)
     learn_rows = [dict(config=e["config"], emitters_wall_s=e["wall_s"], no_emitters_wall_s=n["wall_s"],
                        ratio=e["wall_s"] / n["wall_s"], logged_rewards=compare(e["y"], n["y"]),
-                       same_best_x=e["best_x"] == n["best_x"])
+                       same_best_x=e["best_x"] == n["best_x"],
+                       failed_episodes={"emitters": e["failed_episodes"], "no_emitters": n["failed_episodes"]})
                   for e, n in zip(learns["emitters"], learns["no_emitters"])]
     for procs in evals.values():  # the comparison is in `table`; keep the timings, not the raw rewards
         for proc in procs:
             for r in proc["rows"]:
                 r.pop("reward"), r.pop("failed_flags")
     doc = dict(command="python " + " ".join([os.path.relpath(__file__, ROOT)] + (argv if argv is not None else sys.argv[1:])),
-               device=device_info(), git=git_state(), settings=SETTINGS, load_average=os.getloadavg(),
+               device=device_info(), git=git_state(), settings=SETTINGS,
+               load_average_at_start=load_at_start, load_average_at_end=os.getloadavg(),
                table=table, learn=learn_rows, processes=evals, learn_runs=learns)
     os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
     with open(a.out, "w") as f:

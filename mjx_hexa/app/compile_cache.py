@@ -5,11 +5,15 @@ costs 5-30 s to compile on a CPU), and XLA's CPU code generator without its fusi
 JAX reads `JAX_COMPILATION_CACHE_DIR` itself; where it is not set, the entry points use a cache
 under the user's cache folder. `JAX_COMPILATION_CACHE_DIR=""` turns the cache off.
 
-`CPU_FLAG` turns off the CPU backend's fusion emitters, the code generator XLA switched to in
-jax 0.9.1 (openxla/xla#41173 reports its compile-time regression). For this project's programs on
-the CPU it halves the compile and runs the episode faster (docs/bench/cpu_codegen.json,
+`CPU_FLAG` turns off the CPU backend's fusion emitters (openxla/xla#41173 reports their
+compile-time regression from jax 0.9.0 to 0.9.1). For this project's programs on
+the CPU it compiles faster and runs a lone episode faster (docs/bench/cpu_codegen.json,
 docs/latency.md); it changes nothing on a GPU. XLA reads XLA_FLAGS at the process's first
 computation, so it must be set before that. A flag for the same option already in XLA_FLAGS wins.
+XLA aborts the process on a flag it does not know, and later XLA versions are reported to have
+removed this one, so it is added only for jaxlib versions in `CPU_FLAG_JAXLIB` (inclusive); with
+another jaxlib (the GPU hosts' 0.11.2 among them, untested) the entry points compile with XLA's
+default.
 
 Library code never calls this: importing or calling the API changes no process state.
 """
@@ -17,9 +21,12 @@ Library code never calls this: importing or calling the API changes no process s
 from __future__ import annotations
 
 import os
+import re
 
 ENV = "JAX_COMPILATION_CACHE_DIR"
 CPU_FLAG = "--xla_cpu_use_fusion_emitters=false"
+# From the release whose emitters the issue above reports to the newest one tested (jaxlib 0.10.2).
+CPU_FLAG_JAXLIB = ((0, 9, 1), (0, 10, 2))
 
 
 def default_dir() -> str:
@@ -28,11 +35,26 @@ def default_dir() -> str:
     return os.path.join(base, "mjx-hexa", "xla")
 
 
-def add_cpu_flag() -> None:
-    """Add `CPU_FLAG` to XLA_FLAGS unless that names the option already."""
+def _version(text: str) -> tuple[int, ...]:
+    return tuple(int(p) for p in re.findall(r"\d+", text)[:3])
+
+
+def add_cpu_flag(jaxlib_version: str | None = None) -> bool:
+    """Add `CPU_FLAG` to XLA_FLAGS unless a flag there names the same option or the installed
+    jaxlib (or `jaxlib_version`) is outside `CPU_FLAG_JAXLIB`; returns whether it was added."""
+    if jaxlib_version is None:
+        from jaxlib import version
+
+        jaxlib_version = version.__version__
+    lo, hi = CPU_FLAG_JAXLIB
+    if not lo <= _version(jaxlib_version) <= hi:
+        return False
     flags = os.environ.get("XLA_FLAGS", "")
-    if CPU_FLAG.split("=")[0] not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {CPU_FLAG}".strip()
+    option = CPU_FLAG.split("=")[0].lstrip("-")
+    if any(word.split("=")[0].lstrip("-") == option for word in flags.split()):
+        return False
+    os.environ["XLA_FLAGS"] = f"{flags} {CPU_FLAG}".strip()
+    return True
 
 
 def enable() -> str | None:

@@ -43,8 +43,22 @@ def test_the_cpu_flag_is_added_once_and_a_users_setting_wins(monkeypatch, tmp_pa
     monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_use_fusion_emitters=true")
     compile_cache.enable()
     assert os.environ["XLA_FLAGS"] == "--xla_cpu_use_fusion_emitters=true"
+    monkeypatch.setenv("XLA_FLAGS", "-xla_cpu_use_fusion_emitters=true --xla_dump_to=/tmp/xla_cpu_use_fusion_emitters")
+    assert not compile_cache.add_cpu_flag()  # one dash also names it; a path that only contains it does not
+    monkeypatch.setenv("XLA_FLAGS", "--xla_dump_to=/tmp/xla_cpu_use_fusion_emitters")
+    assert compile_cache.add_cpu_flag()
     monkeypatch.delenv("XLA_FLAGS")
     compile_cache.enable()
+    assert os.environ["XLA_FLAGS"] == compile_cache.CPU_FLAG
+
+
+def test_the_cpu_flag_is_left_out_for_an_untested_jaxlib(monkeypatch):
+    """XLA aborts on a flag it does not know: outside CPU_FLAG_JAXLIB nothing is added."""
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    for version in ("0.11.2", "1.0.0", "0.9.0"):
+        assert not compile_cache.add_cpu_flag(version)
+        assert "XLA_FLAGS" not in os.environ
+    assert compile_cache.add_cpu_flag("0.10.2.dev20261201")
     assert os.environ["XLA_FLAGS"] == compile_cache.CPU_FLAG
 
 
