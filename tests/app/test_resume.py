@@ -51,8 +51,8 @@ def _lines(path):
 @pytest.fixture(scope="module")
 def reference_run(tmp_path_factory):
     """The uninterrupted run, in this process: the resumes below reuse its traced programs, and the
-    kill -9 test compares it with the lines a separate process wrote (determinism across
-    processes)."""
+    kill -9 and Ctrl-C tests compare it with the lines a separate process wrote before it stopped
+    (determinism across processes)."""
     out = str(tmp_path_factory.mktemp("ref"))
     printed = io.StringIO()
     with contextlib.redirect_stdout(printed):
@@ -174,14 +174,17 @@ def test_existing_log_without_resume_is_refused(reference_run, capsys):
 
 
 def test_another_seed_gives_another_history(reference_run, tmp_path):
-    """The seed is data: seed 1 proposes other gains than the reference run's seed 0 (that the same
-    seed gives the same history, across processes too, is the kill -9 test's last check)."""
+    """The seed is data: seed 1 proposes other gains than the reference run's seed 0. (That the
+    same seed gives the same history across processes is checked by the kill -9 and Ctrl-C tests
+    on the 4-7 lines their subprocess wrote before it stopped, each equal to this process's run.)"""
     from mjx_hexa.app import config as cfgm
 
     cfg1 = cfgm.load(TINY, {"run.out": str(tmp_path / "b"), "run.seed": 1})
-    b = learn.learn(cfg1, show_progress="never", echo=None)
+    b = learn.history(learn.learn(cfg1, show_progress="never", echo=None).records)
     a = learn.read_history(reference_run)
-    assert [r["x"] for r in learn.history(b.records)] != [r["x"] for r in a]
+    assert len(a) == len(b) == BUDGET and a[0].keys() == b[0].keys()
+    assert a[0]["x"] == b[0]["x"] == [6.0, 6.0]  # both start from the default gains
+    assert [r["x"] for r in b[1:]] != [r["x"] for r in a[1:]]
 
 
 def test_logged_rewards_are_the_simulators(reference_run):
