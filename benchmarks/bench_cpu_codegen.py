@@ -113,7 +113,7 @@ def main(argv=None):
         print(json.dumps(child([int(b) for b in a.batches.split(",")], a.repeats)))
         return
 
-    from benchmarks.profile_step import device_info, git_state
+    from benchmarks.profile_step import device_info, git_state, write_doc
 
     load_at_start = os.getloadavg()
     evals = {k: [] for k in SETTINGS}
@@ -171,10 +171,7 @@ def main(argv=None):
                device=device_info(), git=git_state(), settings=SETTINGS,
                load_average_at_start=load_at_start, load_average_at_end=os.getloadavg(),
                table=table, learn=learn_rows, processes=evals, learn_runs=learns)
-    os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
-    with open(a.out, "w") as f:
-        json.dump(doc, f, indent=1)
-    print("wrote", a.out)
+    write_doc(a.out, doc)
 
 
 if __name__ == "__main__":

@@ -12,7 +12,6 @@ defaults (4 Newton iterations, filterexact motors).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -24,7 +23,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import mjx_hexa as mh  # noqa: E402
-from benchmarks.profile_step import device_info, git_state  # noqa: E402
+from benchmarks.profile_step import device_info, git_state, write_doc  # noqa: E402
 from mjx_hexa.sim import reference  # noqa: E402
 
 
@@ -111,10 +110,7 @@ def main(argv=None):
                episodes={k: dict(steps=s.num_control_steps(scene.params.timestep_s), trace_s=s.trace_s)
                          for k, (_, s) in episodes().items()},
                rows=rows, c_physics_only=bare)
-    os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
-    with open(a.out, "w") as f:
-        json.dump(doc, f, indent=1)
-    print("wrote", a.out)
+    write_doc(a.out, doc)
 
 
 if __name__ == "__main__":

@@ -269,6 +269,14 @@ def git_state() -> dict:
         return dict(commit=None, dirty=None)
 
 
+def write_doc(path: str, doc: dict) -> None:
+    """A benchmark's JSON record at `path` (its folder made if missing)."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(doc, f, indent=1)
+    print("wrote", path)
+
+
 def inputs(scene, batch, task, spec):
     rng = np.random.default_rng(batch)
     gains = np.clip(mh.DEFAULT_GAINS * rng.uniform(0.9, 1.1, (batch, 12)), 0.01, 50)
@@ -457,10 +465,7 @@ def main(argv=None):
         check=dict(what="tip position over 2,250 control steps of the fast silver circle for 8 gain "
                         "vectors (check_gains), each variant against default, up to the first "
                         "failure of either; and the failure reasons", results=checks))
-    os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
-    with open(a.out, "w") as f:
-        json.dump(doc, f, indent=1)
-    print("wrote", a.out)
+    write_doc(a.out, doc)
 
 
 if __name__ == "__main__":
