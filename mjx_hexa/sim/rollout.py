@@ -1,7 +1,9 @@
 """One episode as a pure function (lax.scan over time) and its vmap over a batch of episodes.
 
-`rollout` and `batch_rollout` are pure and never jit: callers (the BO round, `evaluation.evaluate`,
-a user's own jit) put the jit boundary on top.
+`rollout` and `batch_rollout` are pure: callers (the BO round, `evaluation.evaluate`, a user's own
+jit) put the jit boundary on top. The one `jax.jit` here (`_episode`) is a trace cache, not a
+boundary: inside the caller's jit it is inlined into the caller's program, and it lets every batch
+size and vmap of an episode reuse one trace of MJX's step instead of tracing it again.
 """
 
 from __future__ import annotations
@@ -111,6 +113,17 @@ def rollout(scene: Scene, gains, task: Task, spec: EpisodeSpec,
     Returns:
       Metrics with scalar leaves (trace leaves (K, ...) if spec.record_every > 0).
     """
+    if learned_mask is None:
+        learned_mask = jnp.ones(NUM_GAINS, scene.dtype)
+    return _episode(scene, gains, task, learned_mask, spec, options)
+
+
+@functools.partial(jax.jit, static_argnums=(4, 5))
+def _episode(scene, gains, task, learned_mask, spec, options):
+    """`_rollout` under a trace cache. Inside a caller's jit this jit is inlined into the caller's
+    program (it is not a second jit boundary); what it buys is that JAX traces the episode once per
+    scene structure, spec and options, and every vmap or batch size of it reuses that trace instead
+    of tracing MJX's step again (seconds each on a CPU)."""
     with jax.enable_x64(jnp.dtype(scene.dtype) == jnp.float64):
         return _rollout(scene, gains, task, spec, options, learned_mask)
 
