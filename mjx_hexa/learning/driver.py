@@ -104,7 +104,17 @@ class ReplayMismatch(ValueError):
 
 # ----------------------------------------------------------------------------- one round (pure)
 def _ask(methods, states):
-    """Every method's next candidates, vmapped over runs: (xs, states with new keys and fits)."""
+    """Every method's next candidates, vmapped over runs: (xs, states with new keys and fits).
+    Through `_ask_jit` (a trace cache, as `_simulate`) when the methods are hashable, so that
+    `_compile`'s shape pass and the round program share one trace of the GP side."""
+    try:
+        hash(methods)
+    except TypeError:
+        return _ask_batch(methods, states)
+    return _ask_jit(methods, states)
+
+
+def _ask_batch(methods, states):
     return tuple(zip(*(_ask_one(m, s) for m, s in zip(methods, states))))
 
 
@@ -143,6 +153,7 @@ def _simulate_batch(methods, data, xs):
 
 
 _simulate_jit = jax.jit(_simulate_batch, static_argnums=0)
+_ask_jit = jax.jit(_ask_batch, static_argnums=0)
 
 
 def _tell_round(methods, data, states, xs, logged, use_logged):
@@ -249,12 +260,13 @@ def _compile(methods, data, states):
     flag = jax.ShapeDtypeStruct((), bool)
     xs0 = jax.eval_shape(lambda s: tuple(s_.X[:, : m.config.n_init] for m, s_ in zip(methods, s)), states)
     told0 = (xs0, shape(_simulate, data, xs0))
-    states1, _, _ = shape(_initial_round, data, states, told0, flag)
+    first = jax.jit(functools.partial(_initial_round, methods)).lower(data, states, told0, flag)
+    as_shape = lambda o: jax.ShapeDtypeStruct(o.shape, o.dtype)  # noqa: E731
+    states1 = jax.tree_util.tree_map(as_shape, first.out_info[0])  # traced once, by the lowering
     xs1, _ = shape(_ask, states1)
     told1 = (xs1, shape(_simulate, data, xs1))
-    programs = (jax.jit(functools.partial(_initial_round, methods)).lower(data, states, told0, flag),
-                jax.jit(functools.partial(_bo_round, methods)).lower(data, states1, told1, flag))
-    return tuple(p.compile() for p in programs), (told0, told1)
+    later = jax.jit(functools.partial(_bo_round, methods)).lower(data, states1, told1, flag)
+    return tuple(p.compile() for p in (first, later)), (told0, told1)
 
 
 def _logged(methods, entry, template, first, i):
