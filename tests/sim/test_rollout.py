@@ -121,14 +121,15 @@ def test_reference_task_orderings(reference_results):
     assert 0.02 < circle[0] and circle[-1] < 0.16
 
 
-def test_chunked_equals_unchunked(scene):
-    tasks = mh.stack_tasks([mh.make_task("circle", s, preset="fast") for s in mh.FRICTION_PRESETS][:3])
-    spec = mh.EpisodeSpec(trace_s=0.3, settle_s=0.1, ramp_s=0.1, hold_s=0.05, partial_trace=True)
-    g = np.stack([mh.DEFAULT_GAINS, mh.EXPERT_GAINS, mh.DEFAULT_GAINS * 1.1])
-    a = mh.evaluate(scene, g, tasks, spec, chunk_size=None)
-    b = mh.evaluate(scene, g, tasks, spec, chunk_size=2)
-    np.testing.assert_allclose(np.asarray(a.reward), np.asarray(b.reward), rtol=1e-5)
-    np.testing.assert_allclose(np.asarray(a.tracking_error_m), np.asarray(b.tracking_error_m), rtol=1e-5)
+def test_chunked_equals_unchunked(scene, fast_batch):
+    """The fixture's 7 episodes in chunks of 3 (lax.map: two chunks and a remainder) equal the one
+    vmapped batch."""
+    tasks, gains, spec, m = fast_batch
+    b = mh.evaluate(scene, gains, tasks, spec, chunk_size=3)
+    np.testing.assert_array_equal(np.asarray(b.failed), np.asarray(m.failed))
+    np.testing.assert_allclose(np.asarray(b.reward), np.asarray(m.reward), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(b.tracking_error_m), np.asarray(m.tracking_error_m), rtol=1e-5)
+    np.testing.assert_allclose(np.asarray(b.trace["tool_pos"]), np.asarray(m.trace["tool_pos"]), atol=1e-6)
 
 
 class TestBadInput:
