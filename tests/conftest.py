@@ -36,6 +36,23 @@ def scene():
     return mh.make_scene()
 
 
+@pytest.fixture()
+def run_example(monkeypatch, capsys):
+    """Run a script of examples/ as `__main__` in this process with the given arguments and return
+    what it printed. In-process, its programs are traced and compiled in the test's process, so a
+    test that checks its numbers with the same evaluate call reuses them (a subprocess paid its own
+    interpreter start, imports and traces)."""
+    import runpy
+    import sys
+
+    def run(path, *args):
+        monkeypatch.setattr(sys, "argv", [path, *args])
+        runpy.run_path(path, run_name="__main__")
+        return capsys.readouterr().out
+
+    return run
+
+
 # ------------------------------------------------------------------ opt-in compile-time report
 _REPORT = os.environ.get("MJX_HEXA_TEST_COMPILE_REPORT")
 _EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",

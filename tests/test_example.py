@@ -4,25 +4,18 @@ is theirs, and the best is the best of what it saw."""
 
 import os
 import re
-import subprocess
-import sys
 
 import mjx_hexa as mh
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def test_learn_4_gains_example_reports_the_simulators_numbers(scene):
-    env = dict(os.environ, JAX_PLATFORMS="cpu", CI="true", PYTHONPATH=ROOT)
-    env.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(ROOT, ".jax_cache"))
-    p = subprocess.run([sys.executable, os.path.join(ROOT, "examples", "learn_4_gains.py"),
-                        "--budget", "5", "--n-init", "3"], env=env, capture_output=True, text=True,
-                       timeout=600, cwd=ROOT)
-    assert p.returncode == 0, p.stderr[-2000:]
-    m = re.search(r"default gains reward (-?[\d.]+); best of 5: (-?[\d.]+) at Kt_xx", p.stdout)
-    again = re.search(r"best gains simulated again: reward (-?[\d.]+)", p.stdout)
-    rounds = [float(v) for v in re.findall(r"round \d: best so far (-?[\d.]+)", p.stdout)]
-    assert m and again and len(rounds) == 3, p.stdout
+def test_learn_4_gains_example_reports_the_simulators_numbers(scene, run_example):
+    stdout = run_example(os.path.join(ROOT, "examples", "learn_4_gains.py"), "--budget", "5", "--n-init", "3")
+    m = re.search(r"default gains reward (-?[\d.]+); best of 5: (-?[\d.]+) at Kt_xx", stdout)
+    again = re.search(r"best gains simulated again: reward (-?[\d.]+)", stdout)
+    rounds = [float(v) for v in re.findall(r"round \d: best so far (-?[\d.]+)", stdout)]
+    assert m and again and len(rounds) == 3, stdout
     default, best = float(m.group(1)), float(m.group(2))
     assert abs(float(again.group(1)) - best) < 1e-4
     assert best == max(rounds) and rounds == sorted(rounds)

@@ -3,8 +3,6 @@ runs end to end with a tiny budget and reports E_t of the default and the learne
 
 import os
 import re
-import subprocess
-import sys
 
 import mjx_hexa as mh
 
@@ -17,16 +15,12 @@ def test_example_is_short():
         assert len(f.read().splitlines()) <= 50
 
 
-def test_own_airframe_example_runs():
-    env = dict(os.environ, JAX_PLATFORMS="cpu", CI="true")
-    env.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(ROOT, ".jax_cache"))
-    p = subprocess.run([sys.executable, EXAMPLE, "--budget", "3", "--n-init", "2"], env=env,
-                       capture_output=True, text=True, timeout=900, cwd=ROOT)
-    assert p.returncode == 0, p.stderr[-3000:]
+def test_own_airframe_example_runs(run_example):
+    stdout = run_example(EXAMPLE, "--budget", "3", "--n-init", "2")
     m = re.search(r"E_t default (failed \((\w+)\)|[\d.]+ cm), learned (failed \(\w+\)|([\d.]+) cm) "
                   r"\(reward (-?[\d.]+) -> (-?[\d.]+)\) at Kt_xx = [\d.]+, Kt_yy = [\d.]+, "
-                  r"Kv_x = [\d.]+, Kv_y = [\d.]+", p.stdout)
-    assert m, p.stdout
+                  r"Kv_x = [\d.]+, Kv_y = [\d.]+", stdout)
+    assert m, stdout
     # The default gains are too soft for this airframe: Kt_zz = 6 / 3.21 kg = 1.9 N/m cannot hold
     # the 0.98 N of weight the controller was not told about, so the first episode fails (and is
     # scored as the fixed failure reward, not fed to the GP as NaN).
