@@ -105,13 +105,9 @@ class ReplayMismatch(ValueError):
 # ----------------------------------------------------------------------------- one round (pure)
 def _ask(methods, states):
     """Every method's next candidates, vmapped over runs: (xs, states with new keys and fits).
-    Through `_ask_jit` (a trace cache, as `_simulate`) when the methods are hashable, so that
-    `_compile`'s shape pass and the round program share one trace of the GP side."""
-    try:
-        hash(methods)
-    except TypeError:
-        return _ask_batch(methods, states)
-    return _ask_jit(methods, states)
+    Through `_ask_jit` (see `_traced_once`), so that `_compile`'s shape pass and the round program
+    share one trace of the GP side."""
+    return _traced_once(_ask_jit, _ask_batch, methods, states)
 
 
 def _ask_batch(methods, states):
@@ -137,11 +133,17 @@ def _simulate(methods, data, xs):
     trace is reused for methods that compare equal, so an objective must hash and compare by value
     (the frozen dataclasses GainObjective and Robust do); one hashed by identity whose behaviour
     depends on mutable attributes would get a stale trace."""
+    return _traced_once(_simulate_jit, _simulate_batch, methods, data, xs)
+
+
+def _traced_once(jitted, plain, methods, *args):
+    """`jitted` (a jit of `plain` with the methods static: a trace cache, inlined into the round
+    programs) when the methods are hashable, else `plain`, traced at every use."""
     try:
         hash(methods)
-    except TypeError:  # an objective that is not hashable: traced at every use
-        return _simulate_batch(methods, data, xs)
-    return _simulate_jit(methods, data, xs)
+    except TypeError:
+        return plain(methods, *args)
+    return jitted(methods, *args)
 
 
 def _simulate_batch(methods, data, xs):

@@ -136,7 +136,7 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
     task = dataclasses.replace(
         jax.tree_util.tree_map(lambda x: x.astype(dtype), task),
         shape_id=jnp.asarray(task.shape_id, jnp.int32))
-    learned_mask = jnp.ones(NUM_GAINS, dtype) if learned_mask is None else jnp.asarray(learned_mask, dtype)
+    learned_mask = jnp.asarray(learned_mask, dtype)
     kt, kr, kw, kv = to_physical(gains, scene.controller_mass_kg, scene.controller_inertia_kgm2,
                                  options.parameterisation)
     model = with_friction(scene.model, task.friction)
