@@ -1,10 +1,12 @@
-"""Tracing an episode batch: the trace cache of `mh.rollout` (`rollout._episode`) against tracing the
-episode body under vmap at every batch size (the path before it, `rollout._rollout` called
-directly), each path in a fresh process of its own, with the persistent cache off. Two measures per
-path: `jax.make_jaxpr` of a vmapped batch at several batch sizes (tracing only), and one driver run
-(`learning.run`, one 4-D BO method, learn_fast's initial design of 8 then 2 rounds of 1: the two
-batch shapes of a `learn`), whose `compile_s` is its two round programs traced, lowered and
-compiled. Writes JSON.
+"""Tracing an episode batch: the trace cache of `mh.rollout` (`rollout._episode`) against the path
+before it, where a child process replaces `_episode` by its unjitted body, so that the episode is
+traced under vmap at every batch size. Every measure runs in a fresh process with the persistent
+cache off:
+- `jax.make_jaxpr` of a vmapped batch at several batch sizes (tracing only);
+- driver runs (`learning.run`, one 4-D BO method, learn_fast's initial design of 8 then 2 rounds
+  of 1: the two batch shapes of a `learn`), --repeats per path, alternating. A run's `compile_s`
+  is its two round programs traced, lowered and compiled.
+Writes JSON.
 
   JAX_PLATFORMS=cpu python benchmarks/bench_trace.py --out docs/bench/trace_cpu.json
 
@@ -15,7 +17,6 @@ learn run and the tests meet them (the initial design, later rounds, an evaluate
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import importlib
 import json
 import os
@@ -24,7 +25,6 @@ import sys
 import time
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -34,15 +34,7 @@ from benchmarks.profile_step import device_info, git_state, write_doc  # noqa: E
 ro = importlib.import_module("mjx_hexa.sim.rollout")  # the module (mjx_hexa.sim.rollout is also a function)
 
 
-def uncached(scene, gains, tasks, spec):
-    """The episode traced under vmap, as `rollout` did before its trace cache."""
-    def one(g, t):
-        with jax.enable_x64(False):
-            return ro._rollout(scene, g, t, spec, ro.RolloutOptions(), jnp.ones(mh.NUM_GAINS, scene.dtype))
-    return jax.vmap(one)(gains, tasks)
-
-
-def cached(scene, gains, tasks, spec):
+def batch(scene, gains, tasks, spec):
     return ro.batch_rollout(scene, gains, tasks, spec)
 
 
@@ -69,47 +61,58 @@ def driver_run(scene, task, spec) -> dict:
                 y=np.asarray(run.states[0].y[0][:10]).tolist())
 
 
-def one_path(name, batches):
+def child(name, measure, batches):
+    """One measure of one path, in this (fresh) process."""
     if name == "uncached":  # the episode body without its trace cache, as before it
         ro._episode = ro._episode.__wrapped__
     scene = mh.make_scene()
     task = mh.make_task("circle", "glass", preset="fast", radius_m=0.05, speed_mps=0.5)
     spec = mh.spec_for(task, phases="fast", settle_s=0.2, ramp_s=0.2, hold_s=0.1)
-    fn = dict(uncached=uncached, cached=cached)[name]
-    rows = [dict(path=name, batch=b, trace_s=trace_s(fn, scene, b, task, spec)) for b in batches]
-    return dict(rows=rows, driver=driver_run(mh.make_scene(), task, dataclasses.replace(spec, hold_s=0.11)))
+    if measure == "driver":
+        return dict(path=name, **driver_run(scene, task, spec))
+    return [dict(path=name, batch=b, trace_s=trace_s(batch, scene, b, task, spec)) for b in batches]
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--batches", default="3,2,16,1")
     ap.add_argument("--out", default="docs/bench/trace_cpu.json")
-    ap.add_argument("--path", choices=("uncached", "cached"), help=argparse.SUPPRESS)  # one child
+    ap.add_argument("--repeats", type=int, default=2, help="driver runs per path, alternating")
+    ap.add_argument("--child", nargs=2, metavar=("PATH", "MEASURE"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     batches = [int(b) for b in args.batches.split(",")]
-    if args.path:
-        print(json.dumps(one_path(args.path, batches)))
+    if args.child:
+        print(json.dumps(child(*args.child, batches)))
         return
-    rows, driver = [], {}
     env = dict(os.environ, JAX_COMPILATION_CACHE_DIR="")
-    for name in ("uncached", "cached"):
-        p = subprocess.run([sys.executable, os.path.abspath(__file__), "--path", name, "--batches",
-                            args.batches], capture_output=True, text=True, check=True, env=env)
-        got = json.loads(p.stdout.strip().splitlines()[-1])
-        rows += got["rows"]
-        driver[name] = got["driver"]
-        for r in got["rows"]:
+
+    def run_child(name, measure):
+        p = subprocess.run([sys.executable, os.path.abspath(__file__), "--child", name, measure,
+                            "--batches", args.batches], capture_output=True, text=True, check=True, env=env)
+        return json.loads(p.stdout.strip().splitlines()[-1])
+
+    rows, driver = [], []
+    for name in PATHS:
+        rows += run_child(name, "jaxpr")
+        for r in rows[-len(batches):]:
             print(f"{name:9s} make_jaxpr B = {r['batch']:3d}: {r['trace_s']:.2f} s", flush=True)
-        print(f"{name:9s} driver run: compile {got['driver']['compile_s']:.1f} s, "
-              f"wall {got['driver']['wall_s']:.1f} s", flush=True)
-    total = {p: sum(r["trace_s"] for r in rows if r["path"] == p) for p in ("uncached", "cached")}
+    for _ in range(args.repeats):
+        for name in PATHS:
+            driver.append(run_child(name, "driver"))
+            print(f"{name:9s} driver run: compile {driver[-1]['compile_s']:.1f} s, "
+                  f"wall {driver[-1]['wall_s']:.1f} s", flush=True)
+    total = {p: sum(r["trace_s"] for r in rows if r["path"] == p) for p in PATHS}
+    compile_s = {p: [d["compile_s"] for d in driver if d["path"] == p] for p in PATHS}
     write_doc(args.out, dict(
         device=device_info(), git=git_state(), batches=batches, rows=rows, make_jaxpr_total_s=total,
-        driver=driver, same_rewards=driver["uncached"]["y"] == driver["cached"]["y"],
-        note="each path in a fresh process, persistent cache off; make_jaxpr rows are tracing "
-             "only; the driver run's compile_s is both round programs traced, lowered and "
-             "compiled (its episode spec differs from the make_jaxpr rows' so that no trace is "
-             "shared between the two measures)"))
+        driver=driver, driver_compile_s=compile_s,
+        same_rewards=len({json.dumps(d["y"]) for d in driver}) == 1,
+        note="every measure in a fresh process, persistent cache off; make_jaxpr rows are tracing "
+             "only; a driver run's compile_s is both round programs traced, lowered and compiled; "
+             "driver runs alternate between the paths"))
+
+
+PATHS = ("uncached", "cached")
 
 
 if __name__ == "__main__":
