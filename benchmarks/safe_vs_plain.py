@@ -45,34 +45,46 @@ def main(argv=None):
     ap.add_argument("--n-init", type=int, default=6)
     ap.add_argument("--delta", type=float, default=0.05)
     ap.add_argument("--box-frac", type=float, default=0.2)
+    ap.add_argument("--q12d", type=int, default=1,
+                    help="also run safe:12d_stable with this many episodes per round at the same round "
+                         "count (equal rounds, q free; a run of its own, since lock-step shares q)")
     ap.add_argument("--out", default="results/bench/safe_vs_plain.json")
     args = ap.parse_args(argv)
     task = mh.make_task(args.shape, args.surface, preset=args.preset)
     spec = mh.spec_for(task, phases=args.preset)
     safe = safe_search.SafeSearchConfig(delta=args.delta, box_frac=args.box_frac, coordinates="log",
                                         num_samples_per_box=128, num_steps=20)
-    methods = []
-    for name, kind, space in (("4d:local+logistic", "bo", "4d"), ("safe:4d", "safe", "4d"),
-                              ("safe:12d_stable", "safe", "12d_stable")):
+    def make(name, kind, space, q=1):
         s = search_space(space)
-        config = bo.BOConfig(dims=s.dim, budget=args.budget, n_init=args.n_init, **CPU_BO)
+        budget = args.n_init + q * (args.budget - args.n_init)  # the same rounds at any q
+        config = bo.BOConfig(dims=s.dim, budget=budget, n_init=args.n_init, q=q, **CPU_BO)
         lo, hi = s.lower_upper()
         first = (tuple(np.clip(s.project(mh.DEFAULT_GAINS), lo, hi)),)
-        methods.append(Method(name, config, GainObjective(s, spec), kind=kind, initial_points=first,
-                              safe=safe if kind == "safe" else None))
+        return Method(name, config, GainObjective(s, spec), kind=kind, initial_points=first,
+                      safe=safe if kind == "safe" else None)
+
+    methods = [make("4d:local+logistic", "bo", "4d"), make("safe:4d", "safe", "4d"),
+               make("safe:12d_stable", "safe", "12d_stable")]
     tasks = mh.broadcast_task(task, args.seeds)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(args.seeds))
     t0 = time.perf_counter()
     result = driver.run(methods, mh.make_scene(), tasks, keys)
+    runs = [(m, st, h, result) for m, st, h in zip(methods, result.states, result.history)]
+    if args.q12d > 1:
+        m = make(f"safe:12d_stable:q{args.q12d}", "safe", "12d_stable", args.q12d)
+        batched = driver.run((m,), mh.make_scene(), tasks, keys)
+        runs.append((m, batched.states[0], batched.history[0], batched))
     wall_s = time.perf_counter() - t0
     out = {}
-    for m, state, hist in zip(methods, result.states, result.history):
+    for m, state, hist, res in runs:
         failed = np.asarray(state.failed & state.mask)
         y = np.where(state.mask, state.y, -np.inf)
         best = np.argmax(y, axis=1)
         e_t = np.asarray(hist.aux["tracking_error_m"])
         reasons = np.asarray(hist.aux["failure_reason"])[failed]
-        row = dict(kind=m.kind, space=m.objective.space.name, dims=m.config.dims,
+        row = dict(kind=m.kind, space=m.objective.space.name, dims=m.config.dims, q=m.config.q,
+                   episodes=m.config.budget, rounds=m.config.num_rounds + 1,
+                   compile_s=res.compile_s, run_s=res.run_s,
                    failures_per_run=failed.sum(1).tolist(),
                    failures_initial_design=failed[:, : args.n_init].sum(1).tolist(),
                    failures_learning_rounds=failed[:, args.n_init:].sum(1).tolist(),
@@ -81,8 +93,12 @@ def main(argv=None):
                    best_reward=[float(y[r, best[r]]) for r in range(args.seeds)],
                    best_tracking_error_m=[float(e_t[r, best[r]]) for r in range(args.seeds)],
                    default_tracking_error_m=float(e_t[0, 0]))
+        if m.config.q > 1:  # also at the others' episode budget: its first args.budget episodes
+            b_eq = np.argmax(y[:, : args.budget], axis=1)
+            row["best_tracking_error_m_at_equal_episodes"] = [float(e_t[r, b_eq[r]]) for r in range(args.seeds)]
+            row["failures_per_run_at_equal_episodes"] = failed[:, : args.budget].sum(1).tolist()
         if m.kind == "safe":
-            p = np.asarray(state.p_safe)[:, args.n_init:]
+            p = np.asarray(state.p_safe)[:, args.n_init:m.config.budget]
             row["proposals_below_1_minus_delta"] = int(np.sum(p < 1 - args.delta))
         out[m.name] = row
         print(f"{m.name:20s} failures/run {row['mean_failures_per_run']:.2f} {row['failures_per_run']} "
