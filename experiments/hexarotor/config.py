@@ -59,6 +59,10 @@ class StudyConfig(study_config.StudyConfig):
     # The safe learner in the protocol (driver Method kind "safe", gp_jax.safe_search, log
     # coordinates): one method per space named here, e.g. ["4d", "12d_stable"]; none by default.
     safe_spaces: tuple[str, ...] = setting((), choices=SPACES)
+    # The safe learner in the batch phase too: one method per space named here, proposing q
+    # episodes a round in lock-step with 4-D batch BO at the same q and rounds (equal rounds, q
+    # free), e.g. ["12d_stable"]; none by default.
+    batch_safe_spaces: tuple[str, ...] = setting((), choices=SPACES)
     safe_delta: float = 0.05
     safe_box_frac: float = 0.2
     # CMA-ES baseline (phase "cmaes", pycma): one variant per (popsize, rounds) pair, in each space.

@@ -276,40 +276,57 @@ def search_cost(res, npz, base, figdir):
 
 
 def batch_plot(res_batch, res_prot, npz_prot, results_dir, figdir):
+    """Best reward so far against episodes and rounds, and the E_t of the best gains so far against
+    rounds (comparable across search spaces, which the reward's gains term is not), per variant."""
     plt = _plt()
     bnpz = np.load(os.path.join(results_dir, "batch.npz"))
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.2))
     main = res_prot["methods"][0] if res_prot else None
-    curves = []
+    curves = []  # (label, y (R, n), round of each episode (R, n), incumbent E_t (R, n) or None)
     has_seq = any(v["q"] == 1 for v in res_batch["variants"])
     if main and main.startswith("4d") and not has_seq:
         pcells = [tuple(c) for c in res_prot["cells"]]
         bcells = [tuple(c) for c in res_batch["cells"]]
         sel = np.isin(npz_prot["cell_idx"], [pcells.index(c) for c in bcells if c in pcells])
-        y = npz_prot[f"{main}/y"][sel]
-        curves.append(("q = 1 (sequential)", y, npz_prot[f"{main}/obs_round"][sel]))
-    for v in res_batch["variants"]:
-        q = v["q"]
-        label = "q = 1 (sequential)" if q == 1 else f"q = {q}"
-        curves.append((label, bnpz[f"q{q}/y"], bnpz[f"q{q}/obs_round"]))
-    for label, y, rounds in curves:
+        curves.append(("q = 1 (sequential)", npz_prot[f"{main}/y"][sel], npz_prot[f"{main}/obs_round"][sel],
+                       incumbent_error(npz_prot, main)[sel]))
+    keyed = [("q = 1 (sequential)" if v["q"] == 1 else f"q = {v['q']}", f"q{v['q']}")
+             for v in res_batch["variants"]]
+    # the safe learner in lock-step with a 4-D variant (batch_safe_spaces)
+    keyed += [(f"{v['space']} safe, q = {v['q']}", v["key"]) for v in res_batch.get("safe_variants", ())]
+    for label, k in keyed:
+        et = incumbent_error(bnpz, k) if f"{k}/failed" in bnpz and f"{k}/tracking_error_m" in bnpz else None
+        curves.append((label, bnpz[f"{k}/y"], bnpz[f"{k}/obs_round"], et))
+    for label, y, rounds, et in curves:
         mu, ci = mean_ci(best_so_far(y))
         n = np.arange(1, mu.size + 1)
-        axes[0].plot(n, mu, label=label)
-        axes[0].fill_between(n, mu - ci, mu + ci, alpha=0.15)
+        (line,) = axes[0].plot(n, mu, label=label)
+        axes[0].fill_between(n, mu - ci, mu + ci, alpha=0.15, color=line.get_color())
         # best after each round
         r_max = int(rounds.max())
         per_round = np.stack([np.max(np.where(rounds <= r, y, -np.inf), axis=1) for r in range(r_max + 1)], 1)
         mu, ci = mean_ci(per_round)
-        axes[1].errorbar(np.arange(r_max + 1), mu, yerr=ci, marker="o", ms=3, capsize=2, label=label)
+        axes[1].errorbar(np.arange(r_max + 1), mu, yerr=ci, marker="o", ms=3, capsize=2, label=label,
+                         color=line.get_color())
+        if et is not None:
+            last = [int(np.max(np.where(rounds[0] <= r)[0])) for r in range(r_max + 1)]
+            axes[2].plot(np.arange(r_max + 1), 100 * np.nanmean(et[:, last], axis=0), marker="o", ms=3,
+                         label=label, color=line.get_color())
+    from matplotlib.ticker import FormatStrFormatter
+
     axes[0].set_xscale("log")
+    axes[0].xaxis.set_major_formatter(FormatStrFormatter("%g"))
+    axes[0].xaxis.set_minor_formatter(FormatStrFormatter("%g"))
     axes[0].set_xlabel("episodes (log scale)")
     axes[1].set_xlabel("rounds (one MJX batch each; round 0 = initial design)")
-    for ax in axes:
+    axes[2].set_xlabel("rounds (one MJX batch each; round 0 = initial design)")
+    for ax in axes[:2]:
         ax.set_ylabel("best reward so far (mean, 95% CI)")
+    axes[2].set_ylabel("E_t of the best gains so far (cm, mean over runs)")
+    for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("Batch BO: equal episodes (left) and equal rounds (right)")
+    fig.suptitle("Batch BO: equal episodes (left) and equal rounds (middle, right)")
     fig.tight_layout()
     p = os.path.join(figdir, "batch_bo.png")
     fig.savefig(p, dpi=120)
@@ -464,6 +481,16 @@ def main(argv=None):
     bat = _load(os.path.join(d, "batch.json"))
     if bat:
         summary["figures"].append(batch_plot(bat, prot, npz, d, figdir))
+        rows = [(f"4d:q{v['q']}", v) for v in bat["variants"]] + [(v["method"], v) for v in bat.get("safe_variants", ())]
+        summary["batch"] = {name: dict(q=v["q"], rounds=v["rounds"], episodes=v["budget"],
+                                       best_tracking_error_m=list(map(float, mean_ci(np.asarray(v["best_tracking_error_m"])))),
+                                       failures_per_run=list(map(float, mean_ci(np.asarray(v["failures"], float)))))
+                            for name, v in rows}
+        # equal rounds: each safe variant's E_t at its best against the 4-D variant of its q, paired over runs
+        four = {v["q"]: np.asarray(v["best_tracking_error_m"]) for v in bat["variants"]}
+        summary["batch_paired_tracking_error_vs_4d"] = {
+            v["method"]: list(map(float, mean_ci(np.asarray(v["best_tracking_error_m"]) - four[v["q"]])))
+            for v in bat.get("safe_variants", ()) if v["q"] in four}
     rob = _load(os.path.join(d, "robust.json"))
     if rob:
         summary["figures"].append(robust_plot(rob, figdir))

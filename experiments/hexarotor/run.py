@@ -255,18 +255,28 @@ def phase_batch(cfg, scene, spec, out):
     cell_idx, seed_idx, _, _ = runs_for(cfg, cells, tasks, cfg.seeds)
     res = dict(cells=cells, variants=[])
     arrays = dict(cell_idx=cell_idx, seed_idx=seed_idx)
+    if cfg.batch_safe_spaces:
+        res["safe_variants"] = []
     for q, rounds in zip(cfg.batch_q, cfg.batch_rounds):
         budget = cfg.n_init + q * rounds
-        m = method(cfg, f"4d:q{q}", spec, q=q, budget=budget)
-        log(f"batch: q = {q}, {rounds} rounds, {budget} episodes per run, {len(cell_idx)} runs")
-        result = learn_runs(cfg, scene, (m,), cells, tasks, out, f"batch-q{q}")[0]
-        state, hist = result.states[0], result.history[0]
-        b = best_of(state, hist)
-        res["variants"].append(dict(q=q, rounds=rounds, budget=budget, compile_s=result.compile_s,
-                                    run_s=result.run_s,
-                                    **best_figures(b["reward"], b["x"], b["tracking_error_m"], state.failed)))
-        arrays.update(history_arrays(f"q{q}", y=state.y, failed=state.failed, obs_round=state.obs_round,
-                                     tracking_error_m=hist.aux["tracking_error_m"]))
+        methods = (method(cfg, f"4d:q{q}", spec, q=q, budget=budget),) + tuple(
+            method(cfg, f"{sp}:safe:q{q}", spec, kind="safe", q=q, budget=budget) for sp in cfg.batch_safe_spaces)
+        log(f"batch: q = {q}, {rounds} rounds, {budget} episodes per run, {len(cell_idx)} runs"
+            + (f", with {', '.join(m.name for m in methods[1:])}" if methods[1:] else ""))
+        tag = f"batch-q{q}" + "".join(f"-{sp}" for sp in cfg.batch_safe_spaces)
+        result = learn_runs(cfg, scene, methods, cells, tasks, out, tag)[0]
+        for m, state, hist in zip(methods, result.states, result.history):
+            b = best_of(state, hist)
+            row = dict(q=q, rounds=rounds, budget=budget, compile_s=result.compile_s, run_s=result.run_s,
+                       **best_figures(b["reward"], b["x"], b["tracking_error_m"], state.failed))
+            # the 4-D variant keeps the "q<q>" keys; a safe one is "<space>:safe:q<q>", like the protocol's
+            key = f"q{q}" if m is methods[0] else m.name
+            if m is methods[0]:
+                res["variants"].append(row)
+            else:
+                res["safe_variants"].append(dict(method=m.name, space=m.name.split(":")[0], key=key, **row))
+            arrays.update(history_arrays(key, y=state.y, failed=state.failed, obs_round=state.obs_round,
+                                         tracking_error_m=hist.aux["tracking_error_m"]))
     np.savez_compressed(os.path.join(out, "batch.npz"), **arrays)
     return res
 
