@@ -250,6 +250,13 @@ def cross_surface_rows(cfg, cells, cell_idx, gains, reward):
     return np.repeat(gains[best], len(cfg.surfaces), axis=0), tasks
 
 
+def batch_methods(cfg, spec, q, budget):
+    """The batch phase's lock-step methods at one q: 4-D BO, then the safe learner of each of
+    cfg.batch_safe_spaces, all at q candidates a round and the same budget (so the same rounds)."""
+    return (method(cfg, f"4d:q{q}", spec, q=q, budget=budget),) + tuple(
+        method(cfg, f"{sp}:safe:q{q}", spec, kind="safe", q=q, budget=budget) for sp in cfg.batch_safe_spaces)
+
+
 def phase_batch(cfg, scene, spec, out):
     cells, tasks = task_grid(cfg, cfg.batch_surfaces)
     cell_idx, seed_idx, _, _ = runs_for(cfg, cells, tasks, cfg.seeds)
@@ -259,8 +266,7 @@ def phase_batch(cfg, scene, spec, out):
         res["safe_variants"] = []
     for q, rounds in zip(cfg.batch_q, cfg.batch_rounds):
         budget = cfg.n_init + q * rounds
-        methods = (method(cfg, f"4d:q{q}", spec, q=q, budget=budget),) + tuple(
-            method(cfg, f"{sp}:safe:q{q}", spec, kind="safe", q=q, budget=budget) for sp in cfg.batch_safe_spaces)
+        methods = batch_methods(cfg, spec, q, budget)
         log(f"batch: q = {q}, {rounds} rounds, {budget} episodes per run, {len(cell_idx)} runs"
             + (f", with {', '.join(m.name for m in methods[1:])}" if methods[1:] else ""))
         tag = f"batch-q{q}" + "".join(f"-{sp}" for sp in cfg.batch_safe_spaces)

@@ -114,6 +114,43 @@ def test_safe_spaces_add_safe_methods_to_the_protocol():
     assert all(m.safe is None for m in methods if m.kind != "safe")
 
 
+def test_batch_safe_spaces_join_the_batch_phase_at_its_q_and_rounds():
+    cfg = cfgm.load_config("experiments/hexarotor/small.toml", {"batch_safe_spaces": ["12d_stable"]})
+    methods = runm.batch_methods(cfg, runm.episode_spec(cfg), 16, cfg.n_init + 16 * 40)
+    assert [m.name for m in methods] == ["4d:q16", "12d_stable:safe:q16"]
+    assert [m.kind for m in methods] == ["bo", "safe"] and methods[1].safe.coordinates == "log"
+    assert [(m.config.dims, m.config.q, m.config.num_rounds) for m in methods] == [(4, 16, 40), (12, 16, 40)]
+    # off by default, and a space outside the list is refused with the field's name
+    assert len(runm.batch_methods(cfgm.load_config("experiments/hexarotor/small.toml"), runm.episode_spec(cfg),
+                                  2, cfg.n_init + 4)) == 1
+    with pytest.raises(ValueError, match="batch_safe_spaces"):
+        cfgm.load_config("experiments/hexarotor/small.toml", {"batch_safe_spaces": ["13d"]})
+
+
+@pytest.mark.slow
+def test_batch_phase_with_the_safe_learner_feeds_the_plot(tmp_path):
+    """The safe 12-D learner in lock-step with 4-D batch BO: its history has the 4-D variant's
+    shape, its best point has 12 values, and the plot's summary pairs its E_t with the 4-D one's."""
+    from experiments.hexarotor import plot
+
+    out = tmp_path / "b"
+    args = ["--config", "experiments/hexarotor/small.toml", "--phases", "batch", "--out", str(out),
+            "--set", "batch_safe_spaces=['12d_stable']"]
+    for s in TINY:
+        args += ["--set", s]
+    assert runm.main(args) == 0
+    res = json.load(open(out / "batch.json"))
+    (v,), (sv,) = res["variants"], res["safe_variants"]
+    assert (sv["method"], sv["q"], sv["budget"]) == ("12d_stable:safe:q2", 2, v["budget"])
+    assert len(sv["best_x"][0]) == 12 and len(v["best_x"][0]) == 4
+    npz = np.load(out / "batch.npz")
+    assert npz["12d_stable:safe:q2/y"].shape == npz["q2/y"].shape == (1, 13)
+    plot.main(["--results", str(out)])
+    summary = json.load(open(out / "summary.json"))
+    d = summary["batch_paired_tracking_error_vs_4d"]["12d_stable:safe:q2"][0]
+    assert d == pytest.approx(sv["best_tracking_error_m"][0] - v["best_tracking_error_m"][0])
+
+
 def test_incumbent_error_follows_the_best_unfailed_episode():
     """The plot's E_t of the best gains so far: NaN until an episode succeeds, then the E_t of the
     episode with the highest reward among the unfailed ones (a failed episode never becomes it)."""
