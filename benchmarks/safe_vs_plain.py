@@ -45,6 +45,11 @@ def main(argv=None):
     ap.add_argument("--n-init", type=int, default=6)
     ap.add_argument("--delta", type=float, default=0.05)
     ap.add_argument("--box-frac", type=float, default=0.2)
+    ap.add_argument("--safety-lengthscale", type=float, default=safe_search.SafeSearchConfig.safety_lengthscale,
+                    help="the margin GP's lengthscale (unit-cube units of the log gains)")
+    ap.add_argument("--safety-hyperparameters", default="fixed", choices=safe_search.SAFETY_HYPERPARAMETERS)
+    ap.add_argument("--methods", default="4d:local+logistic,safe:4d,safe:12d_stable",
+                    help="which of the lock-step methods to run (comma-separated)")
     ap.add_argument("--q12d", type=int, default=1,
                     help="also run safe:12d_stable with this many episodes per round at the same round "
                          "count (equal rounds, q free; a run of its own, since lock-step shares q)")
@@ -53,7 +58,9 @@ def main(argv=None):
     task = mh.make_task(args.shape, args.surface, preset=args.preset)
     spec = mh.spec_for(task, phases=args.preset)
     safe = safe_search.SafeSearchConfig(delta=args.delta, box_frac=args.box_frac, coordinates="log",
-                                        num_samples_per_box=128, num_steps=20)
+                                        num_samples_per_box=128, num_steps=20,
+                                        safety_lengthscale=args.safety_lengthscale,
+                                        safety_hyperparameters=args.safety_hyperparameters)
     def make(name, kind, space, q=1):
         s = search_space(space)
         budget = args.n_init + q * (args.budget - args.n_init)  # the same rounds at any q
@@ -63,8 +70,11 @@ def main(argv=None):
         return Method(name, config, GainObjective(s, spec), kind=kind, initial_points=first,
                       safe=safe if kind == "safe" else None)
 
-    methods = [make("4d:local+logistic", "bo", "4d"), make("safe:4d", "safe", "4d"),
-               make("safe:12d_stable", "safe", "12d_stable")]
+    known = {"4d:local+logistic": ("bo", "4d"), "safe:4d": ("safe", "4d"), "safe:12d_stable": ("safe", "12d_stable")}
+    names = [n for n in args.methods.split(",") if n]
+    if not names or any(n not in known for n in names):
+        ap.error(f"--methods: {args.methods!r}; allowed: a comma-separated subset of {list(known)}")
+    methods = [make(n, *known[n]) for n in names]
     tasks = mh.broadcast_task(task, args.seeds)
     keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(args.seeds))
     t0 = time.perf_counter()

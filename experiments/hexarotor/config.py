@@ -65,6 +65,8 @@ class StudyConfig(study_config.StudyConfig):
     batch_safe_spaces: tuple[str, ...] = setting((), choices=SPACES)
     safe_delta: float = 0.05
     safe_box_frac: float = 0.2
+    # the margin GP's lengthscale (SafeSearchConfig.safety_lengthscale, unit cube of the log gains)
+    safe_lengthscale: float = setting(0.2, above=0, hi=10)
     # CMA-ES baseline (phase "cmaes", pycma): one variant per (popsize, rounds) pair, in each space.
     cmaes_spaces: tuple[str, ...] = setting(("4d", "12d"), choices=SPACES)
     cmaes_popsize: tuple[int, ...] = setting((10, 16), lo=2)
@@ -99,7 +101,7 @@ class StudyConfig(study_config.StudyConfig):
     def safe_config(self) -> safe_search.SafeSearchConfig:
         """The safe methods' settings: SafeSearchConfig with the study's delta and box, log coordinates."""
         return safe_search.SafeSearchConfig(delta=self.safe_delta, box_frac=self.safe_box_frac,
-                                            coordinates="log")
+                                            safety_lengthscale=self.safe_lengthscale, coordinates="log")
 
 
 load_config = StudyConfig.load

@@ -105,11 +105,14 @@ def test_cmaes_phase_on_the_study_runs(tmp_path):
 
 def test_safe_spaces_add_safe_methods_to_the_protocol():
     cfg = cfgm.load_config("experiments/hexarotor/small.toml",
-                           {"safe_spaces": ["4d", "12d_stable"], "safe_delta": 0.1})
+                           {"safe_spaces": ["4d", "12d_stable"], "safe_delta": 0.1, "safe_lengthscale": 0.05})
     methods = runm.protocol_methods(cfg, runm.episode_spec(cfg))
     safe = [m for m in methods if m.kind == "safe"]
     assert [m.name for m in safe] == ["4d:safe", "12d_stable:safe"]
-    assert all(m.safe.delta == 0.1 and m.safe.coordinates == "log" for m in safe)
+    assert all(m.safe.delta == 0.1 and m.safe.coordinates == "log" and m.safe.safety_lengthscale == 0.05
+               for m in safe)
+    with pytest.raises(ValueError, match="safe_lengthscale"):
+        cfgm.load_config("experiments/hexarotor/small.toml", {"safe_lengthscale": 0.0})
     assert [m.config.dims for m in safe] == [4, 12]
     assert all(m.safe is None for m in methods if m.kind != "safe")
 
