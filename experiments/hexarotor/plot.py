@@ -481,15 +481,20 @@ def main(argv=None):
     bat = _load(os.path.join(d, "batch.json"))
     if bat:
         summary["figures"].append(batch_plot(bat, prot, npz, d, figdir))
-        rows = [(f"4d:q{v['q']}", v) for v in bat["variants"]] + [(v["method"], v) for v in bat.get("safe_variants", ())]
+        rows = [(f"4d:q{v['q']}", v) for v in bat["variants"]]
+        rows += [(v["method"], v) for v in bat.get("safe_variants", ())]
+
+        def ci(a):
+            return list(map(float, mean_ci(np.asarray(a, float))))
+
         summary["batch"] = {name: dict(q=v["q"], rounds=v["rounds"], episodes=v["budget"],
-                                       best_tracking_error_m=list(map(float, mean_ci(np.asarray(v["best_tracking_error_m"])))),
-                                       failures_per_run=list(map(float, mean_ci(np.asarray(v["failures"], float)))))
+                                       best_tracking_error_m=ci(v["best_tracking_error_m"]),
+                                       failures_per_run=ci(v["failures"]))
                             for name, v in rows}
         # equal rounds: each safe variant's E_t at its best against the 4-D variant of its q, paired over runs
         four = {v["q"]: np.asarray(v["best_tracking_error_m"]) for v in bat["variants"]}
         summary["batch_paired_tracking_error_vs_4d"] = {
-            v["method"]: list(map(float, mean_ci(np.asarray(v["best_tracking_error_m"]) - four[v["q"]])))
+            v["method"]: ci(np.asarray(v["best_tracking_error_m"]) - four[v["q"]])
             for v in bat.get("safe_variants", ()) if v["q"] in four}
     rob = _load(os.path.join(d, "robust.json"))
     if rob:
