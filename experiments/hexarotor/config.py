@@ -84,7 +84,7 @@ class StudyConfig(study_config.StudyConfig):
         try:
             self.safe_config()
         except ValueError as e:
-            fail("safe_delta/safe_box_frac", str(e))
+            fail("safe_delta/safe_box_frac/safe_lengthscale", str(e))
 
     @property
     def n_init(self) -> int:

@@ -415,12 +415,13 @@ def _phase_tables(st: Study) -> str:
         out.append(f'<h3>protocol ({p["phase_wall_s"]:.0f} s, {p["num_runs"]} learning runs)</h3>'
                    + _table(["method", "mean best reward", "mean best E_t (cm)"], rows))
     if "batch" in ph:
-        rows = [(f"q = {v['q']}", v["rounds"], v["budget"], f"{v['run_s']:.1f}",
-                 f"{np.mean(v['best_reward']):.3f}", f"{100 * np.mean(v['best_tracking_error_m']):.2f}",
-                 sum(v["failures"])) for v in ph["batch"]["variants"]]
-        rows += [(v["method"], v["rounds"], v["budget"], f"{v['run_s']:.1f}",
-                  f"{np.mean(v['best_reward']):.3f}", f"{100 * np.mean(v['best_tracking_error_m']):.2f}",
-                  sum(v["failures"])) for v in ph["batch"].get("safe_variants", ())]
+        def row(label, v):
+            return (label, v["rounds"], v["budget"], f"{v['run_s']:.1f}", f"{np.mean(v['best_reward']):.3f}",
+                    f"{100 * np.mean(v['best_tracking_error_m']):.2f}", sum(v["failures"]))
+
+        # 4-D batch BO per q, then the safe learners in lock-step with it (batch_safe_spaces)
+        rows = [row(f"q = {v['q']}", v) for v in ph["batch"]["variants"]]
+        rows += [row(v["method"], v) for v in ph["batch"].get("safe_variants", ())]
         out.append(f'<h3>batch ({ph["batch"]["phase_wall_s"]:.0f} s)</h3>'
                    + _table(["variant", "rounds", "episodes", "run s", "mean best reward",
                              "mean best E_t (cm)", "failures"], rows))

@@ -32,7 +32,7 @@ def test_bo_settings_come_from_boconfig(tmp_path):
                         ("cmaes_sigma0 = 0.0\n", "config.cmaes_sigma0: must be > 0 and <= 1, got 0.0"),
                         ("cmaes_spaces = ['5d']\n", r"config.cmaes_spaces\[0\]: must be one of"),
                         ("safe_spaces = ['5d']\n", r"config.safe_spaces\[0\]: must be one of"),
-                        ("safe_delta = 1.5\n", "safe_delta/safe_box_frac: .*delta")):
+                        ("safe_delta = 1.5\n", "safe_delta/safe_box_frac/safe_lengthscale: .*delta")):
         p = tmp_path / "c.toml"
         p.write_text(text)
         with pytest.raises(ValueError, match=field):
