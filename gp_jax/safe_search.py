@@ -30,6 +30,7 @@ from . import safety as safem
 _F64 = jnp.float64
 SAFETY_HYPERPARAMETERS = ("fixed", "fit")
 COORDINATES = ("linear", "log")
+BATCH_DELTA = ("per_pick", "split")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,6 +54,10 @@ class SafeSearchConfig:
     coordinates: what the GPs and the boxes see: "linear" (the box scaled to the unit cube) or
       "log" (`coordinates.log_to_unit`: equal ratios are equal steps; needs bounds > 0), e.g. for
       gains that span decades.
+    batch_delta: how delta holds for q > 1 proposals a round. "per_pick" (default): each pick has
+      P(safe) >= 1 - delta on its own; the margin GP is not fantasised between picks, so a round
+      at the edge of the safe set may expect up to q * delta failures. "split": each pick has
+      P(safe) >= 1 - delta / q, so that P(any pick of the round fails) <= delta (the union bound).
     Bad values raise validation.FieldError naming the field ("SafeSearchConfig.<name>") and the
     allowed range; `check_settings` is the same validation for a config file's keys.
     """
@@ -76,6 +81,7 @@ class SafeSearchConfig:
     safety_variance_bounds: tuple = safem.VARIANCE_BOUNDS
     nonfinite_margin: float = -1.0
     coordinates: str = "linear"
+    batch_delta: str = "per_pick"
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -90,6 +96,7 @@ class SafeSearchConfig:
             if getattr(self, name) < 0:
                 raise validation.FieldError(f"SafeSearchConfig.{name}", f"must be >= 0, got {getattr(self, name)}")
         validation.check_choice(self.coordinates, "SafeSearchConfig.coordinates", COORDINATES)
+        validation.check_choice(self.batch_delta, "SafeSearchConfig.batch_delta", BATCH_DELTA)
         if not self.learning_rate > 0:
             raise validation.FieldError("SafeSearchConfig.learning_rate", f"must be > 0, got {self.learning_rate}")
         for name in ("safety_lengthscale_bounds", "safety_variance_bounds"):
@@ -305,7 +312,7 @@ def propose_safe(config: bo.BOConfig, safe: SafeSearchConfig, state: bo.BOState,
     margin: (budget,) the safety margin of each row of the state's buffers (> 0 safe), aligned with
     state.X. The reward GP is fitted (config's settings) to the observed rows that did not fail;
     the safety GP to every observed row, both in `safe.coordinates`. delta, box_frac: data,
-    defaults from `safe`.
+    defaults from `safe`; with safe.batch_delta == "split" each of the q picks is held to delta / q.
     config.optimizer, batch_method and num_* settings are not used: the safe search replaces them.
     """
     if not validation.is_traced(state.count) and int(state.count) < 1:
@@ -316,6 +323,8 @@ def propose_safe(config: bo.BOConfig, safe: SafeSearchConfig, state: bo.BOState,
     box_frac = safe.box_frac if box_frac is None else box_frac
     safem.check_delta(delta)
     _check_box_frac(box_frac)
+    if safe.batch_delta == "split":
+        delta = jnp.asarray(delta, _F64) / config.q
     kf, ks, ka = jax.random.split(key, 3)
     model = to_model_coordinates(safe, state)
     reward_state = dataclasses.replace(model, mask=model.mask & ~model.failed)

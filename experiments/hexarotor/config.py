@@ -67,6 +67,9 @@ class StudyConfig(study_config.StudyConfig):
     safe_box_frac: float = 0.2
     # the margin GP's lengthscale (SafeSearchConfig.safety_lengthscale, unit cube of the log gains)
     safe_lengthscale: float = setting(0.2, above=0, hi=10)
+    # q > 1: "per_pick" (each pick P(safe) >= 1 - delta) or "split" (delta / q per pick, so that
+    # P(any pick of a round fails) <= delta): SafeSearchConfig.batch_delta
+    safe_batch_delta: str = setting("per_pick", choices=safe_search.BATCH_DELTA)
     # CMA-ES baseline (phase "cmaes", pycma): one variant per (popsize, rounds) pair, in each space.
     cmaes_spaces: tuple[str, ...] = setting(("4d", "12d"), choices=SPACES)
     cmaes_popsize: tuple[int, ...] = setting((10, 16), lo=2)
@@ -101,7 +104,8 @@ class StudyConfig(study_config.StudyConfig):
     def safe_config(self) -> safe_search.SafeSearchConfig:
         """The safe methods' settings: SafeSearchConfig with the study's delta and box, log coordinates."""
         return safe_search.SafeSearchConfig(delta=self.safe_delta, box_frac=self.safe_box_frac,
-                                            safety_lengthscale=self.safe_lengthscale, coordinates="log")
+                                            safety_lengthscale=self.safe_lengthscale,
+                                            batch_delta=self.safe_batch_delta, coordinates="log")
 
 
 load_config = StudyConfig.load

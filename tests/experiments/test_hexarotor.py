@@ -118,8 +118,10 @@ def test_safe_spaces_add_safe_methods_to_the_protocol():
 
 
 def test_batch_safe_spaces_join_the_batch_phase_at_its_q_and_rounds():
-    cfg = cfgm.load_config("experiments/hexarotor/small.toml", {"batch_safe_spaces": ["12d_stable"]})
+    cfg = cfgm.load_config("experiments/hexarotor/small.toml",
+                           {"batch_safe_spaces": ["12d_stable"], "safe_batch_delta": "split"})
     methods = runm.batch_methods(cfg, runm.episode_spec(cfg), 16, cfg.n_init + 16 * 40)
+    assert methods[1].safe.batch_delta == "split"
     assert [m.name for m in methods] == ["4d:q16", "12d_stable:safe:q16"]
     assert [m.kind for m in methods] == ["bo", "safe"] and methods[1].safe.coordinates == "log"
     assert [(m.config.dims, m.config.q, m.config.num_rounds) for m in methods] == [(4, 16, 40), (12, 16, 40)]
@@ -128,6 +130,8 @@ def test_batch_safe_spaces_join_the_batch_phase_at_its_q_and_rounds():
                                   2, cfg.n_init + 4)) == 1
     with pytest.raises(ValueError, match="batch_safe_spaces"):
         cfgm.load_config("experiments/hexarotor/small.toml", {"batch_safe_spaces": ["13d"]})
+    with pytest.raises(ValueError, match="safe_batch_delta"):
+        cfgm.load_config("experiments/hexarotor/small.toml", {"safe_batch_delta": "joint"})
 
 
 @pytest.mark.slow

@@ -158,6 +158,29 @@ def test_batch_proposals_are_distinct_and_probably_safe():
     assert len(np.unique(np.round(np.asarray(U[:, 0]), 9))) == 3
 
 
+def test_split_delta_holds_every_pick_of_a_round_to_delta_over_q():
+    """batch_delta="split": each of q picks has P(safe) >= 1 - delta / q (the union bound for the
+    round); "per_pick" lets a pick that the reward pulls toward the unsafe side sit at 1 - delta."""
+    X, margin, _ = _one_d_safety()
+    cfg = bo.BOConfig(dims=1, budget=8, n_init=4, q=3, acquisition="ucb", acq_param=2.0, fit_restarts=1,
+                      fit_steps=5)
+    state = bo.tell(cfg, bo.init(cfg, np.array([[0.0], [1.0]]), jax.random.PRNGKey(0)), X, X[:, 0],
+                    failed=margin <= 0)  # the reward grows to the right, into the unsafe region
+    margin_buf = np.concatenate([margin, np.zeros(4)])
+    low = {}
+    for split in ("per_pick", "split"):
+        safe = safe_search.SafeSearchConfig(delta=0.3, batch_delta=split, safety_lengthscale=0.15,
+                                            num_samples_per_box=64, num_steps=10)
+        propose = jax.jit(safe_search.propose_safe, static_argnums=(0, 1))
+        _, _, step = propose(cfg, safe, state, margin_buf, jax.random.PRNGKey(3))
+        low[split] = float(np.min(np.asarray(step.p_safe)))
+        assert bool(np.all(step.feasible))
+    assert low["split"] >= 1 - 0.3 / 3 - 1e-9
+    assert 1 - 0.3 - 1e-9 <= low["per_pick"] < 1 - 0.3 / 3
+    with pytest.raises(ValueError, match="SafeSearchConfig.batch_delta"):
+        safe_search.SafeSearchConfig(batch_delta="joint")
+
+
 def test_delta_and_box_frac_are_data_no_recompile():
     X, margin, model = _one_d_safety()
     C, valid = safe_search.region_centres(X, X[:, 0], margin > 0, margin, np.ones(4, bool), 4)
