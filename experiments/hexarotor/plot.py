@@ -491,11 +491,12 @@ def main(argv=None):
                                        best_tracking_error_m=ci(v["best_tracking_error_m"]),
                                        failures_per_run=ci(v["failures"]))
                             for name, v in rows}
-        # equal rounds: each safe variant's E_t at its best against the 4-D variant of its q, paired over runs
+        # equal rounds: each safe variant's E_t at its best against the 4-D variant it ran in
+        # lock-step with (same q), paired over runs
         four = {v["q"]: np.asarray(v["best_tracking_error_m"]) for v in bat["variants"]}
         summary["batch_paired_tracking_error_vs_4d"] = {
             v["method"]: ci(np.asarray(v["best_tracking_error_m"]) - four[v["q"]])
-            for v in bat.get("safe_variants", ()) if v["q"] in four}
+            for v in bat.get("safe_variants", ())}
     rob = _load(os.path.join(d, "robust.json"))
     if rob:
         summary["figures"].append(robust_plot(rob, figdir))

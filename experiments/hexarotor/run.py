@@ -276,10 +276,11 @@ def phase_batch(cfg, scene, spec, out):
             row = dict(q=q, rounds=rounds, budget=budget, compile_s=result.compile_s, run_s=result.run_s,
                        **best_figures(b["reward"], b["x"], b["tracking_error_m"], state.failed))
             # the 4-D variant keeps the "q<q>" keys; a safe one is "<space>:safe:q<q>", like the protocol's
-            key = f"q{q}" if m is methods[0] else m.name
             if m is methods[0]:
+                key = f"q{q}"
                 res["variants"].append(row)
             else:
+                key = m.name
                 res["safe_variants"].append(dict(method=m.name, space=m.name.split(":")[0], key=key, **row))
             arrays.update(history_arrays(key, y=state.y, failed=state.failed, obs_round=state.obs_round,
                                          tracking_error_m=hist.aux["tracking_error_m"]))

@@ -24,6 +24,7 @@ prob_safe = jax.jit(safety.probability_safe)
 maximize = jax.jit(safe_search.maximize_safe, static_argnums=(1,))
 fit_binary = jax.jit(lambda k, X, m, mask: safety.fit_safety_model(k, X, m, mask, num_restarts=2, num_steps=30))
 batch = jax.jit(safe_search.propose_safe_batch, static_argnums=(9, 10))
+propose = jax.jit(safe_search.propose_safe, static_argnums=(0, 1))
 
 
 def right(x):
@@ -171,7 +172,6 @@ def test_split_delta_holds_every_pick_of_a_round_to_delta_over_q():
     for split in ("per_pick", "split"):
         safe = safe_search.SafeSearchConfig(delta=0.3, batch_delta=split, safety_lengthscale=0.15,
                                             num_samples_per_box=64, num_steps=10)
-        propose = jax.jit(safe_search.propose_safe, static_argnums=(0, 1))
         _, _, step = propose(cfg, safe, state, margin_buf, jax.random.PRNGKey(3))
         low[split] = float(np.min(np.asarray(step.p_safe)))
         assert bool(np.all(step.feasible))
