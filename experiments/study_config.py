@@ -57,7 +57,7 @@ class StudyConfig:
                 fail(k, f"unknown field{hint}; allowed: {sorted(own)} and the BO settings {sorted(bo_keys)}")
         kw = {k: v for k, v in data.items() if k in own}
         for k, f in own.items():
-            if k not in kw and f.default is dataclasses.MISSING:
+            if k not in kw and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
                 fail(k, "required")
             if dataclasses.is_dataclass(f.default) and isinstance(kw.get(k), dict):
                 known = sorted(g.name for g in dataclasses.fields(f.default))

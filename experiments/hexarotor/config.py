@@ -13,6 +13,7 @@ from experiments import study_config
 from experiments.study_config import fail
 from gp_jax import bo, safe_search
 from gp_jax.bo import setting
+from gp_jax.validation import FieldError
 from mjx_hexa.sim.gains import SEARCH_SPACES
 from mjx_hexa.sim.model import FRICTION_PRESETS
 from mjx_hexa.sim.task import SHAPES
@@ -67,6 +68,9 @@ class StudyConfig(study_config.StudyConfig):
     safe_box_frac: float = 0.2
     # the margin GP's lengthscale (SafeSearchConfig.safety_lengthscale, unit cube of the log gains)
     safe_lengthscale: float = setting(0.2, above=0, hi=10)
+    # per-space overrides of safe_lengthscale, e.g. {"4d" = 0.05} (the fast task's CPU evidence,
+    # docs/study_hexarotor.md: the 4-D box wants 0.05, 12d_stable the default 0.2)
+    safe_lengthscale_by_space: dict = dataclasses.field(default_factory=dict)
     # q > 1: "per_pick" (each pick P(safe) >= 1 - delta) or "split" (delta / q per pick, so that
     # P(any pick of a round fails) <= delta): SafeSearchConfig.batch_delta
     safe_batch_delta: str = setting("per_pick", choices=safe_search.BATCH_DELTA)
@@ -84,6 +88,19 @@ class StudyConfig(study_config.StudyConfig):
             fail("batch_rounds", f"must have one entry per batch_q, got {self.batch_rounds}")
         if len(self.cmaes_popsize) != len(self.cmaes_rounds):
             fail("cmaes_rounds", f"must have one entry per cmaes_popsize, got {self.cmaes_rounds}")
+        if not isinstance(self.safe_lengthscale_by_space, dict):
+            fail("safe_lengthscale_by_space", "must be a table of search space -> lengthscale, e.g. "
+                 f'{{"4d" = 0.05}}, got {self.safe_lengthscale_by_space!r}')
+        checked = {}
+        for space, value in self.safe_lengthscale_by_space.items():
+            if space not in SPACES:
+                fail(f"safe_lengthscale_by_space.{space}", f"unknown search space; allowed: {list(SPACES)}")
+            try:
+                checked[space] = bo.check_type(f"safe_lengthscale_by_space.{space}", value, "float",
+                                               above=0, hi=10)
+            except FieldError as e:
+                fail(e.field, e.reason)
+        object.__setattr__(self, "safe_lengthscale_by_space", checked)
         try:
             self.safe_config()
         except ValueError as e:
@@ -101,10 +118,12 @@ class StudyConfig(study_config.StudyConfig):
         return bo.BOConfig(dims=dims, optimizer=optimizer, conditioning=conditioning, q=q,
                            batch_method="thompson" if q >= 64 else "kriging_believer", **settings)
 
-    def safe_config(self) -> safe_search.SafeSearchConfig:
-        """The safe methods' settings: SafeSearchConfig with the study's delta and box, log coordinates."""
+    def safe_config(self, space: str | None = None) -> safe_search.SafeSearchConfig:
+        """The safe methods' settings: SafeSearchConfig with the study's delta and box, log coordinates,
+        and the margin GP's lengthscale of `space` (safe_lengthscale_by_space, else safe_lengthscale)."""
+        lengthscale = self.safe_lengthscale_by_space.get(space, self.safe_lengthscale)
         return safe_search.SafeSearchConfig(delta=self.safe_delta, box_frac=self.safe_box_frac,
-                                            safety_lengthscale=self.safe_lengthscale,
+                                            safety_lengthscale=lengthscale,
                                             batch_delta=self.safe_batch_delta, coordinates="log")
 
 

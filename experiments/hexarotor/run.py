@@ -151,7 +151,7 @@ def method(cfg, name, spec, ablation="local+logistic", kind="bo", robust_frictio
         objective = Robust(objective, tuple(float(mu) for mu in robust_frictions))
     first = tuple(map(tuple, space.project(DEFAULT_GAINS)[None]))
     return driver.Method(name, cfg.bo_config(space.dim, ablation, **bo_settings), objective, kind=kind,
-                         initial_points=first, safe=cfg.safe_config() if kind == "safe" else None)
+                         initial_points=first, safe=cfg.safe_config(space.name) if kind == "safe" else None)
 
 
 # ----------------------------------------------------------------------------- phases

@@ -10,6 +10,7 @@ import mjx_hexa as mh
 from experiments.hexarotor import config as cfgm
 from experiments.hexarotor import run as runm
 from gp_jax import bo
+from mjx_hexa.app.config import parse_override
 
 
 def test_bo_settings_come_from_boconfig(tmp_path):
@@ -115,6 +116,26 @@ def test_safe_spaces_add_safe_methods_to_the_protocol():
         cfgm.load_config("experiments/hexarotor/small.toml", {"safe_lengthscale": 0.0})
     assert [m.config.dims for m in safe] == [4, 12]
     assert all(m.safe is None for m in methods if m.kind != "safe")
+
+
+def test_safe_lengthscale_by_space_sets_each_safe_methods_margin_gp():
+    # a --set value is TOML: an inline table of space -> lengthscale; spaces not named keep safe_lengthscale
+    overrides = dict(parse_override(s, flat=True) for s in (
+        "safe_spaces=['4d', '12d_stable']", "batch_safe_spaces=['12d_stable']",
+        "safe_lengthscale=0.3", "safe_lengthscale_by_space={4d = 0.05}"))
+    cfg = cfgm.load_config("experiments/hexarotor/small.toml", overrides)
+    spec = runm.episode_spec(cfg)
+    safe = [m for m in runm.protocol_methods(cfg, spec) if m.kind == "safe"]
+    assert [(m.name, m.safe.safety_lengthscale) for m in safe] == [("4d:safe", 0.05), ("12d_stable:safe", 0.3)]
+    assert runm.batch_methods(cfg, spec, 2, cfg.n_init + 4)[1].safe.safety_lengthscale == 0.3
+    assert cfg.to_dict()["safe_lengthscale_by_space"] == {"4d": 0.05}
+    assert cfgm.load_config("experiments/hexarotor/small.toml").safe_lengthscale_by_space == {}
+    for bad, match in (({"5d": 0.1}, r"safe_lengthscale_by_space\.5d: unknown search space"),
+                       ({"4d": 0.0}, r"safe_lengthscale_by_space\.4d: must be > 0 and <= 10, got 0\.0"),
+                       ({"4d": "x"}, r"safe_lengthscale_by_space\.4d: must be a number"),
+                       ([0.1], r"safe_lengthscale_by_space: must be a table")):
+        with pytest.raises(ValueError, match=match):
+            cfgm.load_config("experiments/hexarotor/small.toml", {"safe_lengthscale_by_space": bad})
 
 
 def test_batch_safe_spaces_join_the_batch_phase_at_its_q_and_rounds():
