@@ -32,6 +32,15 @@ def _plt():
     return plt
 
 
+def paired_vs(values: dict, ref: str, higher_is_better: bool) -> dict:
+    """{method: [mean, 95 % half-width]} of each method's shortfall against `ref`, paired over runs
+    (values: method -> per-run values in the same run order): ref - method where higher is better
+    (rewards), method - ref where lower is (E_t), so a positive mean says worse than ref."""
+    r = np.asarray(values[ref], float)
+    sign = 1.0 if higher_is_better else -1.0
+    return {m: list(map(float, mean_ci(sign * (r - np.asarray(v, float))))) for m, v in values.items() if m != ref}
+
+
 def mean_ci(a, axis=0):
     """Mean and half-width of a 95% t-interval along `axis`."""
     from scipy import stats
@@ -476,8 +485,11 @@ def main(argv=None):
         finals = {m: best_so_far(npz[f"{m}/y"])[:, -1] for m in prot["methods"]}
         summary["final_best_reward"] = {m: list(map(float, mean_ci(v))) for m, v in finals.items()}
         ref = prot["methods"][0]
-        summary["paired_difference_vs_" + ref] = {
-            m: list(map(float, mean_ci(finals[ref] - v))) for m, v in finals.items() if m != ref}
+        summary["paired_difference_vs_" + ref] = paired_vs(finals, ref, higher_is_better=True)
+        # issue 13's safety check: E_t at each method's best against the first method's; rewards
+        # do not compare across spaces (the gains term), E_t does
+        best_et = {m: b["tracking_error_m"] for m, b in prot["best"].items()}
+        summary["paired_tracking_error_vs_" + ref] = paired_vs(best_et, ref, higher_is_better=False)
     bat = _load(os.path.join(d, "batch.json"))
     if bat:
         summary["figures"].append(batch_plot(bat, prot, npz, d, figdir))
@@ -493,9 +505,10 @@ def main(argv=None):
                             for name, v in rows}
         # equal rounds: each safe variant's E_t at its best against the 4-D variant it ran in
         # lock-step with (same q), paired over runs
-        four = {v["q"]: np.asarray(v["best_tracking_error_m"]) for v in bat["variants"]}
+        four = {v["q"]: v["best_tracking_error_m"] for v in bat["variants"]}
         summary["batch_paired_tracking_error_vs_4d"] = {
-            v["method"]: ci(np.asarray(v["best_tracking_error_m"]) - four[v["q"]])
+            v["method"]: paired_vs({"4d": four[v["q"]], v["method"]: v["best_tracking_error_m"]}, "4d",
+                                   higher_is_better=False)[v["method"]]
             for v in bat.get("safe_variants", ())}
     rob = _load(os.path.join(d, "robust.json"))
     if rob:

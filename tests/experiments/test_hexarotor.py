@@ -118,6 +118,19 @@ def test_safe_spaces_add_safe_methods_to_the_protocol():
     assert all(m.safe is None for m in methods if m.kind != "safe")
 
 
+def test_paired_shortfall_is_positive_where_a_method_is_worse_with_a_t_interval():
+    from scipy import stats
+
+    from experiments.hexarotor import plot
+
+    # E_t (lower is better): m - ref = [1, 0, 2]; mean 1, sd 1, half-width t(0.975, 2) / sqrt(3)
+    et = plot.paired_vs({"ref": [1.0, 2.0, 3.0], "m": [2.0, 2.0, 5.0]}, "ref", higher_is_better=False)
+    assert et["m"] == pytest.approx([1.0, stats.t.ppf(0.975, 2) / np.sqrt(3)]) and "ref" not in et
+    # rewards (higher is better): the same runs as rewards -E_t give the same shortfall
+    rw = plot.paired_vs({"ref": [-1.0, -2.0, -3.0], "m": [-2.0, -2.0, -5.0]}, "ref", higher_is_better=True)
+    assert rw["m"] == pytest.approx(et["m"])
+
+
 def test_safe_lengthscale_by_space_sets_each_safe_methods_margin_gp():
     # a --set value is TOML: an inline table of space -> lengthscale; spaces not named keep safe_lengthscale
     overrides = dict(parse_override(s, flat=True) for s in (
