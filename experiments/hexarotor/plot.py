@@ -100,6 +100,7 @@ def safety(res, npz, figdir):
         reasons = npz[f"{m}/failure_reason"]
         rows.append(dict(method=m, mean_seen=mean_ci(y.mean(1)), worst_seen=mean_ci(y.min(1)),
                          failures=mean_ci(failed.sum(1)),
+                         failures_initial_design=mean_ci((failed & (npz[f"{m}/obs_round"] == 0)).sum(1)),
                          reasons={FAILURE_NAMES[int(c)]: int(np.sum(reasons[failed] == c))
                                   for c in np.unique(reasons[failed])}))
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
@@ -273,7 +274,10 @@ def search_cost(res, npz, base, figdir):
     if base:  # fast start: does the incumbent after 10 episodes halve the default gains' E_t?
         half = 0.5 * np.asarray(base["default"]["tracking_error_m"], float)
         summary["fast_start_10_episodes"] = {
-            m: dict(variants_halved=int(np.sum(per_variant(incumbent[m][:, 9]) <= half)), variants=variants)
+            m: dict(variants_halved=int(np.sum(per_variant(incumbent[m][:, 9]) <= half)), variants=variants,
+                    tracking_error_m=float(np.nanmean(incumbent[m][:, 9])),
+                    default_tracking_error_m=float(np.mean(base["default"]["tracking_error_m"])),
+                    failures_per_run=float(np.mean(np.sum(npz[f"{m}/failed"][:, :10], axis=1))))
             for m in methods if incumbent[m].shape[1] >= 10}
     four = methods[0]
     final = {m: per_variant(np.asarray(res["best"][m]["tracking_error_m"], float), np.mean) for m in methods}
@@ -462,7 +466,9 @@ def main(argv=None):
         summary["figures"].append(p)
         summary["safety"] = [dict(method=r["method"], mean_seen=list(map(float, r["mean_seen"])),
                                   worst_seen=list(map(float, r["worst_seen"])),
-                                  failures=list(map(float, r["failures"])), reasons=r["reasons"])
+                                  failures=list(map(float, r["failures"])),
+                                  failures_initial_design=list(map(float, r["failures_initial_design"])),
+                                  reasons=r["reasons"])
                              for r in rows]
         summary["figures"].extend(drawn_shapes(prot, d, figdir))
         summary["figures"].append(gain_bars(prot, npz, figdir))

@@ -1,0 +1,45 @@
+"""tools/paired_runs.py: E_t paired by variant and seed across two study folders, and a refusal where
+their runs are not the same variants and seeds."""
+
+import json
+import os
+import sys
+
+import numpy as np
+import pytest
+from scipy import stats
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "tools"))
+import paired_runs  # noqa: E402
+
+CELLS = [["circle", "glass"], ["square", "glass"]]
+
+
+def _run(folder, best, cell_idx=(0, 0, 1, 1), seed_idx=(0, 1, 0, 1)):
+    os.makedirs(folder)
+    res = dict(cells=CELLS, best={m: dict(tracking_error_m=v) for m, v in best.items()})
+    with open(os.path.join(folder, "protocol.json"), "w") as f:
+        json.dump(res, f)
+    np.savez(os.path.join(folder, "protocol.npz"), cell_idx=np.array(cell_idx), seed_idx=np.array(seed_idx))
+
+
+def test_pairs_by_variant_and_seed_and_counts_variants(tmp_path, capsys):
+    _run(tmp_path / "a", {"plain": [0.030, 0.032, 0.040, 0.042]})
+    _run(tmp_path / "b", {"safe": [0.031, 0.033, 0.039, 0.041]})
+    assert paired_runs.main([f"{tmp_path / 'a'}:plain", f"{tmp_path / 'b'}:safe"]) == 0
+    row = json.loads(capsys.readouterr().out)["vs"][f"{tmp_path / 'b'}:safe"]
+    # differences +1, +1, -1, -1 mm: mean 0, sd 1.155 mm, half-width t(0.975, 3) sd / 2
+    d = np.array([1.0, 1.0, -1.0, -1.0]) * 1e-3
+    assert row["paired_tracking_error_m"] == pytest.approx(
+        [0.0, stats.t.ppf(0.975, 3) * d.std(ddof=1) / 2], abs=1e-12)
+    # variant 1: 0.032 vs 0.031 (worse, within 10 %); variant 2: 0.040 vs 0.041 (better)
+    assert (row["at_or_below"], row["within_10_percent"], row["variants"]) == (1, 2, 2)
+
+
+def test_refuses_runs_of_other_seeds_and_unknown_methods(tmp_path, capsys):
+    _run(tmp_path / "a", {"plain": [0.03] * 4})
+    _run(tmp_path / "b", {"safe": [0.03] * 4}, seed_idx=(1, 0, 1, 0))
+    assert paired_runs.main([f"{tmp_path / 'a'}:plain", f"{tmp_path / 'b'}:safe"]) == 2
+    assert "variants and seeds in the same order" in capsys.readouterr().err
+    assert paired_runs.main([f"{tmp_path / 'a'}:plain", f"{tmp_path / 'a'}:safe"]) == 2
+    assert "no method 'safe'" in capsys.readouterr().err

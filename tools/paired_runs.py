@@ -1,0 +1,67 @@
+"""E_t of methods from different hexarotor study runs, paired by task variant and seed: a method run in
+one folder against a reference method run in another (e.g. a safe-learner setting run on its own,
+against plain BO of an earlier run on the same cells and seeds). Refuses folders whose runs are not
+the same variants and seeds in the same order.
+
+  python tools/paired_runs.py results/hexarotor/fast8_safe_cpu:4d:local+logistic \\
+      results/hexarotor/fast8_safe_delta001:4d:safe results/hexarotor/fast8_safe_delta001:12d_stable:safe
+
+Prints JSON: per other method, E_t at its best minus the reference's (mean and 95 % half-width over
+runs, metres; positive: worse than the reference) and on how many variants its mean E_t is at or
+below the reference's, and within 10 % of it.
+"""
+
+import json
+import os
+import sys
+
+import numpy as np
+
+from experiments.hexarotor.plot import paired_vs
+
+
+def load(spec: str):
+    """'FOLDER:METHOD' -> (cells, cell_idx, seed_idx, per-run E_t at the best) of that protocol run."""
+    folder, sep, method = spec.partition(":")
+    if not sep or not method:
+        raise ValueError(f"expected FOLDER:METHOD, got {spec!r}")
+    with open(os.path.join(folder, "protocol.json")) as f:
+        res = json.load(f)
+    if method not in res["best"]:
+        raise ValueError(f"{folder}: no method {method!r}; it has {sorted(res['best'])}")
+    z = np.load(os.path.join(folder, "protocol.npz"))
+    return (res["cells"], z["cell_idx"], z["seed_idx"],
+            np.asarray(res["best"][method]["tracking_error_m"], float))
+
+
+def compare(ref: str, others: list[str]) -> dict:
+    cells, cell_idx, seed_idx, r = load(ref)
+    out = {}
+    for spec in others:
+        c, ci, si, v = load(spec)
+        if c != cells or not np.array_equal(ci, cell_idx) or not np.array_equal(si, seed_idx):
+            raise ValueError(f"{spec}: its runs are not {ref}'s variants and seeds in the same order")
+        d = paired_vs({"ref": r, "other": v}, "ref", higher_is_better=False)["other"]
+        mean_ref = np.array([r[cell_idx == i].mean() for i in range(len(cells))])
+        mean_v = np.array([v[cell_idx == i].mean() for i in range(len(cells))])
+        out[spec] = dict(paired_tracking_error_m=d, variants=len(cells),
+                         at_or_below=int(np.sum(mean_v <= mean_ref)),
+                         within_10_percent=int(np.sum(mean_v <= 1.1 * mean_ref)))
+    return out
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) < 2:
+        print(__doc__, file=sys.stderr)
+        return 2
+    try:
+        print(json.dumps(dict(reference=argv[0], vs=compare(argv[0], argv[1:])), indent=1))
+    except (ValueError, OSError, KeyError) as e:
+        print(f"paired_runs: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
