@@ -225,3 +225,30 @@ def test_cross_surface_rows_are_each_cells_best_gains_on_every_surface():
     # cell-major: the first cell's shape on every surface, then the second's
     assert [float(t.friction) for t in tasks[:n]] == [float(mh.FRICTION_PRESETS[s]) for s in cfg.surfaces]
     assert [int(t.shape_id) for t in tasks] == [0] * n + [1] * n
+
+
+def test_protocol_summary_checks_come_from_the_histories(tmp_path):
+    """plot.py's issue-13 rows on the committed tiny study: the fast start's E_t is the incumbent's
+    after 10 episodes, the initial design's failures are those of round 0, and the paired E_t is the
+    mean difference of the per-run best E_t."""
+    import shutil
+
+    from experiments.hexarotor import plot
+
+    out = tmp_path / "st"
+    shutil.copytree("docs/examples/study_tiny", out)
+    plot.main(["--results", str(out)])
+    s = json.load(open(out / "summary.json"))
+    z, prot = np.load(out / "protocol.npz"), json.load(open(out / "protocol.json"))
+    ref, other = prot["methods"]
+    for row in s["safety"]:
+        m = row["method"]
+        first = z[f"{m}/failed"] & (z[f"{m}/obs_round"] == 0)
+        assert row["failures_initial_design"][0] == pytest.approx(first.sum(1).mean())
+        y = np.where(z[f"{m}/failed"], -np.inf, z[f"{m}/y"])[:, :10]
+        et10 = z[f"{m}/tracking_error_m"][np.arange(len(y)), np.argmax(y, 1)]
+        assert s["fast_start_10_episodes"][m]["tracking_error_m"] == pytest.approx(et10.mean())
+        assert s["fast_start_10_episodes"][m]["failures_per_run"] == pytest.approx(
+            z[f"{m}/failed"][:, :10].sum(1).mean())
+    best = {m: np.asarray(b["tracking_error_m"]) for m, b in prot["best"].items()}
+    assert s[f"paired_tracking_error_vs_{ref}"][other][0] == pytest.approx(np.mean(best[other] - best[ref]))
