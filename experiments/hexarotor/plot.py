@@ -101,6 +101,8 @@ def safety(res, npz, figdir):
         rows.append(dict(method=m, mean_seen=mean_ci(y.mean(1)), worst_seen=mean_ci(y.min(1)),
                          failures=mean_ci(failed.sum(1)),
                          failures_initial_design=mean_ci((failed & (npz[f"{m}/obs_round"] == 0)).sum(1)),
+                         failures_per_variant=[float(failed[npz["cell_idx"] == i].sum(1).mean())
+                                               for i in range(len(res["cells"]))],
                          reasons={FAILURE_NAMES[int(c)]: int(np.sum(reasons[failed] == c))
                                   for c in np.unique(reasons[failed])}))
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
@@ -468,6 +470,7 @@ def main(argv=None):
                                   worst_seen=list(map(float, r["worst_seen"])),
                                   failures=list(map(float, r["failures"])),
                                   failures_initial_design=list(map(float, r["failures_initial_design"])),
+                                  failures_per_variant=r["failures_per_variant"],
                                   reasons=r["reasons"])
                              for r in rows]
         summary["figures"].extend(drawn_shapes(prot, d, figdir))

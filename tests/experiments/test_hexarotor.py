@@ -245,6 +245,8 @@ def test_protocol_summary_checks_come_from_the_histories(tmp_path):
         m = row["method"]
         first = z[f"{m}/failed"] & (z[f"{m}/obs_round"] == 0)
         assert row["failures_initial_design"][0] == pytest.approx(first.sum(1).mean())
+        assert row["failures_per_variant"] == pytest.approx(  # the order of protocol.json's cells
+            [z[f"{m}/failed"][z["cell_idx"] == i].sum(1).mean() for i in range(len(prot["cells"]))])
         y = np.where(z[f"{m}/failed"], -np.inf, z[f"{m}/y"])[:, :10]
         et10 = z[f"{m}/tracking_error_m"][np.arange(len(y)), np.argmax(y, 1)]
         assert s["fast_start_10_episodes"][m]["tracking_error_m"] == pytest.approx(et10.mean())
