@@ -26,8 +26,9 @@ def _run(folder, best, cell_idx=(0, 0, 1, 1), seed_idx=(0, 1, 0, 1)):
 def test_pairs_by_variant_and_seed_and_counts_variants(tmp_path, capsys):
     _run(tmp_path / "a", {"plain": [0.030, 0.032, 0.040, 0.042]})
     _run(tmp_path / "b", {"safe": [0.031, 0.033, 0.039, 0.041]})
-    assert paired_runs.main([f"{tmp_path / 'a'}:plain", f"{tmp_path / 'b'}:safe"]) == 0
-    row = json.loads(capsys.readouterr().out)["vs"][f"{tmp_path / 'b'}:safe"]
+    assert paired_runs.main([f"{tmp_path / 'a'}:plain", f"{tmp_path / 'b'}:safe", "--out", str(tmp_path / "p.json")]) == 0
+    row = json.load(open(tmp_path / "p.json"))["vs"][f"{tmp_path / 'b'}:safe"]
+    assert json.loads(capsys.readouterr().out)["vs"][f"{tmp_path / 'b'}:safe"] == row
     # differences +1, +1, -1, -1 mm: mean 0, sd 1.155 mm, half-width t(0.975, 3) sd / 2
     d = np.array([1.0, 1.0, -1.0, -1.0]) * 1e-3
     assert row["paired_tracking_error_m"] == pytest.approx(

@@ -4,13 +4,16 @@ against plain BO of an earlier run on the same cells and seeds). Refuses folders
 the same variants and seeds in the same order.
 
   python tools/paired_runs.py results/hexarotor/fast8_safe_cpu:4d:local+logistic \\
-      results/hexarotor/fast8_safe_delta001:4d:safe results/hexarotor/fast8_safe_delta001:12d_stable:safe
+      results/hexarotor/fast8_safe_delta001:4d:safe results/hexarotor/fast8_safe_delta001:12d_stable:safe \\
+      [--out paired.json]
 
-Prints JSON: per other method, E_t at its best minus the reference's (mean and 95 % half-width over
+Prints JSON (and writes it to --out, since importing MuJoCo's MJX may print warnings to stdout): per
+other method, E_t at its best minus the reference's (mean and 95 % half-width over
 runs, metres; positive: worse than the reference) and on how many variants its mean E_t is at or
 below the reference's, and within 10 % of it.
 """
 
+import argparse
 import json
 import os
 import sys
@@ -51,15 +54,20 @@ def compare(ref: str, others: list[str]) -> dict:
 
 
 def main(argv=None):
-    argv = sys.argv[1:] if argv is None else argv
-    if len(argv) < 2:
-        print(__doc__, file=sys.stderr)
-        return 2
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("reference", help="FOLDER:METHOD")
+    ap.add_argument("others", nargs="+", help="FOLDER:METHOD, paired against the reference")
+    ap.add_argument("--out", help="also write the JSON here")
+    args = ap.parse_args(argv)
     try:
-        print(json.dumps(dict(reference=argv[0], vs=compare(argv[0], argv[1:])), indent=1))
+        text = json.dumps(dict(reference=args.reference, vs=compare(args.reference, args.others)), indent=1)
+        if args.out:
+            with open(args.out, "w") as f:
+                f.write(text + "\n")
     except (ValueError, OSError, KeyError) as e:
         print(f"paired_runs: {e}", file=sys.stderr)
         return 2
+    print(text)
     return 0
 
 
