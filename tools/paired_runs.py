@@ -20,7 +20,7 @@ import sys
 
 import numpy as np
 
-from experiments.hexarotor.plot import paired_vs
+from experiments.hexarotor.plot import paired_vs, per_variant, versus_per_variant
 
 
 def load(spec: str):
@@ -45,11 +45,8 @@ def compare(ref: str, others: list[str]) -> dict:
         if c != cells or not np.array_equal(ci, cell_idx) or not np.array_equal(si, seed_idx):
             raise ValueError(f"{spec}: its runs are not {ref}'s variants and seeds in the same order")
         d = paired_vs({"ref": r, "other": v}, "ref", higher_is_better=False)["other"]
-        mean_ref = np.array([r[cell_idx == i].mean() for i in range(len(cells))])
-        mean_v = np.array([v[cell_idx == i].mean() for i in range(len(cells))])
-        out[spec] = dict(paired_tracking_error_m=d, variants=len(cells),
-                         at_or_below=int(np.sum(mean_v <= mean_ref)),
-                         within_10_percent=int(np.sum(mean_v <= 1.1 * mean_ref)))
+        out[spec] = dict(paired_tracking_error_m=d, **versus_per_variant(
+            per_variant(r, cell_idx, len(cells), np.mean), per_variant(v, cell_idx, len(cells), np.mean)))
     return out
 
 

@@ -92,12 +92,12 @@ class StudyConfig(study_config.StudyConfig):
             fail("safe_lengthscale_by_space", "must be a table of search space -> lengthscale, e.g. "
                  f'{{"4d" = 0.05}}, got {self.safe_lengthscale_by_space!r}')
         checked = {}
+        limits = self.__dataclass_fields__["safe_lengthscale"].metadata  # the same range as safe_lengthscale
         for space, value in self.safe_lengthscale_by_space.items():
             if space not in SPACES:
                 fail(f"safe_lengthscale_by_space.{space}", f"unknown search space; allowed: {list(SPACES)}")
             try:
-                checked[space] = bo.check_type(f"safe_lengthscale_by_space.{space}", value, "float",
-                                               above=0, hi=10)
+                checked[space] = bo.check_type(f"safe_lengthscale_by_space.{space}", value, "float", **limits)
             except FieldError as e:
                 fail(e.field, e.reason)
         object.__setattr__(self, "safe_lengthscale_by_space", checked)

@@ -41,6 +41,20 @@ def paired_vs(values: dict, ref: str, higher_is_better: bool) -> dict:
     return {m: list(map(float, mean_ci(sign * (r - np.asarray(v, float))))) for m, v in values.items() if m != ref}
 
 
+def per_variant(a, cell_idx, variants: int, mean=np.nanmean):
+    """(runs,) -> (variants,): the mean over each task variant's seeds (cell_idx: (runs,))."""
+    a = np.asarray(a, float)
+    return np.array([mean(a[cell_idx == i]) for i in range(variants)])
+
+
+def versus_per_variant(ref_means, means) -> dict:
+    """On how many variants a method's mean E_t (per_variant) is at or below the reference's, and
+    within 10 % of it."""
+    ref_means, means = np.asarray(ref_means), np.asarray(means)
+    return dict(at_or_below=int(np.sum(means <= ref_means)),
+                within_10_percent=int(np.sum(means <= 1.1 * ref_means)), variants=len(ref_means))
+
+
 def mean_ci(a, axis=0):
     """Mean and half-width of a 95% t-interval along `axis`."""
     from scipy import stats
@@ -101,8 +115,8 @@ def safety(res, npz, figdir):
         rows.append(dict(method=m, mean_seen=mean_ci(y.mean(1)), worst_seen=mean_ci(y.min(1)),
                          failures=mean_ci(failed.sum(1)),
                          failures_initial_design=mean_ci((failed & (npz[f"{m}/obs_round"] == 0)).sum(1)),
-                         failures_per_variant=[float(failed[npz["cell_idx"] == i].sum(1).mean())
-                                               for i in range(len(res["cells"]))],
+                         failures_per_variant=per_variant(failed.sum(1), npz["cell_idx"], len(res["cells"]),
+                                                          np.mean).tolist(),
                          reasons={FAILURE_NAMES[int(c)]: int(np.sum(reasons[failed] == c))
                                   for c in np.unique(reasons[failed])}))
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
@@ -268,25 +282,20 @@ def search_cost(res, npz, base, figdir):
     plt.close(fig)
     cell_idx = npz["cell_idx"]
     variants = len(res["cells"])
-
-    def per_variant(a, mean=np.nanmean):  # (runs,) -> (variants,): the mean over each variant's seeds
-        return np.array([mean(a[cell_idx == i]) for i in range(variants)])
-
     summary = {}
     if base:  # fast start: does the incumbent after 10 episodes halve the default gains' E_t?
         half = 0.5 * np.asarray(base["default"]["tracking_error_m"], float)
         summary["fast_start_10_episodes"] = {
-            m: dict(variants_halved=int(np.sum(per_variant(incumbent[m][:, 9]) <= half)), variants=variants,
+            m: dict(variants_halved=int(np.sum(per_variant(incumbent[m][:, 9], cell_idx, variants) <= half)),
+                    variants=variants,
                     tracking_error_m=float(np.nanmean(incumbent[m][:, 9])),
                     default_tracking_error_m=float(np.mean(base["default"]["tracking_error_m"])),
                     failures_per_run=float(np.mean(np.sum(npz[f"{m}/failed"][:, :10], axis=1))))
             for m in methods if incumbent[m].shape[1] >= 10}
     four = methods[0]
-    final = {m: per_variant(np.asarray(res["best"][m]["tracking_error_m"], float), np.mean) for m in methods}
+    final = {m: per_variant(res["best"][m]["tracking_error_m"], cell_idx, variants, np.mean) for m in methods}
     summary["vs_" + four + "_per_variant"] = {
-        m: dict(at_or_below=int(np.sum(final[m] <= final[four])),
-                within_10_percent=int(np.sum(final[m] <= 1.1 * final[four])), variants=variants)
-        for m in methods if m != four}
+        m: versus_per_variant(final[four], final[m]) for m in methods if m != four}
     return p, summary
 
 
