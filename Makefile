@@ -60,8 +60,8 @@ bench-bo: $(VENV)/.bench-bo
 	$(PY) benchmarks/bench_bo.py
 
 lint: $(STAMP)
-	$(PY) -m pip install -q 'ruff>=0.6'
-	$(VENV)/bin/ruff check mjx_hexa gp_jax experiments benchmarks tests
+	$(PY) -m pip install -q 'ruff==0.17.8'  # pinned: newer ruff versions add rules
+	$(VENV)/bin/ruff check mjx_hexa gp_jax experiments benchmarks tests tools
 
 study-random: $(STAMP)
 	$(PY) -m experiments.random_functions.run --config experiments/random_functions/full.toml

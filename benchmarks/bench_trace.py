@@ -31,6 +31,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import mjx_hexa as mh  # noqa: E402
 from benchmarks.profile_step import device_info, git_state, write_doc  # noqa: E402
+
 ro = importlib.import_module("mjx_hexa.sim.rollout")  # the module (mjx_hexa.sim.rollout is also a function)
 
 

@@ -48,6 +48,12 @@ def main(argv=None):
     ap.add_argument("--safety-lengthscale", type=float, default=safe_search.SafeSearchConfig.safety_lengthscale,
                     help="the margin GP's lengthscale (unit-cube units of the log gains)")
     ap.add_argument("--safety-hyperparameters", default="fixed", choices=safe_search.SAFETY_HYPERPARAMETERS)
+    ap.add_argument("--safety-lengthscale-bounds", type=float, nargs=2, metavar=("LOW", "HIGH"),
+                    default=safe_search.SafeSearchConfig.safety_lengthscale_bounds,
+                    help="the box of the margin GP's ML-II fit (per-dimension lengthscales; with "
+                         "--safety-hyperparameters fit)")
+    ap.add_argument("--early", type=int, default=10,
+                    help="also report the best E_t and the failures within the first EARLY episodes")
     ap.add_argument("--methods", default="4d:local+logistic,safe:4d,safe:12d_stable",
                     help="which of the lock-step methods to run (comma-separated)")
     ap.add_argument("--q12d", type=int, default=1,
@@ -60,7 +66,8 @@ def main(argv=None):
     safe = safe_search.SafeSearchConfig(delta=args.delta, box_frac=args.box_frac, coordinates="log",
                                         num_samples_per_box=128, num_steps=20,
                                         safety_lengthscale=args.safety_lengthscale,
-                                        safety_hyperparameters=args.safety_hyperparameters)
+                                        safety_hyperparameters=args.safety_hyperparameters,
+                                        safety_lengthscale_bounds=tuple(args.safety_lengthscale_bounds))
     def make(name, kind, space, q=1):
         s = search_space(space)
         budget = args.n_init + q * (args.budget - args.n_init)  # the same rounds at any q
@@ -103,6 +110,9 @@ def main(argv=None):
                    best_reward=[float(y[r, best[r]]) for r in range(args.seeds)],
                    best_tracking_error_m=[float(e_t[r, best[r]]) for r in range(args.seeds)],
                    default_tracking_error_m=float(e_t[0, 0]))
+        b_early = np.argmax(y[:, : args.early], axis=1)
+        row[f"best_tracking_error_m_within_{args.early}"] = [float(e_t[r, b_early[r]]) for r in range(args.seeds)]
+        row[f"failures_within_{args.early}"] = failed[:, : args.early].sum(1).tolist()
         if m.config.q > 1:  # also at the others' episode budget: its first args.budget episodes
             b_eq = np.argmax(y[:, : args.budget], axis=1)
             row["best_tracking_error_m_at_equal_episodes"] = [float(e_t[r, b_eq[r]]) for r in range(args.seeds)]
@@ -113,7 +123,8 @@ def main(argv=None):
         out[m.name] = row
         print(f"{m.name:20s} failures/run {row['mean_failures_per_run']:.2f} {row['failures_per_run']} "
               f"(initial design {row['failures_initial_design']}), best reward "
-              f"{np.mean(row['best_reward']):.3f}, best E_t {100 * np.mean(row['best_tracking_error_m']):.2f} cm "
+              f"{np.mean(row['best_reward']):.3f}, best E_t {100 * np.mean(row['best_tracking_error_m']):.2f} cm, "
+              f"within {args.early} episodes {100 * np.mean(row[f'best_tracking_error_m_within_{args.early}']):.2f} cm "
               f"(default {100 * row['default_tracking_error_m']:.2f} cm)")
     os.makedirs(os.path.dirname(os.path.abspath(args.out)), exist_ok=True)
     with open(args.out, "w") as f:
@@ -121,7 +132,7 @@ def main(argv=None):
         json.dump(dict(command=f"python benchmarks/safe_vs_plain.py {cmd}",
                        device=device_info(), mujoco=__import__("mujoco").__version__, python=platform.python_version(),
                        task=dict(shape=args.shape, surface=args.surface, preset=args.preset),
-                       seeds=args.seeds, budget=args.budget, n_init=args.n_init, bo=CPU_BO,
+                       seeds=args.seeds, budget=args.budget, n_init=args.n_init, early=args.early, bo=CPU_BO,
                        safe={k: getattr(safe, k) for k in safe_search.settings()},
                        compile_s=result.compile_s, run_s=result.run_s, wall_s=wall_s, methods=out), f, indent=1)
     print(f"wrote {args.out} ({wall_s:.0f} s, compile {result.compile_s:.0f} s)")

@@ -12,8 +12,7 @@ from jax.flatten_util import ravel_pytree
 
 from . import gp as gpm
 from . import kernels as kern
-from . import lbfgs
-from . import validation
+from . import lbfgs, validation
 
 _F64 = jnp.float64
 PRIORS = ("none", "lognormal", "gamma")

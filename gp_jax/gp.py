@@ -12,8 +12,7 @@ import jax
 import jax.numpy as jnp
 
 from . import kernels as kern
-from . import linalg
-from . import validation
+from . import linalg, validation
 
 _F64 = jnp.float64
 NOISE_FLOOR = 1e-6

@@ -44,3 +44,28 @@ def test_refuses_runs_of_other_seeds_and_unknown_methods(tmp_path, capsys):
     assert "variants and seeds in the same order" in capsys.readouterr().err
     assert paired_runs.main([f"{tmp_path / 'a'}:plain", f"{tmp_path / 'a'}:safe"]) == 2
     assert "no method 'safe'" in capsys.readouterr().err
+
+
+def test_summary_folders_without_npz_take_the_studys_layout(tmp_path):
+    # docs/results/<study>/ holds protocol.json and config.json only: runs are cells x seeds, seed fastest
+    _run(tmp_path / "a", {"plain": [0.030, 0.032, 0.040, 0.042]})
+    os.makedirs(tmp_path / "b")
+    with open(tmp_path / "b" / "protocol.json", "w") as f:
+        json.dump(dict(cells=CELLS, best={"safe": dict(tracking_error_m=[0.031, 0.033, 0.039, 0.041])}), f)
+    with open(tmp_path / "b" / "config.json", "w") as f:
+        json.dump(dict(seeds=2, seed=0), f)
+    row = paired_runs.compare(f"{tmp_path / 'a'}:plain", [f"{tmp_path / 'b'}:safe"])[f"{tmp_path / 'b'}:safe"]
+    assert (row["at_or_below"], row["within_10_percent"]) == (1, 2)
+    with open(tmp_path / "b" / "config.json", "w") as f:  # 2 cells x 3 seeds are 6 runs, not 4
+        json.dump(dict(seeds=3, seed=0), f)
+    with pytest.raises(ValueError, match="2 cells x 3 seeds are 6"):
+        paired_runs.load(f"{tmp_path / 'b'}:safe")
+    with open(tmp_path / "a" / "config.json", "w") as f:  # another study seed: other initial designs
+        json.dump(dict(seeds=2, seed=1), f)
+    with open(tmp_path / "b" / "config.json", "w") as f:
+        json.dump(dict(seeds=2, seed=0), f)
+    with pytest.raises(ValueError, match="study seed 0, but .* is 1"):
+        paired_runs.compare(f"{tmp_path / 'a'}:plain", [f"{tmp_path / 'b'}:safe"])
+    os.remove(tmp_path / "b" / "config.json")
+    with pytest.raises(ValueError, match="neither protocol.npz nor config.json"):
+        paired_runs.load(f"{tmp_path / 'b'}:safe")

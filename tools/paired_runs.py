@@ -1,7 +1,8 @@
 """E_t of methods from different hexarotor study runs, paired by task variant and seed: a method run in
 one folder against a reference method run in another (e.g. a safe-learner setting run on its own,
 against plain BO of an earlier run on the same cells and seeds). Refuses folders whose runs are not
-the same variants and seeds in the same order.
+the same variants and seeds in the same order, or of another study seed. A folder of committed
+summaries (docs/results/<study>/ with protocol.json and config.json, no protocol.npz) pairs too.
 
   python tools/paired_runs.py results/hexarotor/fast8_safe_cpu:4d:local+logistic \\
       results/hexarotor/fast8_safe_delta001:4d:safe results/hexarotor/fast8_safe_delta001:12d_stable:safe \\
@@ -21,10 +22,13 @@ import sys
 import numpy as np
 
 from experiments.hexarotor.plot import paired_vs, per_variant, versus_per_variant
+from experiments.hexarotor.run import run_layout
 
 
 def load(spec: str):
-    """'FOLDER:METHOD' -> (cells, cell_idx, seed_idx, per-run E_t at the best) of that protocol run."""
+    """'FOLDER:METHOD' -> (cells, cell_idx, seed_idx, study seed or None, per-run E_t at the best) of
+    that protocol run. The runs' order is protocol.npz's; a folder of summaries without it (e.g.
+    docs/results/...) takes the study's layout (`run.run_layout`) from config.json's seeds."""
     folder, sep, method = spec.partition(":")
     if not sep or not method:
         raise ValueError(f"expected FOLDER:METHOD, got {spec!r}")
@@ -32,18 +36,32 @@ def load(spec: str):
         res = json.load(f)
     if method not in res["best"]:
         raise ValueError(f"{folder}: no method {method!r}; it has {sorted(res['best'])}")
-    z = np.load(os.path.join(folder, "protocol.npz"))
-    return (res["cells"], z["cell_idx"], z["seed_idx"],
-            np.asarray(res["best"][method]["tracking_error_m"], float))
+    config = os.path.join(folder, "config.json")
+    study = json.load(open(config)) if os.path.exists(config) else {}
+    e_t = np.asarray(res["best"][method]["tracking_error_m"], float)
+    npz = os.path.join(folder, "protocol.npz")
+    if os.path.exists(npz):
+        z = np.load(npz)
+        cell_idx, seed_idx = z["cell_idx"], z["seed_idx"]
+    elif "seeds" in study:
+        cell_idx, seed_idx = run_layout(len(res["cells"]), int(study["seeds"]))
+        if len(cell_idx) != len(e_t):
+            raise ValueError(f"{folder}: {len(e_t)} runs of {method!r}, but config.json's "
+                             f"{len(res['cells'])} cells x {study['seeds']} seeds are {len(cell_idx)}")
+    else:
+        raise ValueError(f"{folder}: neither protocol.npz nor config.json's seeds give the runs' order")
+    return res["cells"], cell_idx, seed_idx, study.get("seed"), e_t
 
 
 def compare(ref: str, others: list[str]) -> dict:
-    cells, cell_idx, seed_idx, r = load(ref)
+    cells, cell_idx, seed_idx, seed, r = load(ref)
     out = {}
     for spec in others:
-        c, ci, si, v = load(spec)
+        c, ci, si, s, v = load(spec)
         if c != cells or not np.array_equal(ci, cell_idx) or not np.array_equal(si, seed_idx):
             raise ValueError(f"{spec}: its runs are not {ref}'s variants and seeds in the same order")
+        if None not in (seed, s) and s != seed:
+            raise ValueError(f"{spec}: study seed {s}, but {ref}'s is {seed}: its runs start elsewhere")
         d = paired_vs({"ref": r, "other": v}, "ref", higher_is_better=False)["other"]
         out[spec] = dict(paired_tracking_error_m=d, **versus_per_variant(
             per_variant(r, cell_idx, len(cells), np.mean), per_variant(v, cell_idx, len(cells), np.mean)))

@@ -71,6 +71,13 @@ class StudyConfig(study_config.StudyConfig):
     # per-space overrides of safe_lengthscale, e.g. {"4d" = 0.05} (the fast task's CPU evidence,
     # docs/study_hexarotor.md: the 4-D box wants 0.05, 12d_stable the default 0.2)
     safe_lengthscale_by_space: dict = dataclasses.field(default_factory=dict)
+    # the margin GP's hyperparameters (SafeSearchConfig.safety_hyperparameters): "fixed" (the
+    # lengthscale above in every dimension) or "fit" (ML-II every round, one lengthscale per
+    # dimension inside safe_lengthscale_bounds, starting from the lengthscale above). The upper
+    # bound caps how far a few safe points vouch: the fit without a cap (1.0) is over-confident.
+    safe_hyperparameters: str = setting("fixed", choices=safe_search.SAFETY_HYPERPARAMETERS)
+    safe_lengthscale_bounds: tuple[float, ...] = setting(safe_search.SafeSearchConfig.safety_lengthscale_bounds,
+                                                         above=0, hi=10)
     # q > 1: "per_pick" (each pick P(safe) >= 1 - delta) or "split" (delta / q per pick, so that
     # P(any pick of a round fails) <= delta): SafeSearchConfig.batch_delta
     safe_batch_delta: str = setting("per_pick", choices=safe_search.BATCH_DELTA)
@@ -101,6 +108,9 @@ class StudyConfig(study_config.StudyConfig):
             except FieldError as e:
                 fail(e.field, e.reason)
         object.__setattr__(self, "safe_lengthscale_by_space", checked)
+        lo_hi = self.safe_lengthscale_bounds
+        if len(lo_hi) != 2 or lo_hi[0] > lo_hi[1]:
+            fail("safe_lengthscale_bounds", f"must be [lower, upper] with 0 < lower <= upper <= 10, got {list(lo_hi)}")
         try:
             self.safe_config()
         except ValueError as e:
@@ -120,10 +130,13 @@ class StudyConfig(study_config.StudyConfig):
 
     def safe_config(self, space: str | None = None) -> safe_search.SafeSearchConfig:
         """The safe methods' settings: SafeSearchConfig with the study's delta and box, log coordinates,
-        and the margin GP's lengthscale of `space` (safe_lengthscale_by_space, else safe_lengthscale)."""
+        the margin GP's lengthscale of `space` (safe_lengthscale_by_space, else safe_lengthscale;
+        with safe_hyperparameters "fit" the fit's start) and its fit settings."""
         lengthscale = self.safe_lengthscale_by_space.get(space, self.safe_lengthscale)
         return safe_search.SafeSearchConfig(delta=self.safe_delta, box_frac=self.safe_box_frac,
                                             safety_lengthscale=lengthscale,
+                                            safety_hyperparameters=self.safe_hyperparameters,
+                                            safety_lengthscale_bounds=tuple(self.safe_lengthscale_bounds),
                                             batch_delta=self.safe_batch_delta, coordinates="log")
 
 

@@ -68,12 +68,16 @@ def episode_spec(cfg: StudyConfig):
     return mh.spec_for(mh.stack_tasks(tasks), phases=cfg.preset)
 
 
+def run_layout(num_cells: int, seeds: int):
+    """The runs of a phase: cells x seeds, seed fastest. Returns (cell index per run, seed per run)."""
+    return np.repeat(np.arange(num_cells), seeds), np.tile(np.arange(seeds), num_cells)
+
+
 def runs_for(cfg: StudyConfig, cells, tasks, seeds):
-    """Runs = cells x seeds (seed fastest). Returns (cell index per run, seed per run, Task (R,), PRNG
+    """Runs = cells x seeds (`run_layout`). Returns (cell index per run, seed per run, Task (R,), PRNG
     key per run). A run's key comes from (study seed, cell name, seed index): the same cell and seed
     start from the same initial design in every phase, so phases compare paired runs."""
-    cell_idx = np.repeat(np.arange(len(cells)), seeds)
-    seed_idx = np.tile(np.arange(seeds), len(cells))
+    cell_idx, seed_idx = run_layout(len(cells), seeds)
     batch = jax.tree_util.tree_map(jnp.asarray, mh.stack_tasks([tasks[i] for i in cell_idx]))
     base = jax.random.PRNGKey(cfg.seed)
     ids = np.array([zlib.crc32("/".join(cells[c]).encode()) % (2**31) for c in cell_idx])

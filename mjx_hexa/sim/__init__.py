@@ -22,7 +22,15 @@ from .gradients import (
     reward_and_grad,
     smoothed_gradient,
 )
-from .model import DIFFERENTIABLE_ITERATIONS, FRICTION_PRESETS, HexaParams, build_mjcf, build_model, friction_of, put_model
+from .model import (
+    DIFFERENTIABLE_ITERATIONS,
+    FRICTION_PRESETS,
+    HexaParams,
+    build_mjcf,
+    build_model,
+    friction_of,
+    put_model,
+)
 from .rewards import FAILURE_REWARD, RewardWeights, episode_reward
 from .rollout import Metrics, RolloutOptions, batch_rollout, rollout
 from .scene import ControllerModel, Scene, control_law, make_scene

@@ -14,10 +14,10 @@ Use float64 scenes for exact gradients through contact (float32 gave NaN at cont
 
 from __future__ import annotations
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
-
-import dataclasses
 
 from .model import DIFFERENTIABLE_ITERATIONS, HexaParams
 from .rollout import RolloutOptions, batch_rollout, rollout

@@ -12,9 +12,8 @@ import time
 import numpy as np
 import pytest
 
-from mjx_hexa.app import learn
+from mjx_hexa.app import LiveReport, learn, write_report
 from mjx_hexa.learning import runlog
-from mjx_hexa.app import LiveReport, write_report
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 EXAMPLES = os.path.join(ROOT, "docs", "examples")

@@ -8,8 +8,15 @@ import numpy as np
 import pytest
 
 import mjx_hexa as mh
-from mjx_hexa.app import cli, learn
-from mjx_hexa.app import export_gains, gains_document, load_gains, physical_gains, yaml_lite
+from mjx_hexa.app import (
+    cli,
+    export_gains,
+    gains_document,
+    learn,
+    load_gains,
+    physical_gains,
+    yaml_lite,
+)
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 J = mh.HexaParams().airframe_inertia_kgm2

@@ -13,11 +13,10 @@ import time
 
 import numpy as np
 import pytest
-
-import mjx_hexa as mh
 from stand_in import log_peak_for
 
-from mjx_hexa.app import cli, interrupts, learn, outdir
+import mjx_hexa as mh
+from mjx_hexa.app import cli, learn, outdir
 from mjx_hexa.app import config as cfgm
 from mjx_hexa.learning import runlock, runlog
 from mjx_hexa.sim.evaluation import evaluate_in_chunks
@@ -236,7 +235,7 @@ def test_out_folder_is_checked_before_any_work(tmp_path, capsys):
                        (a_file, "exists and is not a folder")]:
         rc = cli.main(["evaluate", "-c", TINY, "-q", "--out", str(out)])
         err = capsys.readouterr().err
-        assert rc == 2 and f"error: run.out: " in err and words in err and "Errno" not in err
+        assert rc == 2 and "error: run.out: " in err and words in err and "Errno" not in err
     rc = cli.main(["learn", "-c", TINY, "-q", "--out", str(a_file / "sub")])
     assert rc == 2 and "run.out: cannot create the folder" in capsys.readouterr().err
     assert time.perf_counter() - t0 < 30  # refused before compiling anything (a jit takes longer)

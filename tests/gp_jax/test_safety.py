@@ -190,6 +190,27 @@ def test_delta_and_box_frac_are_data_no_recompile():
     assert maximize._cache_size() == n and float(a[0]) != float(b[0])
 
 
+def test_fitted_margin_lengthscales_stop_at_the_cap_so_few_points_vouch_only_so_far():
+    # margins that vary along x0 only, on a 6 x 6 grid in [0.35, 0.65]^2: ML-II sends the flat
+    # direction's lengthscale to its upper bound, and the bound decides how far past the data the
+    # model vouches for safety along it
+    g = np.linspace(0.35, 0.65, 6)
+    X = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2)
+    margin = 0.5 + 0.5 * np.sin(20 * (X[:, 0] - 0.5))
+    far, near = jnp.array([[0.55, 0.95]]), jnp.array([[0.55, 0.65]])  # 0.3 and 0 past the grid in x1
+    out = {}
+    for upper in (0.2, 1.0):
+        cfg = safe_search.SafeSearchConfig(safety_hyperparameters="fit", safety_lengthscale=0.05,
+                                           safety_lengthscale_bounds=(0.02, upper))
+        model, info = jax.jit(lambda k, X, m, mk: safe_search.fit_safety(cfg, k, X, m, mk))(
+            jax.random.PRNGKey(0), X, margin, np.ones(len(X), bool))
+        ls = np.asarray(model.posterior.params.kernel.lengthscale)
+        assert bool(info.ok) and ls[1] == pytest.approx(upper, rel=1e-6) and 0.02 < ls[0] < 0.2
+        out[upper] = float(prob_safe(model, far)[0]), float(prob_safe(model, near)[0])
+    assert out[1.0][0] > 0.999 and out[0.2][0] < 0.95  # uncapped: sure 0.3 away; capped: not at delta 0.05
+    assert out[0.2][1] > 0.999  # at the edge of the data both are sure
+
+
 def test_errors_name_the_field():
     X, margin, model = _one_d_safety()
     C, valid = safe_search.region_centres(X, X[:, 0], margin > 0, margin, np.ones(4, bool), 4)

@@ -1,6 +1,5 @@
 """Shared, compiled-once fixtures for the simulation tests (each MJX jit costs seconds on CPU)."""
 
-import os
 
 import numpy as np
 import pytest
