@@ -171,7 +171,7 @@ def lone_learn(budget, placement, use_placement):
     print(f"  learn budget={budget} on {device or jax.devices()[0]}: {res.run_s:.1f} s after "
           f"{res.compile_s:.1f} s of compilation", flush=True)
     return dict(budget=budget, use_placement=use_placement, placement=dataclasses.asdict(placement),
-                device=str(device or jax.devices()[0]), compile_s=res.compile_s, run_s=res.run_s,
+                learn_device=str(device or jax.devices()[0]), compile_s=res.compile_s, run_s=res.run_s,
                 wall_s=wall, per_episode_s=res.run_s / budget, best_reward=float(np.max(y)),
                 steps_per_episode=spec.num_control_steps(mh.make_scene().params.timestep_s))
 
