@@ -49,6 +49,9 @@ class SafeSearchConfig:
       assumes a known kernel: an ML-II fit to a handful of mostly safe points tends to long
       lengthscales, i.e. over-confidence, and costs a fit per round. "fit": ML-II
       (`safety.fit_safety_model`, safety_fit_* settings) with restart 0 at those values.
+    safety_fit_until: with "fit", fit only while fewer than this many episodes are observed and
+      keep the fixed values after (0: fit every round). A bold model while the safe set is far
+      from its edge, a cautious one once the search closes on it.
     nonfinite_margin: the margin stored for a NaN/inf margin (the row is flagged failed); margins
       are best normalised to about [-1, 1].
     coordinates: what the GPs and the boxes see: "linear" (the box scaled to the unit cube) or
@@ -77,6 +80,7 @@ class SafeSearchConfig:
     safety_fit_restarts: int = 4
     safety_fit_steps: int = 100
     safety_fit_optimizer: str = "lbfgs"
+    safety_fit_until: int = 0
     safety_lengthscale_bounds: tuple = safem.LENGTHSCALE_BOUNDS
     safety_variance_bounds: tuple = safem.VARIANCE_BOUNDS
     nonfinite_margin: float = -1.0
@@ -92,7 +96,7 @@ class SafeSearchConfig:
         for name in ("max_centres", "num_samples_per_box", "num_restarts_per_box", "safety_fit_restarts"):
             if int(getattr(self, name)) < 1:
                 raise validation.FieldError(f"SafeSearchConfig.{name}", f"must be >= 1, got {getattr(self, name)}")
-        for name in ("num_steps", "safety_fit_steps"):
+        for name in ("num_steps", "safety_fit_steps", "safety_fit_until"):
             if getattr(self, name) < 0:
                 raise validation.FieldError(f"SafeSearchConfig.{name}", f"must be >= 0, got {getattr(self, name)}")
         validation.check_choice(self.coordinates, "SafeSearchConfig.coordinates", COORDINATES)
@@ -291,18 +295,24 @@ def propose_safe_batch(
 # --------------------------------------------------------------------------- BOConfig / BOState adaptors
 def fit_safety(safe: SafeSearchConfig, key, X_unit, margin, mask):
     """The safety GP of `safe`'s settings on a buffer X_unit: (n, d), margin: (n,), mask: (n,):
-    (SafetyModel, FitInfo) (`FitInfo.empty()` for fixed hyperparameters)."""
+    (SafetyModel, FitInfo) (`FitInfo.empty()` for fixed hyperparameters; with safety_fit_until,
+    the fitted model while fewer than that many rows are observed, the fixed one after)."""
     d = jnp.shape(X_unit)[1]
     start = safem.default_params(d, safe.safety_kernel, safe.safety_lengthscale, safe.safety_variance,
                                  safe.safety_noise)
     if safe.safety_hyperparameters == "fixed":
         return safem.condition_safety_model(start, X_unit, margin, mask), fitm.FitInfo.empty()
-    return safem.fit_safety_model(
+    fitted, info = safem.fit_safety_model(
         key, X_unit, margin, mask, kernel_kind=safe.safety_kernel, num_restarts=safe.safety_fit_restarts,
         num_steps=safe.safety_fit_steps, optimizer=safe.safety_fit_optimizer,
         lengthscale_bounds=safe.safety_lengthscale_bounds, variance_bounds=safe.safety_variance_bounds,
         init_params=start, return_info=True,
     )
+    if safe.safety_fit_until == 0:
+        return fitted, info
+    early = jnp.sum(jnp.asarray(mask, bool)) < safe.safety_fit_until
+    fixed = safem.condition_safety_model(start, X_unit, margin, mask)
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(early, a, b), fitted, fixed), info
 
 
 def propose_safe(config: bo.BOConfig, safe: SafeSearchConfig, state: bo.BOState, margin, key, delta=None,

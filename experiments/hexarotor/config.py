@@ -78,6 +78,9 @@ class StudyConfig(study_config.StudyConfig):
     safe_hyperparameters: str = setting("fixed", choices=safe_search.SAFETY_HYPERPARAMETERS)
     safe_lengthscale_bounds: tuple[float, ...] = setting(safe_search.SafeSearchConfig.safety_lengthscale_bounds,
                                                          above=0, hi=10)
+    # with "fit": fit only while fewer than this many episodes are observed, the fixed lengthscale
+    # after (0: fit every round)
+    safe_fit_until: int = setting(0, lo=0)
     # q > 1: "per_pick" (each pick P(safe) >= 1 - delta) or "split" (delta / q per pick, so that
     # P(any pick of a round fails) <= delta): SafeSearchConfig.batch_delta
     safe_batch_delta: str = setting("per_pick", choices=safe_search.BATCH_DELTA)
@@ -137,6 +140,7 @@ class StudyConfig(study_config.StudyConfig):
                                             safety_lengthscale=lengthscale,
                                             safety_hyperparameters=self.safe_hyperparameters,
                                             safety_lengthscale_bounds=tuple(self.safe_lengthscale_bounds),
+                                            safety_fit_until=self.safe_fit_until,
                                             batch_delta=self.safe_batch_delta, coordinates="log")
 
 

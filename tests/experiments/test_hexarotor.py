@@ -154,16 +154,17 @@ def test_safe_lengthscale_by_space_sets_each_safe_methods_margin_gp():
 def test_safe_hyperparameters_fit_reaches_every_safe_method_with_its_bounds():
     cfg = cfgm.load_config("experiments/hexarotor/small.toml", {
         "safe_spaces": ["4d", "12d_stable"], "safe_hyperparameters": "fit", "safe_lengthscale_bounds": [0.02, 0.2],
-        "safe_lengthscale_by_space": {"4d": 0.05}})
+        "safe_lengthscale_by_space": {"4d": 0.05}, "safe_fit_until": 10})
     safe = [m.safe for m in runm.protocol_methods(cfg, runm.episode_spec(cfg)) if m.kind == "safe"]
-    assert [(s.safety_hyperparameters, s.safety_lengthscale_bounds, s.safety_lengthscale) for s in safe] == [
-        ("fit", (0.02, 0.2), 0.05), ("fit", (0.02, 0.2), 0.2)]
+    assert [(s.safety_hyperparameters, s.safety_lengthscale_bounds, s.safety_lengthscale, s.safety_fit_until)
+            for s in safe] == [("fit", (0.02, 0.2), 0.05, 10), ("fit", (0.02, 0.2), 0.2, 10)]
     default = cfgm.load_config("experiments/hexarotor/small.toml").safe_config("4d")
     assert (default.safety_hyperparameters, default.safety_lengthscale_bounds) == ("fixed", (0.01, 1.0))
     for bad, match in (({"safe_lengthscale_bounds": [0.3, 0.2]}, r"safe_lengthscale_bounds: must be \[lower, upper\]"),
                        ({"safe_lengthscale_bounds": [0.1]}, r"safe_lengthscale_bounds: must be \[lower, upper\]"),
                        ({"safe_lengthscale_bounds": [0.0, 0.2]}, r"safe_lengthscale_bounds\[0\]: must be > 0"),
-                       ({"safe_hyperparameters": "ml"}, r"safe_hyperparameters: must be one of")):
+                       ({"safe_hyperparameters": "ml"}, r"safe_hyperparameters: must be one of"),
+                       ({"safe_fit_until": -1}, r"safe_fit_until: must be >= 0")):
         with pytest.raises(ValueError, match=match):
             cfgm.load_config("experiments/hexarotor/small.toml", bad)
 

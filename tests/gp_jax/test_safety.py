@@ -209,6 +209,16 @@ def test_fitted_margin_lengthscales_stop_at_the_cap_so_few_points_vouch_only_so_
         out[upper] = float(prob_safe(model, far)[0]), float(prob_safe(model, near)[0])
     assert out[1.0][0] > 0.999 and out[0.2][0] < 0.95  # uncapped: sure 0.3 away; capped: not at delta 0.05
     assert out[0.2][1] > 0.999  # at the edge of the data both are sure
+    # safety_fit_until: the fit while fewer rows than that are observed (36 here), the fixed 0.05 after
+    for until, expect in ((37, (None, 0.2)), (36, (0.05, 0.05)), (10, (0.05, 0.05))):
+        cfg = safe_search.SafeSearchConfig(safety_hyperparameters="fit", safety_lengthscale=0.05,
+                                           safety_lengthscale_bounds=(0.02, 0.2), safety_fit_until=until)
+        model, _ = jax.jit(lambda k, X, m, mk: safe_search.fit_safety(cfg, k, X, m, mk))(
+            jax.random.PRNGKey(0), X, margin, np.ones(len(X), bool))
+        ls = np.asarray(model.posterior.params.kernel.lengthscale)
+        assert ls[1] == pytest.approx(expect[1]) and (expect[0] is None or ls[0] == pytest.approx(expect[0]))
+    with pytest.raises(ValueError, match="safety_fit_until must be >= 0, got -1"):
+        safe_search.SafeSearchConfig(safety_fit_until=-1)
 
 
 def test_errors_name_the_field():
