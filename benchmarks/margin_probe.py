@@ -22,6 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import mjx_hexa as mh
+from gp_jax.coordinates import log_from_unit, log_to_unit
 from mjx_hexa.learning import GainObjective
 from mjx_hexa.learning.runlog import device_info
 from mjx_hexa.sim.gains import search_space
@@ -43,12 +44,13 @@ def main(argv=None):
     task = mh.make_task(a.shape, a.surface, preset=a.preset)
     space = search_space(a.space)
     objective = GainObjective(space, mh.spec_for(task, phases=a.preset))
-    lo, hi = np.log(space.lower_upper()[0]), np.log(space.lower_upper()[1])
-    u0 = (np.log(np.clip(space.project(mh.DEFAULT_GAINS), *np.exp([lo, hi]))) - lo) / (hi - lo)
+    bounds = np.stack(space.lower_upper())
     rng = np.random.default_rng(a.seed)
-    U = np.clip(u0 + (rng.uniform(size=(a.points, space.dim)) - 0.5) * a.box_frac, 0.0, 1.0)
-    U[0] = u0
-    X = np.exp(lo + U * (hi - lo))
+    with jax.enable_x64(True):  # the log-coordinate maps are float64
+        u0 = np.asarray(log_to_unit(np.clip(space.project(mh.DEFAULT_GAINS), *bounds), bounds))
+        U = np.clip(u0 + (rng.uniform(size=(a.points, space.dim)) - 0.5) * a.box_frac, 0.0, 1.0)
+        U[0] = u0
+        X = np.asarray(log_from_unit(U, bounds))
     scene = mh.make_scene()
     obs = jax.jit(lambda x, t: objective(scene, x, t))(jnp.asarray(X[None]), mh.broadcast_task(task, 1))
     failed = np.asarray(obs.failed)[0]

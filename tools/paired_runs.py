@@ -36,8 +36,10 @@ def load(spec: str):
         res = json.load(f)
     if method not in res["best"]:
         raise ValueError(f"{folder}: no method {method!r}; it has {sorted(res['best'])}")
-    config = os.path.join(folder, "config.json")
-    study = json.load(open(config)) if os.path.exists(config) else {}
+    study = {}
+    if os.path.exists(os.path.join(folder, "config.json")):
+        with open(os.path.join(folder, "config.json")) as f:
+            study = json.load(f)
     e_t = np.asarray(res["best"][method]["tracking_error_m"], float)
     npz = os.path.join(folder, "protocol.npz")
     if os.path.exists(npz):
