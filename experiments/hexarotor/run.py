@@ -198,7 +198,8 @@ def report_round(rnd):
 def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
     """The lock-step runs (cells x seeds, `runs_for`) of a phase's methods through the driver; every
     round is stored in out/rounds/<tag> so that a phase cut short resumes at its last finished round
-    (a replay). Returns (driver.Run, cell index per run, seed per run, Task (R,))."""
+    (a replay). Returns (driver.Run, cell index per run, seed per run, Task (R,)); the Run's run_s
+    is the time of all the phase's rounds, a replayed round's as it first ran."""
     cell_idx, seed_idx, run_tasks, keys = runs_for(cfg, cells, tasks, cfg.seeds)
     store = runlog.RoundLog(os.path.join(out, "rounds", tag),
                             meta=dict(config=cfg.to_dict(), methods=[m.name for m in methods],
@@ -212,6 +213,10 @@ def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
         report_round(rnd)  # a safe point after each stored round: a rerun replays up to here
 
     result = driver.run(methods, scene, run_tasks, keys, on_round=on_round, replay=replay)
+    if replay:  # run_s: every round's own time, those of the earlier process(es) included
+        here, result.run_s = result.run_s, float(np.nansum(store.seconds()))
+        log(f"  {len(replay)} rounds replayed; run time {result.run_s:.1f} s over all rounds "
+            f"({here:.1f} s in this process)")
     return result, cell_idx, seed_idx, run_tasks
 
 

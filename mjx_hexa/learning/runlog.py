@@ -256,6 +256,7 @@ class RoundLog:
         if not rnd.replayed:
             arrays = {f"{m}/{k}": v for m, (x, o) in enumerate(zip(rnd.x, rnd.obs))
                       for k, v in _flat(dict(x=x, y=o.y, failed=o.failed, aux=o.aux)).items()}
+            arrays["_seconds"] = np.float64(rnd.seconds)
             buf = io.BytesIO()
             np.savez(buf, **arrays)
             atomic_write(self._path(rnd.index), buf.getvalue())
@@ -265,9 +266,18 @@ class RoundLog:
         out = []
         while os.path.exists(self._path(len(out))):
             with np.load(self._path(len(out))) as z:
-                tree = _unflat({k: z[k] for k in z.files})
+                tree = _unflat({k: z[k] for k in z.files if not k.startswith("_")})
             out.append(tuple((d["x"], Observation(d["y"], d["failed"], d["aux"]))
                              for _, d in sorted(tree.items(), key=lambda kv: int(kv[0]))))
+        return out
+
+    def seconds(self) -> list:
+        """Wall seconds of each round on disk, 0, 1, ... as it ran (NaN for a file written before
+        rounds stored their time)."""
+        out = []
+        while os.path.exists(self._path(len(out))):
+            with np.load(self._path(len(out))) as z:
+                out.append(float(z["_seconds"]) if "_seconds" in z.files else float("nan"))
         return out
 
 

@@ -75,7 +75,15 @@ def test_a_phase_cut_short_resumes_at_its_last_round(tmp_path, monkeypatch):
     monkeypatch.setattr(runm.runlog.RoundLog, "append", real)
     assert not (tmp_path / "cut" / "batch.json").exists()
     assert len(list((tmp_path / "cut" / "rounds" / "batch-q2").glob("round_*.npz"))) == 4
+    store = runm.runlog.RoundLog(str(tmp_path / "cut" / "rounds" / "batch-q2"),
+                                 json.load(open(tmp_path / "cut" / "rounds" / "batch-q2" / "meta.json")))
+    first_four = store.seconds()
+    assert len(first_four) == 4 and all(s > 0 for s in first_four)
     assert runm.main(args + ["--out", str(tmp_path / "cut")]) == 0
+    # the resumed phase's run time counts the first process's rounds as they ran, not as replayed
+    every = store.seconds()
+    assert every[:4] == first_four and len(every) == 6
+    assert json.load(open(tmp_path / "cut" / "batch.json"))["variants"][0]["run_s"] == pytest.approx(sum(every))
     a, b = (np.load(tmp_path / d / "batch.npz") for d in ("full", "cut"))
     for k in a.files:
         np.testing.assert_array_equal(a[k], b[k])
