@@ -289,6 +289,8 @@ def search_cost(res, npz, base, figdir):
             m: dict(variants_halved=int(np.sum(per_variant(incumbent[m][:, 9], cell_idx, variants) <= half)),
                     variants=variants,
                     tracking_error_m=float(np.nanmean(incumbent[m][:, 9])),
+                    tracking_error_m_per_variant=[float(v) for v in per_variant(incumbent[m][:, 9], cell_idx,
+                                                                                variants)],
                     default_tracking_error_m=float(np.mean(base["default"]["tracking_error_m"])),
                     failures_per_run=float(np.mean(np.sum(npz[f"{m}/failed"][:, :10], axis=1))))
             for m in methods if incumbent[m].shape[1] >= 10}
