@@ -45,7 +45,8 @@ class SafeSearchConfig:
       (random samples, the best feasible ones refined by projected Adam that keeps its best
       feasible iterate).
     safety_hyperparameters: "fixed" (default): the safety GP keeps safety_lengthscale (unit-cube
-      units, every dimension), safety_variance (of margin / RMS margin) and safety_noise, as SafeOpt
+      units: one number for every dimension, or a tuple of one per dimension, e.g. cautious along
+      the gain the margin varies with and bold along the others), safety_variance (of margin / RMS margin) and safety_noise, as SafeOpt
       assumes a known kernel: an ML-II fit to a handful of mostly safe points tends to long
       lengthscales, i.e. over-confidence, and costs a fit per round. "fit": ML-II
       (`safety.fit_safety_model`, safety_fit_* settings) with restart 0 at those values.
@@ -89,8 +90,10 @@ class SafeSearchConfig:
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
-            object.__setattr__(self, f.name, bo.check_type(f"SafeSearchConfig.{f.name}", getattr(self, f.name),
-                                                           f.type))
+            v = getattr(self, f.name)
+            kind = ("tuple[float, ...]" if f.name == "safety_lengthscale" and isinstance(v, (tuple, list))
+                    else f.type)  # one lengthscale, or one per dimension
+            object.__setattr__(self, f.name, bo.check_type(f"SafeSearchConfig.{f.name}", v, kind))
         safem.check_delta(self.delta, "SafeSearchConfig.delta")
         _check_box_frac(self.box_frac, "SafeSearchConfig.box_frac")
         for name in ("max_centres", "num_samples_per_box", "num_restarts_per_box", "safety_fit_restarts"):
@@ -112,9 +115,10 @@ class SafeSearchConfig:
         validation.check_choice(self.safety_hyperparameters, "SafeSearchConfig.safety_hyperparameters",
                                 SAFETY_HYPERPARAMETERS)
         for name in ("safety_lengthscale", "safety_variance", "safety_noise"):
-            v = getattr(self, name)
-            if not (np.isfinite(v) and v > 0):
-                raise validation.FieldError(f"SafeSearchConfig.{name}", f"must be finite and > 0, got {v}")
+            v = np.asarray(getattr(self, name), float)
+            if v.size == 0 or not (np.all(np.isfinite(v)) and np.all(v > 0)):
+                raise validation.FieldError(f"SafeSearchConfig.{name}",
+                                            f"must be finite and > 0, got {getattr(self, name)}")
         if self.safety_noise <= gpm.NOISE_FLOOR:
             raise validation.FieldError("SafeSearchConfig.safety_noise",
                                         f"must exceed the noise floor {gpm.NOISE_FLOOR}, got {self.safety_noise}")
@@ -293,11 +297,20 @@ def propose_safe_batch(
 
 
 # --------------------------------------------------------------------------- BOConfig / BOState adaptors
+def check_lengthscale(safe: SafeSearchConfig, dims: int) -> None:
+    """A per-dimension safety_lengthscale must have `dims` entries (FieldError naming the field)."""
+    ls = safe.safety_lengthscale
+    if isinstance(ls, tuple) and len(ls) != dims:
+        raise validation.FieldError("SafeSearchConfig.safety_lengthscale",
+                                    f"must be one number or {dims} (one per dimension), got {len(ls)}: {list(ls)}")
+
+
 def fit_safety(safe: SafeSearchConfig, key, X_unit, margin, mask):
     """The safety GP of `safe`'s settings on a buffer X_unit: (n, d), margin: (n,), mask: (n,):
     (SafetyModel, FitInfo) (`FitInfo.empty()` for fixed hyperparameters; with safety_fit_until,
     the fitted model while fewer than that many rows are observed, the fixed one after)."""
     d = jnp.shape(X_unit)[1]
+    check_lengthscale(safe, d)
     start = safem.default_params(d, safe.safety_kernel, safe.safety_lengthscale, safe.safety_variance,
                                  safe.safety_noise)
     if safe.safety_hyperparameters == "fixed":

@@ -172,6 +172,8 @@ def time_to_failure_margin(failed, failure_time_s, duration_s, margin_if_safe):
 
 
 def default_params(dims: int, kernel_kind: str = "matern52", lengthscale=0.3, variance=1.0, noise=1e-4):
-    """Safety-GP hyperparameters from positive values (zero mean), e.g. for a fixed model."""
-    return gpm.GPParams.create(kern.make_kernel(kernel_kind, jnp.full((dims,), lengthscale, _F64), variance),
+    """Safety-GP hyperparameters from positive values (zero mean), e.g. for a fixed model;
+    lengthscale: one number, or one per dimension."""
+    ls = jnp.broadcast_to(jnp.asarray(lengthscale, _F64), (dims,))
+    return gpm.GPParams.create(kern.make_kernel(kernel_kind, ls, variance),
                                noise, 0.0, "zero")

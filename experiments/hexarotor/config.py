@@ -8,6 +8,7 @@ A TOML file holds flat keys: the study's own fields (StudyConfig) and BO setting
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 from experiments import study_config
 from experiments.study_config import fail
@@ -69,7 +70,8 @@ class StudyConfig(study_config.StudyConfig):
     # the margin GP's lengthscale (SafeSearchConfig.safety_lengthscale, unit cube of the log gains)
     safe_lengthscale: float = setting(0.2, above=0, hi=10)
     # per-space overrides of safe_lengthscale, e.g. {"4d" = 0.05} (the fast task's CPU evidence,
-    # docs/study_hexarotor.md: the 4-D box wants 0.05, 12d_stable the default 0.2)
+    # docs/study_hexarotor.md: the 4-D box wants 0.05, 12d_stable the default 0.2), or one per
+    # gain of the space, e.g. {"4d" = [0.05, 0.05, 0.05, 0.2]} (Kt_xx, Kt_yy, Kv_x, Kv_y)
     safe_lengthscale_by_space: dict = dataclasses.field(default_factory=dict)
     # the margin GP's hyperparameters (SafeSearchConfig.safety_hyperparameters): "fixed" (the
     # lengthscale above in every dimension) or "fit" (ML-II every round, one lengthscale per
@@ -99,18 +101,28 @@ class StudyConfig(study_config.StudyConfig):
         if len(self.cmaes_popsize) != len(self.cmaes_rounds):
             fail("cmaes_rounds", f"must have one entry per cmaes_popsize, got {self.cmaes_rounds}")
         if not isinstance(self.safe_lengthscale_by_space, dict):
-            fail("safe_lengthscale_by_space", "must be a table of search space -> lengthscale, e.g. "
-                 f'{{"4d" = 0.05}}, got {self.safe_lengthscale_by_space!r}')
+            fail("safe_lengthscale_by_space", "must be a table of search space -> lengthscale (or a list of "
+                 f'one per gain), e.g. {{"4d" = 0.05}}, got {self.safe_lengthscale_by_space!r}')
         checked = {}
         limits = self.__dataclass_fields__["safe_lengthscale"].metadata  # the same range as safe_lengthscale
         for space, value in self.safe_lengthscale_by_space.items():
             if space not in SPACES:
                 fail(f"safe_lengthscale_by_space.{space}", f"unknown search space; allowed: {list(SPACES)}")
+            name, dims = f"safe_lengthscale_by_space.{space}", SEARCH_SPACES[space].dim
             try:
-                checked[space] = bo.check_type(f"safe_lengthscale_by_space.{space}", value, "float", **limits)
+                checked[space] = bo.check_type(name, value, "tuple[float, ...]" if isinstance(value, (list, tuple))
+                                               else "float", **limits)
             except FieldError as e:
                 fail(e.field, e.reason)
+            if isinstance(checked[space], tuple) and len(checked[space]) != dims:
+                gains = ", ".join(SEARCH_SPACES[space].names)
+                fail(name, f"must be one lengthscale or {dims}, one per gain ({gains}), got {list(value)}")
         object.__setattr__(self, "safe_lengthscale_by_space", checked)
+        unused = sorted(set(checked) - set(self.safe_spaces) - set(self.batch_safe_spaces))
+        if unused:
+            warnings.warn(f"safe_lengthscale_by_space: no safe method uses {unused} (safe_spaces "
+                          f"{list(self.safe_spaces)}, batch_safe_spaces {list(self.batch_safe_spaces)}); "
+                          "those entries have no effect", UserWarning, stacklevel=2)
         lo_hi = self.safe_lengthscale_bounds
         if len(lo_hi) != 2 or lo_hi[0] > lo_hi[1]:
             fail("safe_lengthscale_bounds", f"must be [lower, upper] with 0 < lower <= upper <= 10, got {list(lo_hi)}")

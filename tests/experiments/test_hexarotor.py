@@ -151,12 +151,29 @@ def test_safe_lengthscale_by_space_sets_each_safe_methods_margin_gp():
     assert runm.batch_methods(cfg, spec, 2, cfg.n_init + 4)[1].safe.safety_lengthscale == 0.3
     assert cfg.to_dict()["safe_lengthscale_by_space"] == {"4d": 0.05}
     assert cfgm.load_config("experiments/hexarotor/small.toml").safe_lengthscale_by_space == {}
+    with pytest.warns(UserWarning, match=r"safe_lengthscale_by_space: no safe method uses \['12d'\]"):
+        cfgm.load_config("experiments/hexarotor/small.toml", {"safe_spaces": ["4d"],
+                                                              "safe_lengthscale_by_space": {"4d": 0.05, "12d": 0.1}})
     for bad, match in (({"5d": 0.1}, r"safe_lengthscale_by_space\.5d: unknown search space"),
                        ({"4d": 0.0}, r"safe_lengthscale_by_space\.4d: must be > 0 and <= 10, got 0\.0"),
                        ({"4d": "x"}, r"safe_lengthscale_by_space\.4d: must be a number"),
                        ([0.1], r"safe_lengthscale_by_space: must be a table")):
         with pytest.raises(ValueError, match=match):
             cfgm.load_config("experiments/hexarotor/small.toml", {"safe_lengthscale_by_space": bad})
+
+
+def test_safe_lengthscale_by_space_takes_one_lengthscale_per_gain():
+    overrides = dict(parse_override(s, flat=True) for s in (
+        "safe_spaces=['4d', '12d_stable']", "safe_lengthscale_by_space={4d = [0.05, 0.05, 0.05, 0.2]}"))
+    cfg = cfgm.load_config("experiments/hexarotor/small.toml", overrides)
+    safe = [m for m in runm.protocol_methods(cfg, runm.episode_spec(cfg)) if m.kind == "safe"]
+    assert [m.safe.safety_lengthscale for m in safe] == [(0.05, 0.05, 0.05, 0.2), 0.2]
+    assert json.loads(json.dumps(cfg.to_dict()))["safe_lengthscale_by_space"] == {"4d": [0.05, 0.05, 0.05, 0.2]}
+    for bad, match in (([0.1, 0.2], r"safe_lengthscale_by_space\.4d: must be one lengthscale or 4, one per gain "
+                                    r"\(Kt_xx, Kt_yy, Kv_x, Kv_y\), got \[0\.1, 0\.2\]"),
+                       ([0.1, 0.0, 0.1, 0.1], r"safe_lengthscale_by_space\.4d\[1\]: must be > 0")):
+        with pytest.raises(ValueError, match=match):
+            cfgm.load_config("experiments/hexarotor/small.toml", {"safe_lengthscale_by_space": {"4d": bad}})
 
 
 def test_safe_hyperparameters_fit_reaches_every_safe_method_with_its_bounds():

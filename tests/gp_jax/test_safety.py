@@ -221,6 +221,30 @@ def test_fitted_margin_lengthscales_stop_at_the_cap_so_few_points_vouch_only_so_
         safe_search.SafeSearchConfig(safety_fit_until=-1)
 
 
+def test_a_fixed_lengthscale_per_dimension_vouches_far_along_the_long_one_only():
+    # one safe point at the centre: a step along x1 (lengthscale 0.2) is the isotropic 0.2 model's
+    # step, one along x0 (0.05) the isotropic 0.05 model's, so the model is bold along x1 only
+    X, margin, mask, key = jnp.array([[0.5, 0.5]]), jnp.array([0.5]), np.ones(1, bool), jax.random.PRNGKey(0)
+
+    def model(ls):
+        return safe_search.fit_safety(safe_search.SafeSearchConfig(safety_lengthscale=ls), key, X, margin, mask)[0]
+
+    along0, along1 = jnp.array([[0.6, 0.5]]), jnp.array([[0.5, 0.6]])
+    aniso = model((0.05, 0.2))
+    p0, p1 = float(prob_safe(aniso, along0)[0]), float(prob_safe(aniso, along1)[0])
+    assert p0 == pytest.approx(float(prob_safe(model(0.05), along0)[0]), abs=1e-12)
+    assert p1 == pytest.approx(float(prob_safe(model(0.2), along1)[0]), abs=1e-12)
+    assert p1 > 0.7 > 0.6 > p0
+    assert float(prob_safe(model((0.2, 0.2)), along0)[0]) == pytest.approx(float(prob_safe(model(0.2), along0)[0]),
+                                                                         abs=1e-15)
+    with pytest.raises(ValueError, match=r"SafeSearchConfig.safety_lengthscale must be one number or 2 \(one per dimension\), got 3"):
+        model((0.1, 0.1, 0.1))
+    with pytest.raises(ValueError, match=r"SafeSearchConfig.safety_lengthscale\[1\] must be a number"):
+        safe_search.SafeSearchConfig(safety_lengthscale=(0.1, "x"))
+    with pytest.raises(ValueError, match=r"SafeSearchConfig.safety_lengthscale must be finite and > 0"):
+        safe_search.SafeSearchConfig(safety_lengthscale=(0.1, 0.0))
+
+
 def test_errors_name_the_field():
     X, margin, model = _one_d_safety()
     C, valid = safe_search.region_centres(X, X[:, 0], margin > 0, margin, np.ones(4, bool), 4)
