@@ -46,9 +46,10 @@ class SafeSearchConfig:
       feasible iterate).
     safety_hyperparameters: "fixed" (default): the safety GP keeps safety_lengthscale (unit-cube
       units: one number for every dimension, or a tuple of one per dimension, e.g. cautious along
-      the gain the margin varies with and bold along the others), safety_variance (of margin / RMS margin) and safety_noise, as SafeOpt
-      assumes a known kernel: an ML-II fit to a handful of mostly safe points tends to long
-      lengthscales, i.e. over-confidence, and costs a fit per round. "fit": ML-II
+      the gain the margin varies with and bold along the others), safety_variance (of margin /
+      RMS margin) and safety_noise, as SafeOpt assumes a known kernel: an ML-II fit to a handful
+      of mostly safe points tends to long lengthscales, i.e. over-confidence, and costs a fit per
+      round. "fit": ML-II
       (`safety.fit_safety_model`, safety_fit_* settings) with restart 0 at those values.
     safety_fit_until: with "fit", fit only while fewer than this many episodes are observed and
       keep the fixed values after (0: fit every round). A bold model while the safe set is far
