@@ -65,6 +65,8 @@ class Method:
         if self.config.dims != self.objective.bounds.shape[1]:
             raise ValueError(f"method {self.name}: config.dims = {self.config.dims} but the objective's "
                              f"search space has {self.objective.bounds.shape[1]} dimensions")
+        if self.kind == "safe":  # a per-dimension margin lengthscale of the wrong length, before any compile
+            safe_search.check_lengthscale(self.safe, self.config.dims)
         object.__setattr__(self, "config", dataclasses.replace(
             self.config, failure_value=self.objective.failure_value))
 

@@ -91,6 +91,11 @@ def test_safe_method_needs_margins_and_its_own_kind():
                    None, jnp.zeros((1, 1)), jax.random.PRNGKey(0)[None])
     with pytest.raises(ValueError, match="safe settings are for kind 'safe'"):
         Method("b", config, _NoMargin(), safe=SAFE)
+    # a margin lengthscale per dimension must match the space, checked when the method is made
+    with pytest.raises(ValueError, match=r"safety_lengthscale must be one number or 2 \(one per dimension\), got 3"):
+        Method("s", config, _NoMargin(), kind="safe", safe=safe_search.SafeSearchConfig(safety_lengthscale=(0.1, 0.1, 0.1)))
+    assert Method("s", config, _NoMargin(), kind="safe",
+                  safe=safe_search.SafeSearchConfig(safety_lengthscale=[0.1, 0.3])).safe.safety_lengthscale == (0.1, 0.3)
 
 
 @pytest.mark.parametrize("field, value, match", [
