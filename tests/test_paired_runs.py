@@ -69,3 +69,22 @@ def test_summary_folders_without_npz_take_the_studys_layout(tmp_path):
     os.remove(tmp_path / "b" / "config.json")
     with pytest.raises(ValueError, match="neither protocol.npz nor config.json"):
         paired_runs.load(f"{tmp_path / 'b'}:safe")
+
+
+def test_figure_draws_from_the_npz_and_refuses_summary_folders(tmp_path, capsys):
+    _run(tmp_path / "a", {"plain": [0.03] * 4})
+    with np.load(tmp_path / "a" / "protocol.npz") as z:
+        arrays = dict(z)
+    failed = np.array([[0, 1, 0], [0, 0, 0], [1, 0, 0], [0, 0, 1]], bool)
+    arrays.update({"plain/failed": failed, "plain/y": np.arange(12.0).reshape(4, 3),
+                   "plain/tracking_error_m": np.full((4, 3), 0.05)})
+    np.savez(tmp_path / "a" / "protocol.npz", **arrays)
+    png = tmp_path / "f.png"
+    assert paired_runs.main([f"{tmp_path / 'a'}:plain", f"{tmp_path / 'a'}:plain", "--figure", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    os.remove(tmp_path / "a" / "protocol.npz")  # a summary folder: pairs (config.json), draws nothing
+    with open(tmp_path / "a" / "config.json", "w") as f:
+        json.dump(dict(seeds=2, seed=0), f)
+    capsys.readouterr()
+    assert paired_runs.main([f"{tmp_path / 'a'}:plain", f"{tmp_path / 'a'}:plain", "--figure", str(png)]) == 2
+    assert "has no protocol.npz" in capsys.readouterr().err

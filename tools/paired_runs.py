@@ -6,12 +6,13 @@ summaries (docs/results/<study>/ with protocol.json and config.json, no protocol
 
   python tools/paired_runs.py results/hexarotor/fast8_safe_cpu:4d:local+logistic \\
       results/hexarotor/fast8_safe_delta001:4d:safe results/hexarotor/fast8_safe_delta001:12d_stable:safe \\
-      [--out paired.json]
+      [--out paired.json] [--figure learners.png]
 
 Prints JSON (and writes it to --out, since importing MuJoCo's MJX may print warnings to stdout): per
 other method, E_t at its best minus the reference's (mean and 95 % half-width over
 runs, metres; positive: worse than the reference) and on how many variants its mean E_t is at or
-below the reference's, and within 10 % of it.
+below the reference's, and within 10 % of it. --figure draws every method's failed episodes and
+the E_t of its best gains so far against episodes (mean over runs; needs each folder's protocol.npz).
 """
 
 import argparse
@@ -21,7 +22,14 @@ import sys
 
 import numpy as np
 
-from experiments.hexarotor.plot import paired_vs, per_variant, versus_per_variant
+from experiments.hexarotor.plot import (
+    _plt,
+    incumbent_error,
+    mean_ci,
+    paired_vs,
+    per_variant,
+    versus_per_variant,
+)
 from experiments.hexarotor.run import run_layout
 
 
@@ -70,17 +78,55 @@ def compare(ref: str, others: list[str]) -> dict:
     return out
 
 
+def figure(specs: list[str], path: str) -> None:
+    """Failed episodes so far per run (mean, 95 % interval) and the mean E_t of the best gains so
+    far, against episodes, one line per FOLDER:METHOD."""
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.4))
+    for spec in specs:
+        folder, _, method = spec.partition(":")
+        npz_path = os.path.join(folder, "protocol.npz")
+        if not os.path.exists(npz_path):
+            raise ValueError(f"--figure: {folder} has no protocol.npz (a summary folder has no per-episode data)")
+        z = np.load(npz_path)
+        failed = z[f"{method}/failed"]
+        n = np.arange(1, failed.shape[1] + 1)
+        mu, ci = mean_ci(np.cumsum(failed, axis=1))
+        label = f"{os.path.basename(folder.rstrip('/'))}:{method}"
+        (line,) = axes[0].plot(n, mu, label=label)
+        axes[0].fill_between(n, mu - ci, mu + ci, alpha=0.12, color=line.get_color())
+        axes[1].plot(n, np.nanmean(incumbent_error(z, method), axis=0) * 100, color=line.get_color(), label=label)
+    axes[0].set_ylabel("failed episodes so far per run (count)")
+    axes[1].set_ylabel("E_t of the best gains so far (cm, mean over runs)")
+    from matplotlib.ticker import FormatStrFormatter
+
+    axes[1].set_yscale("log")
+    axes[1].yaxis.set_major_formatter(FormatStrFormatter("%g"))
+    axes[1].yaxis.set_minor_formatter(FormatStrFormatter("%g"))
+    for ax in axes:
+        ax.set_xlabel("episodes n")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("Failed flights and tracking error per learner (all variants and seeds)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("reference", help="FOLDER:METHOD")
     ap.add_argument("others", nargs="+", help="FOLDER:METHOD, paired against the reference")
     ap.add_argument("--out", help="also write the JSON here")
+    ap.add_argument("--figure", help="also draw failures and E_t against episodes of every method here (PNG)")
     args = ap.parse_args(argv)
     try:
         text = json.dumps(dict(reference=args.reference, vs=compare(args.reference, args.others)), indent=1)
         if args.out:
             with open(args.out, "w") as f:
                 f.write(text + "\n")
+        if args.figure:
+            figure([args.reference, *args.others], args.figure)
     except (ValueError, OSError, KeyError) as e:
         print(f"paired_runs: {e}", file=sys.stderr)
         return 2
