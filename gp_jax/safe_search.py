@@ -31,6 +31,7 @@ _F64 = jnp.float64
 SAFETY_HYPERPARAMETERS = ("fixed", "fit")
 COORDINATES = ("linear", "log")
 BATCH_DELTA = ("per_pick", "split")
+BOX_SAMPLING = ("uniform", "shells")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -44,6 +45,12 @@ class SafeSearchConfig:
     num_samples_per_box, num_restarts_per_box, num_steps, learning_rate: the search in each box
       (random samples, the best feasible ones refined by projected Adam that keeps its best
       feasible iterate).
+    box_sampling: where a box's samples lie. "uniform" (default): uniform in the box. "shells":
+      sample j is the centre plus a uniform box offset shrunk by 16^(-j / (samples - 1)), so the
+      samples fill shells from the box's edge down to 1/16 of it. In many dimensions a uniform
+      sample lies about sqrt(d / 3) half-sides from the centre, where a short margin lengthscale
+      vouches for nothing; with no feasible sample the box's best candidate is its centre, an
+      observed point, and the search repeats it.
     safety_hyperparameters: "fixed" (default): the safety GP keeps safety_lengthscale (unit-cube
       units: one number for every dimension, or a tuple of one per dimension, e.g. cautious along
       the gain the margin varies with and bold along the others), safety_variance (of margin /
@@ -88,6 +95,7 @@ class SafeSearchConfig:
     nonfinite_margin: float = -1.0
     coordinates: str = "linear"
     batch_delta: str = "per_pick"
+    box_sampling: str = "uniform"
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -105,6 +113,7 @@ class SafeSearchConfig:
                 raise validation.FieldError(f"SafeSearchConfig.{name}", f"must be >= 0, got {getattr(self, name)}")
         validation.check_choice(self.coordinates, "SafeSearchConfig.coordinates", COORDINATES)
         validation.check_choice(self.batch_delta, "SafeSearchConfig.batch_delta", BATCH_DELTA)
+        validation.check_choice(self.box_sampling, "SafeSearchConfig.box_sampling", BOX_SAMPLING)
         if not self.learning_rate > 0:
             raise validation.FieldError("SafeSearchConfig.learning_rate", f"must be > 0, got {self.learning_rate}")
         for name in ("safety_lengthscale_bounds", "safety_variance_bounds"):
@@ -202,16 +211,19 @@ def maximize_safe(
     num_restarts_per_box: int = 2,
     num_steps: int = 30,
     learning_rate=0.05,
+    box_sampling: str = "uniform",
 ):
     """max acq_fn(x) subject to P(safe | x) >= 1 - delta, x in the boxes around `centres`.
 
     Args: acq_fn: x (d,) -> scalar (unit cube); centres: (k, d) unit cube, centres_valid: (k,) bool;
-      delta, box_frac, learning_rate: data. Each valid centre is itself a candidate.
+      delta, box_frac, learning_rate: data. Each valid centre is itself a candidate. box_sampling:
+      "uniform" or "shells" (SafeSearchConfig.box_sampling).
     Returns (x (d,), value): value is the acquisition at x, or -inf when no candidate passed and x
     is the fallback, the candidate with the highest P(safe).
     """
     safem.check_delta(delta)
     _check_box_frac(box_frac)
+    validation.check_choice(box_sampling, "box_sampling", BOX_SAMPLING)
     centres = jnp.asarray(centres, _F64)
     valid = jnp.asarray(centres_valid, bool)
     k, d = centres.shape
@@ -219,7 +231,11 @@ def maximize_safe(
     lo, hi = opt.local_boxes(centres, unit, box_frac)
     s = num_samples_per_box
     U = jax.random.uniform(key, (k, s, d), _F64)
-    P = (lo[:, None, :] + U * (hi - lo)[:, None, :]).at[:, 0, :].set(centres)
+    P = lo[:, None, :] + U * (hi - lo)[:, None, :]
+    if box_sampling == "shells":  # shrink sample j's offset by 16^(-j / (s - 1)): edge to 1/16 (the box is convex)
+        shrink = 16.0 ** (-jnp.arange(s, dtype=_F64) / max(s - 1, 1))
+        P = centres[:, None, :] + shrink[None, :, None] * (P - centres[:, None, :])
+    P = P.at[:, 0, :].set(centres)
     flat = P.reshape(-1, d)
     threshold = jnp.log1p(-jnp.asarray(delta, _F64))
     log_p = safem.log_probability_safe(safety, flat)
@@ -266,6 +282,7 @@ def propose_safe_batch(
     num_restarts_per_box: int = 2,
     num_steps: int = 30,
     learning_rate=0.05,
+    box_sampling: str = "uniform",
 ):
     """q safe proposals in the unit cube: (U (q, d), p_safe (q,)).
 
@@ -284,7 +301,7 @@ def propose_safe_batch(
 
     def maximize(k, acq, Xb, mb):
         return maximize_safe(k, acq, safety, delta, centres, centres_valid, box_frac, num_samples_per_box,
-                             num_restarts_per_box, num_steps, learning_rate)
+                             num_restarts_per_box, num_steps, learning_rate, box_sampling)
 
     if q == 1:
         post = gpm.posterior(params, X, y, reward_mask)
@@ -363,7 +380,7 @@ def propose_safe(config: bo.BOConfig, safe: SafeSearchConfig, state: bo.BOState,
     U, p = propose_safe_batch(
         ka, params, Xu, ys, reward_mask, safety, delta, centres, valid, config.q, config.acquisition,
         state.acq_param, box_frac, safe.num_samples_per_box, safe.num_restarts_per_box, safe.num_steps,
-        safe.learning_rate,
+        safe.learning_rate, safe.box_sampling,
     )
     x = from_model_coordinates(safe, jnp.clip(scaling.from_unit(U), model.bounds[0], model.bounds[1]),
                                state.bounds)

@@ -67,6 +67,9 @@ class StudyConfig(study_config.StudyConfig):
     batch_safe_spaces: tuple[str, ...] = setting((), choices=SPACES)
     safe_delta: float = 0.05
     safe_box_frac: float = 0.2
+    # where the safe search's samples lie in each box: "uniform" or "shells" (edge to 1/16 of the
+    # box; SafeSearchConfig.box_sampling, for many dimensions or large boxes)
+    safe_box_sampling: str = setting("uniform", choices=safe_search.BOX_SAMPLING)
     # the margin GP's lengthscale (SafeSearchConfig.safety_lengthscale, unit cube of the log gains)
     safe_lengthscale: float = setting(0.2, above=0, hi=10)
     # per-space overrides of safe_lengthscale, e.g. {"4d" = 0.05} (the fast task's CPU evidence,
@@ -153,7 +156,8 @@ class StudyConfig(study_config.StudyConfig):
                                             safety_hyperparameters=self.safe_hyperparameters,
                                             safety_lengthscale_bounds=tuple(self.safe_lengthscale_bounds),
                                             safety_fit_until=self.safe_fit_until,
-                                            batch_delta=self.safe_batch_delta, coordinates="log")
+                                            batch_delta=self.safe_batch_delta, box_sampling=self.safe_box_sampling,
+                                            coordinates="log")
 
 
 load_config = StudyConfig.load

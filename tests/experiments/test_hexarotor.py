@@ -169,6 +169,11 @@ def test_safe_lengthscale_by_space_takes_one_lengthscale_per_gain():
     safe = [m for m in runm.protocol_methods(cfg, runm.episode_spec(cfg)) if m.kind == "safe"]
     assert [m.safe.safety_lengthscale for m in safe] == [(0.05, 0.05, 0.05, 0.2), 0.2]
     assert json.loads(json.dumps(cfg.to_dict()))["safe_lengthscale_by_space"] == {"4d": [0.05, 0.05, 0.05, 0.2]}
+    assert cfg.safe_config("4d").box_sampling == "uniform"
+    shells = cfgm.load_config("experiments/hexarotor/small.toml", {"safe_box_sampling": "shells"})
+    assert shells.safe_config("12d_stable").box_sampling == "shells"
+    with pytest.raises(ValueError, match=r"safe_box_sampling: must be one of"):
+        cfgm.load_config("experiments/hexarotor/small.toml", {"safe_box_sampling": "gauss"})
     for bad, match in (([0.1, 0.2], r"safe_lengthscale_by_space\.4d: must be one lengthscale or 4, one per gain "
                                     r"\(Kt_xx, Kt_yy, Kv_x, Kv_y\), got \[0\.1, 0\.2\]"),
                        ([0.1, 0.0, 0.1, 0.1], r"safe_lengthscale_by_space\.4d\[1\]: must be > 0")):

@@ -245,6 +245,29 @@ def test_a_fixed_lengthscale_per_dimension_vouches_far_along_the_long_one_only()
         safe_search.SafeSearchConfig(safety_lengthscale=(0.1, 0.0))
 
 
+def test_shell_sampling_finds_safe_steps_in_many_dimensions_where_uniform_boxes_find_none():
+    # 12-D, one safe point at the centre, margin lengthscale 0.2, box 0.4, no refinement steps: a
+    # uniform sample lies ~sqrt(12 / 3) = 2 lengthscales away, where P(safe) is near the prior, so
+    # the only feasible candidate is the observed centre. Shells keep samples near it too.
+    d = 12
+    centre = jnp.full((1, d), 0.5)
+    model = safe_search.fit_safety(safe_search.SafeSearchConfig(safety_lengthscale=0.2), jax.random.PRNGKey(0),
+                                   centre, jnp.array([0.5]), np.ones(1, bool))[0]
+    out = {}
+    for sampling in safe_search.BOX_SAMPLING:
+        x, value = jax.jit(safe_search.maximize_safe, static_argnums=(1,), static_argnames=("num_steps",
+                                                                                            "box_sampling"))(
+            jax.random.PRNGKey(1), right, model, 0.01, centre, np.ones(1, bool), 0.4, num_steps=0,
+            box_sampling=sampling)
+        out[sampling] = np.asarray(x), float(value)
+    np.testing.assert_array_equal(out["uniform"][0], np.full(d, 0.5))  # repeats the observed point
+    x = out["shells"][0]
+    assert out["shells"][1] > 0.5 and np.all(np.abs(x - 0.5) <= 0.2 + 1e-12)  # a step along x0, inside the box
+    assert float(prob_safe(model, jnp.asarray(x)[None])[0]) >= 0.99
+    with pytest.raises(ValueError, match="SafeSearchConfig.box_sampling must be one of"):
+        safe_search.SafeSearchConfig(box_sampling="gauss")
+
+
 def test_errors_name_the_field():
     X, margin, model = _one_d_safety()
     C, valid = safe_search.region_centres(X, X[:, 0], margin > 0, margin, np.ones(4, bool), 4)
