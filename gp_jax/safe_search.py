@@ -50,7 +50,9 @@ class SafeSearchConfig:
       samples fill shells from the box's edge down to 1/16 of it. In many dimensions a uniform
       sample lies about sqrt(d / 3) half-sides from the centre, where a short margin lengthscale
       vouches for nothing; with no feasible sample the box's best candidate is its centre, an
-      observed point, and the search repeats it.
+      observed point, and the search repeats it. Shells also let the search sit closer to the
+      edge of P(safe) >= 1 - delta: on the hexarotor's 4-D fast task they raised the failures
+      from 0.14 to 1.10 per 50-episode run (docs/study_hexarotor.md).
     safety_hyperparameters: "fixed" (default): the safety GP keeps safety_lengthscale (unit-cube
       units: one number for every dimension, or a tuple of one per dimension, e.g. cautious along
       the gain the margin varies with and bold along the others), safety_variance (of margin /
