@@ -123,12 +123,16 @@ class BOConfig:
 
 def check_type(name, v, kind: str, choices=None, lo=None, hi=None, above=None):
     """v as the annotated type `kind` of field `name` (int, float, str, bool, tuple[T, ...] of one of
-    them, a bare tuple holding numbers, or any of them "| None"), one of `choices` and inside
-    [lo, hi] (above: an excluded lower bound) where given, elementwise for a tuple; or FieldError.
+    them, a bare tuple holding numbers, "T | tuple[T, ...]" (one value or a list of them), or any of
+    them "| None"), one of `choices` and inside [lo, hi] (above: an excluded lower bound) where
+    given, elementwise for a tuple; or FieldError.
     The one check of config values: BOConfig's fields, the CLI config's keys and the studies' fields."""
     if v is None and kind.endswith(" | None"):
         return v
     kind = kind.removesuffix(" | None")
+    if " | " in kind:  # one value, or a list of them
+        one, many = kind.split(" | ", 1)
+        return check_type(name, v, many if isinstance(v, (tuple, list)) else one, choices, lo, hi, above)
     if kind.startswith("tuple"):
         if not isinstance(v, (tuple, list)):
             raise validation.FieldError(name, f"must be a list, got {v!r}")

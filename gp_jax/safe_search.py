@@ -85,7 +85,7 @@ class SafeSearchConfig:
     learning_rate: float = 0.05
     safety_kernel: str = "matern52"
     safety_hyperparameters: str = "fixed"
-    safety_lengthscale: float = 0.2
+    safety_lengthscale: float | tuple[float, ...] = 0.2  # one for every dimension, or one per dimension
     safety_variance: float = 1.0
     safety_noise: float = 1e-4
     safety_fit_restarts: int = 4
@@ -101,10 +101,8 @@ class SafeSearchConfig:
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
-            v = getattr(self, f.name)
-            kind = ("tuple[float, ...]" if f.name == "safety_lengthscale" and isinstance(v, (tuple, list))
-                    else f.type)  # one lengthscale, or one per dimension
-            object.__setattr__(self, f.name, bo.check_type(f"SafeSearchConfig.{f.name}", v, kind))
+            object.__setattr__(self, f.name, bo.check_type(f"SafeSearchConfig.{f.name}", getattr(self, f.name),
+                                                           f.type))
         safem.check_delta(self.delta, "SafeSearchConfig.delta")
         _check_box_frac(self.box_frac, "SafeSearchConfig.box_frac")
         for name in ("max_centres", "num_samples_per_box", "num_restarts_per_box", "safety_fit_restarts"):

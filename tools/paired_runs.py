@@ -25,9 +25,10 @@ import numpy as np
 from experiments.hexarotor.plot import (
     _plt,
     incumbent_error,
-    mean_ci,
     paired_vs,
     per_variant,
+    search_cost_lines,
+    style_search_cost_axes,
     versus_per_variant,
 )
 from experiments.hexarotor.run import run_layout
@@ -89,24 +90,9 @@ def figure(specs: list[str], path: str) -> None:
         if not os.path.exists(npz_path):
             raise ValueError(f"--figure: {folder} has no protocol.npz (a summary folder has no per-episode data)")
         z = np.load(npz_path)
-        failed = z[f"{method}/failed"]
-        n = np.arange(1, failed.shape[1] + 1)
-        mu, ci = mean_ci(np.cumsum(failed, axis=1))
-        label = f"{os.path.basename(folder.rstrip('/'))}:{method}"
-        (line,) = axes[0].plot(n, mu, label=label)
-        axes[0].fill_between(n, mu - ci, mu + ci, alpha=0.12, color=line.get_color())
-        axes[1].plot(n, np.nanmean(incumbent_error(z, method), axis=0) * 100, color=line.get_color(), label=label)
-    axes[0].set_ylabel("failed episodes so far per run (count)")
-    axes[1].set_ylabel("E_t of the best gains so far (cm, mean over runs)")
-    from matplotlib.ticker import FormatStrFormatter
-
-    axes[1].set_yscale("log")
-    axes[1].yaxis.set_major_formatter(FormatStrFormatter("%g"))
-    axes[1].yaxis.set_minor_formatter(FormatStrFormatter("%g"))
-    for ax in axes:
-        ax.set_xlabel("episodes n")
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
+        search_cost_lines(axes, f"{os.path.basename(folder.rstrip('/'))}:{method}", z[f"{method}/failed"],
+                          incumbent_error(z, method))
+    style_search_cost_axes(axes)
     fig.suptitle("Failed flights and tracking error per learner (all variants and seeds)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)

@@ -113,8 +113,7 @@ class StudyConfig(study_config.StudyConfig):
                 fail(f"safe_lengthscale_by_space.{space}", f"unknown search space; allowed: {list(SPACES)}")
             name, dims = f"safe_lengthscale_by_space.{space}", SEARCH_SPACES[space].dim
             try:
-                checked[space] = bo.check_type(name, value, "tuple[float, ...]" if isinstance(value, (list, tuple))
-                                               else "float", **limits)
+                checked[space] = bo.check_type(name, value, "float | tuple[float, ...]", **limits)
             except FieldError as e:
                 fail(e.field, e.reason)
             if isinstance(checked[space], tuple) and len(checked[space]) != dims:

@@ -243,38 +243,57 @@ def incumbent_error(npz, m):
     return np.where(np.isfinite(best), out, np.nan)
 
 
+def search_cost_lines(axes, label, failed, incumbent):
+    """One method on the two episode panels: failed episodes so far per run (mean, 95 % interval;
+    failed: (runs, n)) on axes[0], the mean E_t of the incumbent (incumbent_error, m) on axes[1].
+    Returns (line colour, mean incumbent E_t in cm (n,))."""
+    n = np.arange(1, failed.shape[1] + 1)
+    mu, ci = mean_ci(np.cumsum(failed, axis=1))
+    (line,) = axes[0].plot(n, mu, label=label)
+    axes[0].fill_between(n, mu - ci, mu + ci, alpha=0.12, color=line.get_color())
+    mu_e = np.nanmean(incumbent, axis=0) * 100
+    axes[1].plot(n, mu_e, color=line.get_color(), label=label)
+    return line.get_color(), mu_e
+
+
+def log_cm_axis(ax):
+    """A log y axis with plain tick labels (cm)."""
+    from matplotlib.ticker import FormatStrFormatter
+
+    ax.set_yscale("log")
+    ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
+    ax.yaxis.set_minor_formatter(FormatStrFormatter("%g"))
+
+
+def style_search_cost_axes(axes):
+    """Labels, grid, log E_t axis and legend of the two episode panels of `search_cost_lines`."""
+    axes[0].set_ylabel("failed episodes so far per run (count)")
+    axes[1].set_ylabel("E_t of the best gains so far (cm, mean over runs)")
+    for ax in axes:
+        ax.set_xlabel("episodes n")
+        ax.grid(alpha=0.3)
+    log_cm_axis(axes[1])
+    axes[0].legend(fontsize=7)
+
+
 def search_cost(res, npz, base, figdir):
     """Failed episodes per run (mean, 95% CI over runs), and the mean E_t of the incumbent gains
     over runs, against episodes and against rounds, per method; summary rows for the 12-D vs 4-D
     and fast-start checks."""
     plt = _plt()
-    from matplotlib.ticker import FormatStrFormatter
-
     methods = res["methods"]
     incumbent = {m: incumbent_error(npz, m) for m in methods}
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.4))
     for m in methods:
-        failed = npz[f"{m}/failed"]
-        n = np.arange(1, failed.shape[1] + 1)
-        mu, ci = mean_ci(np.cumsum(failed, axis=1))
-        (line,) = axes[0].plot(n, mu, label=m)
-        axes[0].fill_between(n, mu - ci, mu + ci, alpha=0.12, color=line.get_color())
-        mu_e = np.nanmean(incumbent[m], axis=0) * 100
-        axes[1].plot(n, mu_e, color=line.get_color(), label=m)
+        colour, mu_e = search_cost_lines(axes, m, npz[f"{m}/failed"], incumbent[m])
         rounds = npz[f"{m}/obs_round"].astype(int)  # the round of each episode (0: initial design)
         last = [int(np.max(np.where(rounds[0] <= r)[0])) for r in range(int(rounds.max()) + 1)]
-        axes[2].plot(np.arange(len(last)), mu_e[last], color=line.get_color(), label=m)
-    axes[0].set_ylabel("failed episodes so far per run (count)")
-    axes[1].set_ylabel("E_t of the best gains so far (cm, mean over runs)")
+        axes[2].plot(np.arange(len(last)), mu_e[last], color=colour, label=m)
     axes[2].set_ylabel("E_t of the best gains so far (cm, mean over runs)")
-    for ax, xl in zip(axes, ("episodes n", "episodes n", "rounds (0: initial design)")):
-        ax.set_xlabel(xl)
-        ax.grid(alpha=0.3)
-    for ax in axes[1:]:
-        ax.set_yscale("log")
-        ax.yaxis.set_major_formatter(FormatStrFormatter("%g"))
-        ax.yaxis.set_minor_formatter(FormatStrFormatter("%g"))
-    axes[0].legend(fontsize=7)
+    axes[2].set_xlabel("rounds (0: initial design)")
+    axes[2].grid(alpha=0.3)
+    style_search_cost_axes(axes[:2])
+    log_cm_axis(axes[2])
     fig.suptitle("Cost of the search: failed flights and tracking error, per method (all variants and seeds)")
     fig.tight_layout()
     p = os.path.join(figdir, "search_cost.png")

@@ -261,12 +261,19 @@ class RoundLog:
             np.savez(buf, **arrays)
             atomic_write(self._path(rnd.index), buf.getvalue())
 
+    def _rounds(self):
+        """The round files on disk, 0, 1, ... without gaps, each as {key: array}."""
+        i = 0
+        while os.path.exists(self._path(i)):
+            with np.load(self._path(i)) as z:
+                yield {k: z[k] for k in z.files}
+            i += 1
+
     def replay(self) -> list:
         """[(per method: (x, Observation)), ...] of the rounds on disk, 0, 1, ... without gaps."""
         out = []
-        while os.path.exists(self._path(len(out))):
-            with np.load(self._path(len(out))) as z:
-                tree = _unflat({k: z[k] for k in z.files if not k.startswith("_")})
+        for arrays in self._rounds():
+            tree = _unflat({k: v for k, v in arrays.items() if not k.startswith("_")})
             out.append(tuple((d["x"], Observation(d["y"], d["failed"], d["aux"]))
                              for _, d in sorted(tree.items(), key=lambda kv: int(kv[0]))))
         return out
@@ -274,11 +281,7 @@ class RoundLog:
     def seconds(self) -> list:
         """Wall seconds of each round on disk, 0, 1, ... as it ran (NaN for a file written before
         rounds stored their time)."""
-        out = []
-        while os.path.exists(self._path(len(out))):
-            with np.load(self._path(len(out))) as z:
-                out.append(float(z["_seconds"]) if "_seconds" in z.files else float("nan"))
-        return out
+        return [float(a["_seconds"]) if "_seconds" in a else float("nan") for a in self._rounds()]
 
 
 def _flat(tree, prefix=""):
