@@ -117,6 +117,11 @@ def safety(res, npz, figdir):
                          failures_initial_design=mean_ci((failed & (npz[f"{m}/obs_round"] == 0)).sum(1)),
                          failures_per_variant=per_variant(failed.sum(1), npz["cell_idx"], len(res["cells"]),
                                                           np.mean).tolist(),
+                         # mean failures per run in episodes 1-10, 11-20, ...
+                         failures_per_ten_episodes=[float(failed[:, i:i + 10].sum(1).mean())
+                                                    for i in range(0, failed.shape[1], 10)],
+                         # share of episodes that fly the gains of the episode before (a stuck search)
+                         repeated_gains_share=float(np.all(np.diff(npz[f"{m}/X"], axis=1) == 0, axis=-1).mean()),
                          reasons={FAILURE_NAMES[int(c)]: int(np.sum(reasons[failed] == c))
                                   for c in np.unique(reasons[failed])}))
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
@@ -501,6 +506,8 @@ def main(argv=None):
                                   failures=list(map(float, r["failures"])),
                                   failures_initial_design=list(map(float, r["failures_initial_design"])),
                                   failures_per_variant=r["failures_per_variant"],
+                                  failures_per_ten_episodes=r["failures_per_ten_episodes"],
+                                  repeated_gains_share=r["repeated_gains_share"],
                                   reasons=r["reasons"])
                              for r in rows]
         summary["figures"].extend(drawn_shapes(prot, d, figdir))

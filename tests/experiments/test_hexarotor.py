@@ -295,6 +295,12 @@ def test_protocol_summary_checks_come_from_the_histories(tmp_path):
         assert row["failures_initial_design"][0] == pytest.approx(first.sum(1).mean())
         assert row["failures_per_variant"] == pytest.approx(  # the order of protocol.json's cells
             [z[f"{m}/failed"][z["cell_idx"] == i].sum(1).mean() for i in range(len(prot["cells"]))])
+        n = z[f"{m}/failed"].shape[1]
+        assert len(row["failures_per_ten_episodes"]) == -(-n // 10)
+        assert sum(row["failures_per_ten_episodes"]) == pytest.approx(z[f"{m}/failed"].sum(1).mean())
+        X = z[f"{m}/X"]
+        repeats = [np.array_equal(X[r, i], X[r, i - 1]) for r in range(len(X)) for i in range(1, n)]
+        assert row["repeated_gains_share"] == pytest.approx(np.mean(repeats))
         y = np.where(z[f"{m}/failed"], -np.inf, z[f"{m}/y"])[:, :10]
         et10 = z[f"{m}/tracking_error_m"][np.arange(len(y)), np.argmax(y, 1)]
         assert s["fast_start_10_episodes"][m]["tracking_error_m"] == pytest.approx(et10.mean())
