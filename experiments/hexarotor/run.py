@@ -204,18 +204,22 @@ def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
     store = runlog.RoundLog(os.path.join(out, "rounds", tag),
                             meta=dict(config=cfg.to_dict(), methods=[m.name for m in methods],
                                       runs=int(keys.shape[0])))
-    replay = store.replay()
+    replay, checkpoint = store.replay(), store.checkpoint()
     if replay:
-        log(f"  resuming after round {len(replay) - 1} (replayed from {store.folder})")
+        restored = 0 if checkpoint is None else checkpoint.rounds
+        log(f"  resuming after round {len(replay) - 1} (from {store.folder}: rounds 0..{restored - 1} "
+            f"restored from the checkpoint, {len(replay) - restored} replayed)" if restored else
+            f"  resuming after round {len(replay) - 1} (replayed from {store.folder})")
 
     def on_round(rnd):
         store.append(rnd)
         report_round(rnd)  # a safe point after each stored round: a rerun replays up to here
 
-    result = driver.run(methods, scene, run_tasks, keys, on_round=on_round, replay=replay)
+    result = driver.run(methods, scene, run_tasks, keys, on_round=on_round, replay=replay,
+                        checkpoint=checkpoint)
     if replay:  # run_s: every round's own time, those of the earlier process(es) included
         here, result.run_s = result.run_s, float(np.nansum(store.seconds()))
-        log(f"  {len(replay)} rounds replayed; run time {result.run_s:.1f} s over all rounds "
+        log(f"  resumed after {len(replay)} rounds; run time {result.run_s:.1f} s over all rounds "
             f"({here:.1f} s in this process)")
     return result, cell_idx, seed_idx, run_tasks
 

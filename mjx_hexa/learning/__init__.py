@@ -1,5 +1,5 @@
 """Learning the gains: the objective (candidates -> observations, robust wrapper), the BO driver (a
-host loop over one jitted round, lock-step methods, on_round hook, resume by replay), the durable
+host loop over one jitted round, lock-step methods, on_round hook, resume by replay or from a checkpoint), the durable
 run log and the run folder's lock.
 
 The names below are loaded on first use: `from mjx_hexa.learning import runlock` (the CLI's first
@@ -8,6 +8,6 @@ import) does not import MJX."""
 from mjx_hexa.lazy import exports
 
 __getattr__, __dir__, __all__ = exports(__name__, dict(
-    driver=("Method", "ReplayMismatch", "Round", "Run", "run"),
+    driver=("Checkpoint", "Method", "ReplayMismatch", "Round", "Run", "run", "state_leaves"),
     objective=("GainObjective", "Observation", "Robust", "evaluate_jointly", "observation"),
 ))

@@ -12,6 +12,10 @@ and tells the logged candidates and observations; the driver checks that what it
 what was logged. One program serves both, so the replayed state is bit for bit the state of the
 original run, and the rounds after it continue as an uninterrupted run would. (A log from another
 backend asks for other last bits; `check_replay=False` then tells the log as it is.)
+
+A replayed round costs its ask (the GP fits and acquisition searches), about half of a round on
+the GPU. A `Checkpoint` (the states after a round, `state_leaves`) restores the rounds it covers
+instead: no ask, no simulation, checked against the log (row counts, candidates, shapes).
 """
 
 from __future__ import annotations
@@ -76,7 +80,8 @@ class Round:
     """What `on_round` receives after each round (one entry per method): index 0 for the initial
     designs, then 1..num_rounds; x (R, k, d) candidates and obs their Observation (R, k), numpy;
     first_row: the budget row of the round's first candidate (rows past config.budget are dropped);
-    states: the BOStates after the round; replayed: the observations came from `replay`."""
+    states: the BOStates after the round (None for a round restored from a `Checkpoint`, whose
+    intermediate states were not kept); replayed: the observations came from `replay`."""
 
     index: int
     num_rounds: int
@@ -101,7 +106,25 @@ class Run:
 
 
 class ReplayMismatch(ValueError):
-    """A replayed round asked for other candidates than the logged ones."""
+    """A replayed round asked for other candidates than the logged ones, or a checkpoint's states
+    hold other candidates than the log's rounds."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Checkpoint:
+    """The states after the first `rounds` rounds of a run, as `state_leaves` wrote them ({path:
+    array}, one group of paths per method). `run` restores those rounds from it instead of
+    replaying them through the round program."""
+
+    rounds: int
+    leaves: dict
+
+
+def state_leaves(states) -> dict:
+    """The states of a Round (one per method) as {"<method index><leaf path>": numpy array}, what
+    `Checkpoint.leaves` holds. Keys must be raw uint32 PRNG keys (as `jax.random.PRNGKey` makes)."""
+    flat = jax.tree_util.tree_flatten_with_path(tuple(states))[0]
+    return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in flat}
 
 
 # ----------------------------------------------------------------------------- one round (pure)
@@ -201,7 +224,7 @@ def _bo_round(methods, data, states, logged, use_logged):
 # ----------------------------------------------------------------------------- the host loop
 def run(methods: Sequence[Method], scene, tasks, keys, *,
         on_round: Callable[[Round], None] | None = None, replay: Sequence = (),
-        check_replay: bool = True, device=None) -> Run:
+        check_replay: bool = True, checkpoint: Checkpoint | None = None, device=None) -> Run:
     """All methods on all runs in lock-step rounds (see the module docstring).
 
     Args:
@@ -216,6 +239,10 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
       check_replay: raise ReplayMismatch when a replayed round asks for other candidates than the
         logged ones (a log of another seed or program); False tells the log regardless (a log of
         another backend, whose arithmetic differs in the last bits).
+      checkpoint: the states after the first checkpoint.rounds rounds of `replay`: those rounds are
+        restored (their observations from `replay`, the states from here), the rest of `replay` is
+        replayed as usual. Refused (ReplayMismatch) when its states do not hold the log's
+        candidates, ValueError when its leaves do not fit the methods' states.
       device: the jax device every round runs on (the scene, tasks and states are put there);
         None: JAX's default. `sim.placement.Placement.device_for` picks the CPU for rounds of few
         episodes on an accelerator host, where the CPU's step has less latency.
@@ -233,10 +260,17 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
         data = (scene, tasks)
         states = tuple(jax.vmap(functools.partial(_init, m))(jnp.asarray(keys)) for m in methods)
         t0 = time.perf_counter()
-        programs, templates = _compile(methods, data, states)
+        programs, templates, like = _compile(methods, data, states)
         compile_s, t_run = time.perf_counter() - t0, time.perf_counter()
-        history = []
-        for i in range(n + 1):
+        history, start = [], 0
+        if checkpoint is not None:
+            states, restored = _restore(methods, checkpoint, replay, templates, like)
+            for i, (xs, obs, first) in enumerate(restored):
+                history.append(obs)
+                if on_round is not None:
+                    on_round(Round(i, n, xs, obs, first, None, 0.0, True))
+            start = checkpoint.rounds
+        for i in range(start, n + 1):
             t1 = time.perf_counter()
             first = tuple(int(np.asarray(s.count)[0]) for s in states)
             replayed = i < len(replay)
@@ -259,7 +293,8 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
 
 def _compile(methods, data, states):
     """The two round programs (initial designs; later rounds), compiled ahead of time, once each,
-    and the shapes of what each is told (a replayed round's log is cast to them)."""
+    the shapes of what each is told (a replayed round's log is cast to them), and the shapes of
+    the states a later round takes (a checkpoint's leaves must have them)."""
     shape = lambda f, *a: jax.eval_shape(functools.partial(f, methods), *a)  # noqa: E731
     flag = jax.ShapeDtypeStruct((), bool)
     xs0 = jax.eval_shape(lambda s: tuple(s_.X[:, : m.config.n_init] for m, s_ in zip(methods, s)), states)
@@ -270,7 +305,44 @@ def _compile(methods, data, states):
     xs1, _ = shape(_ask, states1)
     told1 = (xs1, shape(_simulate, data, xs1))
     later = jax.jit(functools.partial(_bo_round, methods)).lower(data, states1, told1, flag)
-    return tuple(p.compile() for p in (first, later)), (told0, told1)
+    return tuple(p.compile() for p in (first, later)), (told0, told1), states1
+
+
+def _restore(methods, checkpoint, replay, templates, like):
+    """(states, [(xs, obs, first_row) per restored round]) from a Checkpoint of the first
+    checkpoint.rounds rounds of `replay`, checked against the log and `like` (the shapes and dtypes
+    of the states a later round takes)."""
+    k = checkpoint.rounds
+    if not 1 <= k <= len(replay):
+        raise ValueError(f"checkpoint: covers {k} rounds, the replay has {len(replay)}")
+    flat, treedef = jax.tree_util.tree_flatten_with_path(like)
+    leaves = []
+    for path, t in flat:
+        name = jax.tree_util.keystr(path)
+        a = checkpoint.leaves.get(name)
+        if a is None or np.shape(a) != t.shape or np.asarray(a).dtype != t.dtype:
+            got = "missing" if a is None else f"{np.asarray(a).dtype}{list(np.shape(a))}"
+            raise ValueError(f"checkpoint: leaf {name} is {got}, the methods' states need "
+                             f"{t.dtype}{list(t.shape)} (a checkpoint of other methods or runs)")
+        leaves.append(jnp.asarray(a))
+    states = jax.tree_util.tree_unflatten(treedef, leaves)
+    restored, first = [], tuple(0 for _ in methods)
+    for i in range(k):
+        xs, obs = jax.tree_util.tree_map(np.asarray, _logged(methods, replay[i], templates[min(i, 1)], first, i))
+        restored.append((xs, obs, first))
+        first = tuple(min(f + np.shape(o.y)[1], m.config.budget)
+                      for m, f, (_, o) in zip(methods, first, replay[i]))
+    for m, s, f in zip(methods, states, first):
+        count = np.asarray(s.count)
+        if np.any(count != f):
+            raise ReplayMismatch(f"checkpoint: {m.name} holds {count.tolist()} rows per run, the log's "
+                                 f"first {k} rounds {f}")
+        logged = np.concatenate([np.asarray(replay[i][methods.index(m)][0], np.float64) for i in range(k)], 1)
+        logged = logged[:, : m.config.budget]
+        if not np.array_equal(np.asarray(s.X)[:, :f], logged):
+            raise ReplayMismatch(f"checkpoint: {m.name}'s states hold other candidates than the log's "
+                                 f"first {k} rounds (a checkpoint of another run)")
+    return states, restored
 
 
 def _logged(methods, entry, template, first, i):

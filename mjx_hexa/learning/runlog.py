@@ -22,6 +22,7 @@ import shutil
 
 import numpy as np
 
+from .driver import Checkpoint, state_leaves
 from .objective import Observation
 
 FORMAT_VERSION = 1
@@ -234,8 +235,10 @@ class RoundLog:
     """Durable per-round store of a lock-step run (the studies): folder/round_NNNN.npz holds every
     method's candidates and observations of one round, written atomically from the driver's
     on_round hook; `replay()` returns them as the driver's replay entries, so a study killed
-    mid-phase resumes at its last finished round. `meta` (JSON-ready: config, method names) must
-    match the folder's."""
+    mid-phase resumes at its last finished round. folder/state.npz holds the states after the
+    latest round (written after its round file), which `checkpoint()` returns, so that the resume
+    restores those rounds instead of replaying them (a replayed round costs its GP fits and
+    acquisition searches again). `meta` (JSON-ready: config, method names) must match the folder's."""
 
     def __init__(self, folder: str, meta: dict):
         self.folder = folder
@@ -257,9 +260,24 @@ class RoundLog:
             arrays = {f"{m}/{k}": v for m, (x, o) in enumerate(zip(rnd.x, rnd.obs))
                       for k, v in _flat(dict(x=x, y=o.y, failed=o.failed, aux=o.aux)).items()}
             arrays["_seconds"] = np.float64(rnd.seconds)
-            buf = io.BytesIO()
-            np.savez(buf, **arrays)
-            atomic_write(self._path(rnd.index), buf.getvalue())
+            _save_npz(self._path(rnd.index), arrays)
+        if rnd.states is not None:  # a round replayed through the program has its states too
+            _save_npz(self._state_path, {"_rounds": np.int64(rnd.index + 1), **state_leaves(rnd.states)})
+
+    @property
+    def _state_path(self):
+        return os.path.join(self.folder, "state.npz")
+
+    def checkpoint(self):
+        """The driver.Checkpoint of the states on disk, or None (none written, or one ahead of the
+        round files, which a resume cannot trust)."""
+        if not os.path.exists(self._state_path):
+            return None
+        with np.load(self._state_path) as z:
+            rounds, leaves = int(z["_rounds"]), {k: z[k] for k in z.files if k != "_rounds"}
+        if not os.path.exists(self._path(rounds - 1)):
+            return None
+        return Checkpoint(rounds, leaves)
 
     def _rounds(self):
         """The round files on disk, 0, 1, ... without gaps, each as {key: array}."""
@@ -282,6 +300,12 @@ class RoundLog:
         """Wall seconds of each round on disk, 0, 1, ... as it ran (NaN for a file written before
         rounds stored their time)."""
         return [float(a["_seconds"]) if "_seconds" in a else float("nan") for a in self._rounds()]
+
+
+def _save_npz(path, arrays):
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    atomic_write(path, buf.getvalue())
 
 
 def _flat(tree, prefix=""):

@@ -55,9 +55,10 @@ TINY = ["shapes=['circle']", "surfaces=['glass', 'silver']", "batch_surfaces=['g
 
 
 @pytest.mark.slow
-def test_a_phase_cut_short_resumes_at_its_last_round(tmp_path, monkeypatch):
+def test_a_phase_cut_short_resumes_at_its_last_round(tmp_path, monkeypatch, capsys):
     """Kill the batch phase after round 3 (an exception in the round hook), run again: rounds 0..3
-    are replayed from out/rounds/, and the phase's results equal an uninterrupted run's."""
+    are restored from out/rounds/ (their checkpoint), and the phase's results equal an
+    uninterrupted run's."""
     args = ["--config", "experiments/hexarotor/small.toml", "--phases", "batch"]
     for s in TINY:
         args += ["--set", s]
@@ -79,7 +80,10 @@ def test_a_phase_cut_short_resumes_at_its_last_round(tmp_path, monkeypatch):
                                  json.load(open(tmp_path / "cut" / "rounds" / "batch-q2" / "meta.json")))
     first_four = store.seconds()
     assert len(first_four) == 4 and all(s > 0 for s in first_four)
+    assert store.checkpoint().rounds == 4  # the resume restores rounds 0..3, it does not replay them
+    capsys.readouterr()
     assert runm.main(args + ["--out", str(tmp_path / "cut")]) == 0
+    assert "rounds 0..3 restored from the checkpoint, 0 replayed" in capsys.readouterr().out
     # the resumed phase's run time counts the first process's rounds as they ran, not as replayed
     every = store.seconds()
     assert every[:4] == first_four and len(every) == 6

@@ -4,6 +4,7 @@ failure score, a partial last round, and resume as a replay (bit-exact, and chec
 The objective here is a closed-form bowl (no simulator), so every fact is about the driver."""
 
 import dataclasses
+import os
 
 import jax
 import jax.numpy as jnp
@@ -102,6 +103,68 @@ def test_resume_is_a_replay_bit_for_bit(lockstep):
     # (a log of another backend) unchecked, the logged candidates are what the state is told
     told = driver.run(methods, None, TASKS, KEYS, replay=bad, check_replay=False)
     np.testing.assert_array_equal(told.states[0].X[:, 4:6], bad[1][0][0])
+
+
+def _leaves_equal(a, b):
+    for leaf_a, leaf_b in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(leaf_a, leaf_b)
+
+
+def test_resume_from_a_checkpoint_restores_its_rounds_bit_for_bit(lockstep):
+    methods, full, rounds = lockstep
+    replay = [tuple((r.x[i], r.obs[i]) for i in range(2)) for r in rounds[:3]]
+    for k in (3, 2):  # the states after the last logged round; one round behind (the third replayed)
+        ckpt = driver.Checkpoint(k, driver.state_leaves(rounds[k - 1].states))
+        seen = []
+        resumed = driver.run(methods, None, TASKS, KEYS, on_round=seen.append, replay=replay, checkpoint=ckpt)
+        assert [r.replayed for r in seen] == [True, True, True, False]
+        assert [r.states is None for r in seen] == [True] * k + [False] * (4 - k)
+        assert [r.first_row for r in seen] == [r.first_row for r in rounds]
+        _leaves_equal(full.states, resumed.states)
+        for a, b in zip(full.history, resumed.history):
+            _leaves_equal(a, b)
+        for a, b in zip(rounds[:k], seen[:k]):  # a restored round reports the logged round
+            _leaves_equal((a.x, a.obs), (b.x, b.obs))
+
+
+def test_a_checkpoint_that_does_not_fit_the_log_or_the_methods_is_refused(lockstep):
+    methods, _, rounds = lockstep
+    replay = [tuple((r.x[i], r.obs[i]) for i in range(2)) for r in rounds[:2]]
+    leaves = driver.state_leaves(rounds[1].states)
+    with pytest.raises(ValueError, match="covers 3 rounds, the replay has 2"):
+        driver.run(methods, None, TASKS, KEYS, replay=replay, checkpoint=driver.Checkpoint(3, leaves))
+    # the states after round 1 claimed for round 0 only: their row counts give them away
+    with pytest.raises(ReplayMismatch, match=r"bo holds \[6, 6, 6\] rows per run, the log's first 1 rounds 4"):
+        driver.run(methods, None, TASKS, KEYS, replay=replay, checkpoint=driver.Checkpoint(1, leaves))
+    # the states of another run: same counts, other candidates
+    other = dict(leaves)
+    name = next(k for k in leaves if k.startswith("[0]") and k.endswith(".X"))
+    other[name] = np.where(np.arange(10)[None, :, None] == 5, 0.123, leaves[name])
+    with pytest.raises(ReplayMismatch, match="bo's states hold other candidates"):
+        driver.run(methods, None, TASKS, KEYS, replay=replay, checkpoint=driver.Checkpoint(2, other))
+    # a leaf of another shape (e.g. a checkpoint of other runs) names the leaf
+    short = {k: (v[:2] if k == name else v) for k, v in leaves.items()}
+    with pytest.raises(ValueError, match=r"leaf \[0\]\.X is float64\[2, 10, 2\], .* need float64\[3, 10, 2\]"):
+        driver.run(methods, None, TASKS, KEYS, replay=replay, checkpoint=driver.Checkpoint(2, short))
+
+
+def test_round_log_keeps_the_latest_states_as_its_checkpoint(lockstep, tmp_path):
+    from mjx_hexa.learning import runlog
+
+    methods, full, rounds = lockstep
+    store = runlog.RoundLog(str(tmp_path / "r"), meta=dict(methods=["bo", "random"]))
+    assert store.checkpoint() is None
+    for r in rounds[:3]:
+        store.append(r)
+    ckpt = store.checkpoint()
+    assert ckpt.rounds == 3
+    _leaves_equal(rounds[2].states, jax.tree_util.tree_unflatten(
+        jax.tree_util.tree_structure(rounds[2].states), list(ckpt.leaves.values())))
+    resumed = driver.run(methods, None, TASKS, KEYS, replay=store.replay(), checkpoint=ckpt)
+    _leaves_equal(full.states, resumed.states)
+    # states ahead of the round files (a round file lost) are not trusted
+    os.remove(tmp_path / "r" / "round_0002.npz")
+    assert store.checkpoint() is None and len(store.replay()) == 2
 
 
 def test_partial_last_round_and_failure_score():

@@ -64,13 +64,19 @@ def test_every_proposal_met_its_safety_constraint(lockstep):
     assert [r.x[0].shape for r in rounds] == [(2, N_INIT, 12), (2, Q, 12), (2, Q, 12)]
 
 
-def test_safe_method_resumes_as_a_replay_bit_for_bit(lockstep):
+def test_safe_method_resumes_bit_for_bit(lockstep):
     methods, scene, tasks, keys, full, rounds = lockstep
     replay = [tuple((r.x[i], r.obs[i]) for i in range(2)) for r in rounds[:2]]
     seen = []
     resumed = driver.run(methods, scene, tasks, keys, on_round=seen.append, replay=replay)
     assert [r.replayed for r in seen] == [True, True, False]
     for a, b in zip(jax.tree_util.tree_leaves(full.states), jax.tree_util.tree_leaves(resumed.states)):
+        np.testing.assert_array_equal(a, b)
+    # and from a checkpoint of the safe states (margins and P(safe) included): no replay at all
+    ckpt = driver.Checkpoint(2, driver.state_leaves(rounds[1].states))
+    assert any(k.endswith(".margin") for k in ckpt.leaves) and any(k.endswith(".p_safe") for k in ckpt.leaves)
+    restored = driver.run(methods, scene, tasks, keys, replay=replay, checkpoint=ckpt)
+    for a, b in zip(jax.tree_util.tree_leaves(full.states), jax.tree_util.tree_leaves(restored.states)):
         np.testing.assert_array_equal(a, b)
 
 
