@@ -88,3 +88,22 @@ def test_figure_draws_from_the_npz_and_refuses_summary_folders(tmp_path, capsys)
     capsys.readouterr()
     assert paired_runs.main([f"{tmp_path / 'a'}:plain", f"{tmp_path / 'a'}:plain", "--figure", str(png)]) == 2
     assert "has no protocol.npz" in capsys.readouterr().err
+
+
+def test_batch_phase_variants_pair_at_equal_rounds(tmp_path, capsys):
+    # a batch phase cut short (run --partial): its 4-D and safe variants pair against a protocol method
+    _run(tmp_path / "a", {"plain": [0.030, 0.032, 0.040, 0.042]})
+    os.makedirs(tmp_path / "b")
+    res = dict(cells=CELLS, variants=[dict(q=16, best_tracking_error_m=[0.020, 0.022, 0.050, 0.052])],
+               safe_variants=[dict(method="12d_stable:safe:q16", best_tracking_error_m=[0.029, 0.031, 0.041, 0.043])])
+    with open(tmp_path / "b" / "batch.partial.json", "w") as f:
+        json.dump(res, f)
+    np.savez(tmp_path / "b" / "batch.partial.npz", cell_idx=np.array((0, 0, 1, 1)), seed_idx=np.array((0, 1, 0, 1)))
+    out = paired_runs.compare(f"{tmp_path / 'a'}:plain", [f"{tmp_path / 'b'}:4d:q16", f"{tmp_path / 'b'}:12d_stable:safe:q16"])
+    four, safe = out[f"{tmp_path / 'b'}:4d:q16"], out[f"{tmp_path / 'b'}:12d_stable:safe:q16"]
+    assert four["paired_tracking_error_m"][0] == pytest.approx(0.0, abs=1e-12)  # -10, -10, +10, +10 mm
+    assert (four["at_or_below"], four["within_10_percent"]) == (1, 1)
+    assert safe["paired_tracking_error_m"][0] == pytest.approx(0.0, abs=1e-12)
+    assert (safe["at_or_below"], safe["within_10_percent"]) == (1, 2)
+    with pytest.raises(ValueError, match=r"no method 'safe'; it has \['12d_stable:safe:q16', '4d:q16'\]"):
+        paired_runs.load(f"{tmp_path / 'b'}:safe")

@@ -1,6 +1,8 @@
 """E_t of methods from different hexarotor study runs, paired by task variant and seed: a method run in
 one folder against a reference method run in another (e.g. a safe-learner setting run on its own,
-against plain BO of an earlier run on the same cells and seeds). Refuses folders whose runs are not
+against plain BO of an earlier run on the same cells and seeds). A method is a protocol method or a
+batch-phase variant ("4d:q16", "12d_stable:safe:q16"; from batch.json, or batch.partial.json for a
+phase cut short), so equal rounds pair too. Refuses folders whose runs are not
 the same variants and seeds in the same order, or of another study seed. A folder of committed
 summaries (docs/results/<study>/ with protocol.json and config.json, no protocol.npz) pairs too.
 
@@ -34,34 +36,55 @@ from experiments.hexarotor.plot import (
 from experiments.hexarotor.run import run_layout
 
 
+def _result_of(folder: str, method: str):
+    """(result file's stem, its cells, the method's per-run E_t at its best): the protocol's method,
+    or a batch-phase variant ("4d:q<q>" or a safe "<space>:safe:q<q>") of batch.json or, for a phase
+    cut short, batch.partial.json (`run --partial`)."""
+    have = []
+    for stem in ("protocol", "batch", "batch.partial"):
+        path = os.path.join(folder, stem + ".json")
+        if not os.path.exists(path):
+            continue
+        with open(path) as f:
+            res = json.load(f)
+        if stem == "protocol":
+            rows = {m: b["tracking_error_m"] for m, b in res["best"].items()}
+        else:
+            rows = {f"4d:q{v['q']}": v["best_tracking_error_m"] for v in res["variants"]}
+            rows.update({v["method"]: v["best_tracking_error_m"] for v in res.get("safe_variants", ())})
+        if method in rows:
+            return stem, res["cells"], np.asarray(rows[method], float)
+        have += sorted(rows)
+    if not have:
+        raise ValueError(f"{folder}: no protocol.json, batch.json or batch.partial.json")
+    raise ValueError(f"{folder}: no method {method!r}; it has {have}")
+
+
 def load(spec: str):
     """'FOLDER:METHOD' -> (cells, cell_idx, seed_idx, study seed or None, per-run E_t at the best) of
-    that protocol run. The runs' order is protocol.npz's; a folder of summaries without it (e.g.
-    docs/results/...) takes the study's layout (`run.run_layout`) from config.json's seeds."""
+    that protocol or batch-phase run. The runs' order is the phase's NPZ's; a folder of summaries
+    without it (e.g. docs/results/...) takes the study's layout (`run.run_layout`) from config.json's
+    seeds."""
     folder, sep, method = spec.partition(":")
     if not sep or not method:
         raise ValueError(f"expected FOLDER:METHOD, got {spec!r}")
-    with open(os.path.join(folder, "protocol.json")) as f:
-        res = json.load(f)
-    if method not in res["best"]:
-        raise ValueError(f"{folder}: no method {method!r}; it has {sorted(res['best'])}")
+    stem, cells, e_t = _result_of(folder, method)
     study = {}
     if os.path.exists(os.path.join(folder, "config.json")):
         with open(os.path.join(folder, "config.json")) as f:
             study = json.load(f)
-    e_t = np.asarray(res["best"][method]["tracking_error_m"], float)
-    npz = os.path.join(folder, "protocol.npz")
+    npz = os.path.join(folder, stem + ".npz")
     if os.path.exists(npz):
         z = np.load(npz)
         cell_idx, seed_idx = z["cell_idx"], z["seed_idx"]
     elif "seeds" in study:
-        cell_idx, seed_idx = run_layout(len(res["cells"]), int(study["seeds"]))
+        cell_idx, seed_idx = run_layout(len(cells), int(study["seeds"]))
         if len(cell_idx) != len(e_t):
             raise ValueError(f"{folder}: {len(e_t)} runs of {method!r}, but config.json's "
-                             f"{len(res['cells'])} cells x {study['seeds']} seeds are {len(cell_idx)}")
+                             f"{len(cells)} cells x {study['seeds']} seeds are {len(cell_idx)}")
     else:
-        raise ValueError(f"{folder}: neither protocol.npz nor config.json's seeds give the runs' order")
-    return res["cells"], cell_idx, seed_idx, study.get("seed"), e_t
+        raise ValueError(f"{folder}: neither {stem}.npz nor config.json's seeds give the runs' order")
+    return cells, cell_idx, seed_idx, study.get("seed"), e_t
 
 
 def compare(ref: str, others: list[str]) -> dict:

@@ -295,6 +295,7 @@ def search_cost(res, npz, base, figdir):
         last = [int(np.max(np.where(rounds[0] <= r)[0])) for r in range(int(rounds.max()) + 1)]
         axes[2].plot(np.arange(len(last)), mu_e[last], color=colour, label=m)
     axes[2].set_ylabel("E_t of the best gains so far (cm, mean over runs)")
+    axes[1].set_title("reward includes a gains term: compare within a space", fontsize=9)
     axes[2].set_xlabel("rounds (0: initial design)")
     axes[2].grid(alpha=0.3)
     style_search_cost_axes(axes[:2])
@@ -327,9 +328,11 @@ def search_cost(res, npz, base, figdir):
 
 def batch_plot(res_batch, res_prot, npz_prot, results_dir, figdir):
     """Best reward so far against episodes and rounds, and the E_t of the best gains so far against
-    rounds (comparable across search spaces, which the reward's gains term is not), per variant."""
+    rounds (comparable across search spaces, which the reward's gains term is not), per variant.
+    A partial result (`run --partial`: a phase cut short) draws the rounds it holds."""
     plt = _plt()
-    bnpz = np.load(os.path.join(results_dir, "batch.npz"))
+    partial = _partial_rounds(res_batch)
+    bnpz = np.load(os.path.join(results_dir, "batch.partial.npz" if partial else "batch.npz"))
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.2))
     main = res_prot["methods"][0] if res_prot else None
     curves = []  # (label, y (R, n), round of each episode (R, n), incumbent E_t (R, n) or None)
@@ -338,9 +341,9 @@ def batch_plot(res_batch, res_prot, npz_prot, results_dir, figdir):
         pcells = [tuple(c) for c in res_prot["cells"]]
         bcells = [tuple(c) for c in res_batch["cells"]]
         sel = np.isin(npz_prot["cell_idx"], [pcells.index(c) for c in bcells if c in pcells])
-        curves.append(("q = 1 (sequential)", npz_prot[f"{main}/y"][sel], npz_prot[f"{main}/obs_round"][sel],
+        curves.append(("4d, q = 1 (sequential)", npz_prot[f"{main}/y"][sel], npz_prot[f"{main}/obs_round"][sel],
                        incumbent_error(npz_prot, main)[sel]))
-    keyed = [("q = 1 (sequential)" if v["q"] == 1 else f"q = {v['q']}", f"q{v['q']}")
+    keyed = [("4d, q = 1 (sequential)" if v["q"] == 1 else f"4d, q = {v['q']}", f"q{v['q']}")
              for v in res_batch["variants"]]
     # the safe learner in lock-step with a 4-D variant (batch_safe_spaces)
     keyed += [(f"{v['space']} safe, q = {v['q']}", v["key"]) for v in res_batch.get("safe_variants", ())]
@@ -362,26 +365,36 @@ def batch_plot(res_batch, res_prot, npz_prot, results_dir, figdir):
             last = [int(np.max(np.where(rounds[0] <= r)[0])) for r in range(r_max + 1)]
             axes[2].plot(np.arange(r_max + 1), 100 * np.nanmean(et[:, last], axis=0), marker="o", ms=3,
                          label=label, color=line.get_color())
-    from matplotlib.ticker import FormatStrFormatter
+    from matplotlib.ticker import FormatStrFormatter, NullFormatter
 
     axes[0].set_xscale("log")
     axes[0].xaxis.set_major_formatter(FormatStrFormatter("%g"))
-    axes[0].xaxis.set_minor_formatter(FormatStrFormatter("%g"))
+    axes[0].xaxis.set_minor_formatter(NullFormatter())  # labelled minor ticks overlap past 100 episodes
     axes[0].set_xlabel("episodes (log scale)")
     axes[1].set_xlabel("rounds (one MJX batch each; round 0 = initial design)")
     axes[2].set_xlabel("rounds (one MJX batch each; round 0 = initial design)")
     for ax in axes[:2]:
         ax.set_ylabel("best reward so far (mean, 95% CI)")
     axes[2].set_ylabel("E_t of the best gains so far (cm, mean over runs)")
+    axes[1].set_title("reward includes a gains term: compare within a space", fontsize=9)
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-    fig.suptitle("Batch BO: equal episodes (left) and equal rounds (middle, right)")
+    fig.suptitle("Batch BO: equal episodes (left) and equal rounds (middle, right)"
+                 + (f", cut short: rounds 0..{partial[0]} of {partial[1]}" if partial else ""))
     fig.tight_layout()
-    p = os.path.join(figdir, "batch_bo.png")
+    p = os.path.join(figdir, "batch_bo_partial.png" if partial else "batch_bo.png")
     fig.savefig(p, dpi=120)
     plt.close(fig)
     return p
+
+
+def _partial_rounds(res_batch):
+    """(last round on disk, rounds of the phase) of a partial batch result, None for a finished one."""
+    rows = res_batch["variants"] + res_batch.get("safe_variants", [])
+    if not rows or "rounds_done" not in rows[0]:
+        return None
+    return rows[0]["rounds_done"], rows[0]["rounds"]
 
 
 def robust_plot(res_rob, figdir):
@@ -489,6 +502,9 @@ def cmaes_plot(res_es, npz_es, res_prot, npz_prot, figdir):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--results", required=True)
+    ap.add_argument("--reference-protocol", metavar="DIR",
+                    help="a study folder whose protocol (protocol.json, protocol.npz) the batch figure draws "
+                         "as the sequential q = 1 line, for a batch phase run in a folder of its own")
     args = ap.parse_args(argv)
     d = args.results
     figdir = os.path.join(d, "figures")
@@ -536,18 +552,30 @@ def main(argv=None):
         # do not compare across spaces (the gains term), E_t does
         best_et = {m: b["tracking_error_m"] for m, b in prot["best"].items()}
         summary["paired_tracking_error_vs_" + ref] = paired_vs(best_et, ref, higher_is_better=False)
-    bat = _load(os.path.join(d, "batch.json"))
+    bat = _load(os.path.join(d, "batch.json")) or _load(os.path.join(d, "batch.partial.json"))
     if bat:
-        summary["figures"].append(batch_plot(bat, prot, npz, d, figdir))
+        ref_prot, ref_npz = prot, npz
+        if args.reference_protocol:
+            ref_prot = _load(os.path.join(args.reference_protocol, "protocol.json"))
+            if ref_prot is None or not os.path.exists(os.path.join(args.reference_protocol, "protocol.npz")):
+                raise SystemExit(f"--reference-protocol: {args.reference_protocol} has no protocol.json and protocol.npz")
+            ref_npz = np.load(os.path.join(args.reference_protocol, "protocol.npz"))
+        summary["figures"].append(batch_plot(bat, ref_prot, ref_npz, d, figdir))
         rows = [(f"4d:q{v['q']}", v) for v in bat["variants"]]
         rows += [(v["method"], v) for v in bat.get("safe_variants", ())]
 
         def ci(a):
             return list(map(float, mean_ci(np.asarray(a, float))))
 
+        partial = _partial_rounds(bat)
+        bnpz_cells = np.load(os.path.join(d, "batch.partial.npz" if partial else "batch.npz"))["cell_idx"]
+
         summary["batch"] = {name: dict(q=v["q"], rounds=v["rounds"], episodes=v["budget"],
                                        best_tracking_error_m=ci(v["best_tracking_error_m"]),
-                                       failures_per_run=ci(v["failures"]))
+                                       best_tracking_error_m_per_variant=per_variant(
+                                           v["best_tracking_error_m"], bnpz_cells, len(bat["cells"])).tolist(),
+                                       failures_per_run=ci(v["failures"]),
+                                       **{k: v[k] for k in ("rounds_done", "episodes_done") if k in v})
                             for name, v in rows}
         # equal rounds: each safe variant's E_t at its best against the 4-D variant it ran in
         # lock-step with (same q), paired over runs
@@ -556,6 +584,12 @@ def main(argv=None):
             v["method"]: paired_vs({"4d": four[v["q"]], v["method"]: v["best_tracking_error_m"]}, "4d",
                                    higher_is_better=False)[v["method"]]
             for v in bat.get("safe_variants", ())}
+        summary["batch_versus_4d_per_variant"] = {  # the issue's "at or below on 7 of 8" at equal rounds
+            v["method"]: versus_per_variant(per_variant(four[v["q"]], bnpz_cells, len(bat["cells"])),
+                                            per_variant(v["best_tracking_error_m"], bnpz_cells, len(bat["cells"])))
+            for v in bat.get("safe_variants", ())}
+        if partial:
+            summary["batch_partial"] = dict(rounds_done=partial[0], rounds=partial[1])
     rob = _load(os.path.join(d, "robust.json"))
     if rob:
         summary["figures"].append(robust_plot(rob, figdir))

@@ -50,6 +50,7 @@ from mjx_hexa.sim.model import HexaParams  # noqa: E402
 F64 = jnp.float64
 
 PHASES = ("baselines", "protocol", "batch", "robust", "gradient", "cmaes")
+PARTIAL_PHASES = ("batch",)  # phases whose results --partial can write from the rounds of a run cut short
 
 
 def log(msg):
@@ -270,7 +271,40 @@ def batch_methods(cfg, spec, q, budget):
         method(cfg, f"{sp}:safe:q{q}", spec, kind="safe", q=q, budget=budget) for sp in cfg.batch_safe_spaces)
 
 
-def phase_batch(cfg, scene, spec, out):
+@dataclasses.dataclass
+class StoredState:
+    """What the results read of a method's BOState (`best_of`, `history_arrays`), rebuilt from the
+    round files of a phase cut short: rows (runs, episodes so far)."""
+
+    X: np.ndarray
+    y: np.ndarray
+    mask: np.ndarray
+    failed: np.ndarray
+    obs_round: np.ndarray
+
+
+def stored_run(cfg, methods, folder, runs):
+    """The rounds on disk of a phase cut short as a driver.Run (StoredState per method, the
+    observations so far, `rounds` = the last finished round), or None when the folder holds none."""
+    if not os.path.exists(os.path.join(folder, "round_0000.npz")):
+        return None
+    store = runlog.RoundLog(folder, meta=dict(config=cfg.to_dict(), methods=[m.name for m in methods], runs=runs))
+    replay = store.replay()
+    states, history = [], []
+    for j, m in enumerate(methods):
+        x, obs = (np.concatenate(a, 1) for a in zip(*((r[j][0], r[j][1].y) for r in replay)))
+        hist = jax.tree_util.tree_map(lambda *a: np.concatenate(a, 1), *[r[j][1] for r in replay])
+        failed = np.asarray(hist.failed, bool) | ~np.isfinite(obs)
+        obs_round = np.concatenate([np.full(np.shape(r[j][1].y), i) for i, r in enumerate(replay)], 1)
+        states.append(StoredState(X=x, y=np.where(failed, m.config.failure_value, obs), mask=np.ones(obs.shape, bool),
+                                  failed=failed, obs_round=obs_round))
+        history.append(hist)
+    return driver.Run(tuple(states), tuple(history), len(replay) - 1, float("nan"), float(np.nansum(store.seconds())))
+
+
+def phase_batch(cfg, scene, spec, out, partial=False):
+    """The batch phase; partial: nothing runs, the results are those of the rounds on disk (a phase
+    cut short), each variant's row with `rounds_done`, written as batch.partial.npz."""
     cells, tasks = task_grid(cfg, cfg.batch_surfaces)
     cell_idx, seed_idx, _, _ = runs_for(cfg, cells, tasks, cfg.seeds)
     res = dict(cells=cells, variants=[])
@@ -283,11 +317,20 @@ def phase_batch(cfg, scene, spec, out):
         log(f"batch: q = {q}, {rounds} rounds, {budget} episodes per run, {len(cell_idx)} runs"
             + (f", with {', '.join(m.name for m in methods[1:])}" if methods[1:] else ""))
         tag = f"batch-q{q}" + "".join(f"-{sp}" for sp in cfg.batch_safe_spaces)
-        result = learn_runs(cfg, scene, methods, cells, tasks, out, tag)[0]
+        if partial:
+            result = stored_run(cfg, methods, os.path.join(out, "rounds", tag), len(cell_idx))
+            if result is None:
+                log(f"  no stored rounds in {os.path.join(out, 'rounds', tag)}; skipped")
+                continue
+            log(f"  rounds 0..{result.rounds} of {rounds} on disk")
+        else:
+            result = learn_runs(cfg, scene, methods, cells, tasks, out, tag)[0]
         for m, state, hist in zip(methods, result.states, result.history):
             b = best_of(state, hist)
             row = dict(q=q, rounds=rounds, budget=budget, compile_s=result.compile_s, run_s=result.run_s,
                        **best_figures(b["reward"], b["x"], b["tracking_error_m"], state.failed))
+            if partial:
+                row.update(rounds_done=result.rounds, episodes_done=int(state.y.shape[1]))
             # the 4-D variant keeps the "q<q>" keys; a safe one is "<space>:safe:q<q>", like the protocol's
             if m is methods[0]:
                 key = f"q{q}"
@@ -297,7 +340,7 @@ def phase_batch(cfg, scene, spec, out):
                 res["safe_variants"].append(dict(method=m.name, space=m.name.split(":")[0], key=key, **row))
             arrays.update(history_arrays(key, y=state.y, failed=state.failed, obs_round=state.obs_round,
                                          tracking_error_m=hist.aux["tracking_error_m"]))
-    np.savez_compressed(os.path.join(out, "batch.npz"), **arrays)
+    np.savez_compressed(os.path.join(out, "batch.partial.npz" if partial else "batch.npz"), **arrays)
     return res
 
 
@@ -462,6 +505,10 @@ def main(argv=None):
     ap.add_argument("--force", action="store_true", help="re-run phases whose results exist")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="override a config field (TOML value syntax)")
+    ap.add_argument("--partial", action="store_true",
+                    help="run nothing: write the results of a phase cut short from its stored rounds "
+                         f"(<phase>.partial.json; phases: {', '.join(PARTIAL_PHASES)}), with the config "
+                         "and --set of the run that stored them")
     args = ap.parse_args(argv)
     compile_cache.enable()
     try:
@@ -471,6 +518,11 @@ def main(argv=None):
             if p not in PHASES:
                 raise ValueError(f"--phases: unknown phase {p!r}; allowed: {list(PHASES)}")
         cfg = load_config(args.config, overrides)
+        if args.partial:
+            bad = [p for p in phases if p not in PARTIAL_PHASES]
+            if bad:
+                raise ValueError(f"--partial: phases {bad} have no partial results; allowed: {list(PARTIAL_PHASES)}")
+            return _write_partial(cfg, phases, args.out or os.path.join(cfg.out_dir, cfg.name))
         out = outdir.prepare(args.out or os.path.join(cfg.out_dir, cfg.name), field="--out")
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -482,6 +534,20 @@ def main(argv=None):
         json.dump(dict(cfg.to_dict(), device=runlog.device_info(), physics=physics), f, indent=1)
     with gp_jax.float64():  # BO and the float64 gradient scene; the MJX episodes stay float32
         return _run_phases(cfg, phases, out, args.force)
+
+
+def _write_partial(cfg, phases, out):
+    """`--partial`: <phase>.partial.json from the rounds on disk of each phase (a phase cut short)."""
+    if not os.path.isdir(os.path.join(out, "rounds")):
+        raise ValueError(f"--out: {out} has no stored rounds (rounds/)")
+    spec = episode_spec(cfg)
+    for p in phases:
+        with gp_jax.float64():
+            res = globals()[f"phase_{p}"](cfg, None, spec, out, partial=True)
+        path = os.path.join(out, f"{p}.partial.json")
+        runlog.atomic_write(path, json.dumps(res))
+        log(f"{p}: wrote {path}")
+    return 0
 
 
 def _run_phases(cfg, phases, out, force):

@@ -49,6 +49,39 @@ def test_runner_refuses_bad_config_with_exit_code_2(tmp_path, capsys):
     assert not (tmp_path / "o").exists()
 
 
+def test_stored_rounds_read_back_as_the_runs_so_far(tmp_path):
+    """`stored_run` (run --partial): the rounds on disk of a phase cut short, as the states the results
+    read: rows in round order, each row's round, and failed or non-finite rewards scored as failures."""
+    import types
+
+    from mjx_hexa.learning import driver
+    from mjx_hexa.learning.objective import Observation
+
+    cfg = cfgm.load_config("experiments/hexarotor/small.toml")
+    m = types.SimpleNamespace(name="4d:q2", config=types.SimpleNamespace(failure_value=-100.0))
+    folder = str(tmp_path / "rounds" / "batch-q2")
+    store = runm.runlog.RoundLog(folder, meta=dict(config=cfg.to_dict(), methods=["4d:q2"], runs=2))
+    ys = [np.array([[-1.0, -2.0, -3.0], [-4.0, np.nan, -6.0]]), np.array([[-0.5, -9.0], [-3.5, -0.1]])]
+    fails = [np.array([[False, False, True], [False, False, False]]), np.array([[True, False], [False, False]])]
+    for i, (y, f) in enumerate(zip(ys, fails)):
+        x = np.full(y.shape + (4,), float(i))
+        store.append(driver.Round(i, 5, (x,), (Observation(y, f, dict(tracking_error_m=-y / 100)),),
+                                  (0,), None, 1.5, False))
+    run = runm.stored_run(cfg, [m], folder, runs=2)
+    (state,), (hist,) = run.states, run.history
+    assert run.rounds == 1 and run.run_s == 3.0
+    np.testing.assert_array_equal(state.obs_round, [[0, 0, 0, 1, 1]] * 2)
+    np.testing.assert_array_equal(state.X[:, :, 0], [[0, 0, 0, 1, 1]] * 2)
+    np.testing.assert_array_equal(state.failed, [[0, 0, 1, 1, 0], [0, 1, 0, 0, 0]])  # the NaN reward fails
+    np.testing.assert_array_equal(state.y, [[-1, -2, -100, -100, -9], [-4, -100, -6, -3.5, -0.1]])
+    b = runm.best_of(state, hist)
+    np.testing.assert_array_equal(b["reward"], [-1.0, -0.1])
+    np.testing.assert_allclose(b["tracking_error_m"], [0.01, 0.001])
+    assert runm.stored_run(cfg, [m], str(tmp_path / "rounds" / "none"), runs=2) is None
+    with pytest.raises(runm.runlog.CorruptLogError, match="rounds of another configuration"):
+        runm.stored_run(cfg, [m], folder, runs=3)
+
+
 TINY = ["shapes=['circle']", "surfaces=['glass', 'silver']", "batch_surfaces=['glass']", "seeds=1",
         "budget=13", "n_init=3", "batch_q=[2]", "batch_rounds=[5]", "fit_restarts=1", "fit_steps=5",
         "num_raw_samples=64", "num_restarts=2", "num_steps=5", "num_samples_per_box=16"]
@@ -81,6 +114,18 @@ def test_a_phase_cut_short_resumes_at_its_last_round(tmp_path, monkeypatch, caps
     first_four = store.seconds()
     assert len(first_four) == 4 and all(s > 0 for s in first_four)
     assert store.checkpoint().rounds == 4  # the resume restores rounds 0..3, it does not replay them
+    # the phase cut short, as it stands: its results from the rounds on disk equal the full run's first
+    # 3 + 3 x 2 episodes (n_init 3, q 2)
+    assert runm.main(args + ["--out", str(tmp_path / "cut"), "--partial"]) == 0
+    part = json.load(open(tmp_path / "cut" / "batch.partial.json"))["variants"][0]
+    assert (part["rounds_done"], part["episodes_done"], part["rounds"]) == (3, 9, 5)
+    with np.load(tmp_path / "full" / "batch.npz") as z:
+        y9, f9 = z["q2/y"][:, :9], z["q2/failed"][:, :9]
+        np.testing.assert_array_equal(np.load(tmp_path / "cut" / "batch.partial.npz")["q2/y"], y9)
+    assert part["best_reward"] == pytest.approx(np.max(np.where(f9, -np.inf, y9), axis=1).tolist(), rel=1e-6)
+    assert part["failures"] == f9.sum(1).tolist()
+    assert runm.main(args + ["--out", str(tmp_path / "cut"), "--partial", "--phases", "protocol"]) == 2
+    assert "--partial: phases ['protocol'] have no partial results; allowed: ['batch']" in capsys.readouterr().err
     capsys.readouterr()
     assert runm.main(args + ["--out", str(tmp_path / "cut")]) == 0
     assert "rounds 0..3 restored from the checkpoint, 0 replayed" in capsys.readouterr().out
