@@ -53,6 +53,14 @@ class SafeSearchConfig:
       observed point, and the search repeats it. Shells also let the search sit closer to the
       edge of P(safe) >= 1 - delta: on the hexarotor's 4-D fast task they raised the failures
       from 0.14 to 1.10 per 50-episode run (docs/study_hexarotor.md).
+    line_steps: 0 (default: off) or L >= 1: each box also gets L candidates on the segment from its
+      centre to its sample of highest acquisition (whatever its P(safe)), at 1/2, 1/4, ... 2^-L of
+      the way. Where no box sample passes P(safe) >= 1 - delta but the centre does, the search then
+      steps as far toward the most promising sample as the margin GP vouches for, instead of
+      repeating the centre (an observed point: its episode teaches nothing new). Like shells, this
+      puts picks on the edge of P(safe) >= 1 - delta: on the hexarotor's 4-D fast task L = 8
+      raised the failures from 0.19 to 1.57 per 50-episode run and did not speed the start; in
+      12-D it helped about as much as shells (docs/study_hexarotor.md, "line steps").
     safety_hyperparameters: "fixed" (default): the safety GP keeps safety_lengthscale (unit-cube
       units: one number for every dimension, or a tuple of one per dimension, e.g. cautious along
       the gain the margin varies with and bold along the others), safety_variance (of margin /
@@ -98,6 +106,7 @@ class SafeSearchConfig:
     coordinates: str = "linear"
     batch_delta: str = "per_pick"
     box_sampling: str = "uniform"
+    line_steps: int = 0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -108,7 +117,7 @@ class SafeSearchConfig:
         for name in ("max_centres", "num_samples_per_box", "num_restarts_per_box", "safety_fit_restarts"):
             if int(getattr(self, name)) < 1:
                 raise validation.FieldError(f"SafeSearchConfig.{name}", f"must be >= 1, got {getattr(self, name)}")
-        for name in ("num_steps", "safety_fit_steps", "safety_fit_until"):
+        for name in ("num_steps", "safety_fit_steps", "safety_fit_until", "line_steps"):
             if getattr(self, name) < 0:
                 raise validation.FieldError(f"SafeSearchConfig.{name}", f"must be >= 0, got {getattr(self, name)}")
         validation.check_choice(self.coordinates, "SafeSearchConfig.coordinates", COORDINATES)
@@ -212,12 +221,14 @@ def maximize_safe(
     num_steps: int = 30,
     learning_rate=0.05,
     box_sampling: str = "uniform",
+    line_steps: int = 0,
 ):
     """max acq_fn(x) subject to P(safe | x) >= 1 - delta, x in the boxes around `centres`.
 
     Args: acq_fn: x (d,) -> scalar (unit cube); centres: (k, d) unit cube, centres_valid: (k,) bool;
       delta, box_frac, learning_rate: data. Each valid centre is itself a candidate. box_sampling:
-      "uniform" or "shells" (SafeSearchConfig.box_sampling).
+      "uniform" or "shells", line_steps: the candidates toward each box's best sample
+      (SafeSearchConfig.box_sampling, line_steps).
     Returns (x (d,), value): value is the acquisition at x, or -inf when no candidate passed and x
     is the fallback, the candidate with the highest P(safe).
     """
@@ -236,12 +247,20 @@ def maximize_safe(
         shrink = 16.0 ** (-jnp.arange(s, dtype=_F64) / max(s - 1, 1))
         P = centres[:, None, :] + shrink[None, :, None] * (P - centres[:, None, :])
     P = P.at[:, 0, :].set(centres)
+    acq = opt.evaluate_batch(acq_fn, P.reshape(-1, d)).reshape(k, s)
+    if line_steps > 0:  # toward each box's most promising sample, 1/2 .. 2^-L of the way (inside the box)
+        target = jnp.take_along_axis(P, jnp.argmax(acq, axis=1)[:, None, None], axis=1)  # (k, 1, d)
+        t = 0.5 ** jnp.arange(1, line_steps + 1, dtype=_F64)
+        line = centres[:, None, :] + t[None, :, None] * (target - centres[:, None, :])
+        P = jnp.concatenate([P, line], axis=1)
+        acq = jnp.concatenate([acq, opt.evaluate_batch(acq_fn, line.reshape(-1, d)).reshape(k, line_steps)], 1)
+        s = s + line_steps
     flat = P.reshape(-1, d)
     threshold = jnp.log1p(-jnp.asarray(delta, _F64))
     log_p = safem.log_probability_safe(safety, flat)
     in_region = jnp.repeat(valid, s)
     ok = (log_p >= threshold) & in_region
-    vals = jnp.where(ok, opt.evaluate_batch(acq_fn, flat), -jnp.inf).reshape(k, s)
+    vals = jnp.where(ok.reshape(k, s), acq, -jnp.inf)
     r = min(num_restarts_per_box, s)
     _, idx = jax.lax.top_k(vals, r)
     starts = jnp.take_along_axis(P, idx[..., None], axis=1)  # (k, r, d)
@@ -283,6 +302,7 @@ def propose_safe_batch(
     num_steps: int = 30,
     learning_rate=0.05,
     box_sampling: str = "uniform",
+    line_steps: int = 0,
 ):
     """q safe proposals in the unit cube: (U (q, d), p_safe (q,)).
 
@@ -301,7 +321,7 @@ def propose_safe_batch(
 
     def maximize(k, acq, Xb, mb):
         return maximize_safe(k, acq, safety, delta, centres, centres_valid, box_frac, num_samples_per_box,
-                             num_restarts_per_box, num_steps, learning_rate, box_sampling)
+                             num_restarts_per_box, num_steps, learning_rate, box_sampling, line_steps)
 
     if q == 1:
         post = gpm.posterior(params, X, y, reward_mask)
@@ -380,7 +400,7 @@ def propose_safe(config: bo.BOConfig, safe: SafeSearchConfig, state: bo.BOState,
     U, p = propose_safe_batch(
         ka, params, Xu, ys, reward_mask, safety, delta, centres, valid, config.q, config.acquisition,
         state.acq_param, box_frac, safe.num_samples_per_box, safe.num_restarts_per_box, safe.num_steps,
-        safe.learning_rate, safe.box_sampling,
+        safe.learning_rate, safe.box_sampling, safe.line_steps,
     )
     x = from_model_coordinates(safe, jnp.clip(scaling.from_unit(U), model.bounds[0], model.bounds[1]),
                                state.bounds)

@@ -70,6 +70,10 @@ class StudyConfig(study_config.StudyConfig):
     # where the safe search's samples lie in each box: "uniform" or "shells" (edge to 1/16 of the
     # box; SafeSearchConfig.box_sampling, for many dimensions or large boxes)
     safe_box_sampling: str = setting("uniform", choices=safe_search.BOX_SAMPLING)
+    # candidates from each box's centre toward its most promising sample, 1/2 .. 2^-L of the way
+    # (SafeSearchConfig.line_steps; 0: none), so that a search with no feasible sample steps
+    # instead of repeating the centre
+    safe_line_steps: int = setting(0, lo=0, hi=30)
     # the margin GP's lengthscale (SafeSearchConfig.safety_lengthscale, unit cube of the log gains)
     safe_lengthscale: float = setting(0.2, above=0, hi=10)
     # per-space overrides of safe_lengthscale, e.g. {"4d" = 0.05} (the fast task's CPU evidence,
@@ -156,7 +160,7 @@ class StudyConfig(study_config.StudyConfig):
                                             safety_lengthscale_bounds=tuple(self.safe_lengthscale_bounds),
                                             safety_fit_until=self.safe_fit_until,
                                             batch_delta=self.safe_batch_delta, box_sampling=self.safe_box_sampling,
-                                            coordinates="log")
+                                            line_steps=self.safe_line_steps, coordinates="log")
 
 
 load_config = StudyConfig.load

@@ -112,6 +112,8 @@ def safety(res, npz, figdir):
         y = npz[f"{m}/y"]
         failed = npz[f"{m}/failed"]
         reasons = npz[f"{m}/failure_reason"]
+        # episode j (>= 2) flies the gains of episode j - 1: a stuck search (it found no new safe candidate)
+        repeated = np.all(np.diff(npz[f"{m}/X"], axis=1) == 0, axis=-1)
         rows.append(dict(method=m, mean_seen=mean_ci(y.mean(1)), worst_seen=mean_ci(y.min(1)),
                          failures=mean_ci(failed.sum(1)),
                          failures_initial_design=mean_ci((failed & (npz[f"{m}/obs_round"] == 0)).sum(1)),
@@ -120,8 +122,11 @@ def safety(res, npz, figdir):
                          # mean failures per run in episodes 1-10, 11-20, ...
                          failures_per_ten_episodes=[float(failed[:, i:i + 10].sum(1).mean())
                                                     for i in range(0, failed.shape[1], 10)],
-                         # share of episodes that fly the gains of the episode before (a stuck search)
-                         repeated_gains_share=float(np.all(np.diff(npz[f"{m}/X"], axis=1) == 0, axis=-1).mean()),
+                         repeated_gains_share=float(repeated.mean()),
+                         # the same share in episodes 1-10, 11-20, ... (episode 1 repeats nothing)
+                         repeated_gains_share_per_ten_episodes=[
+                             float(np.concatenate([np.zeros((len(repeated), 1), bool), repeated], 1)[:, i:i + 10].mean())
+                             for i in range(0, failed.shape[1], 10)],
                          reasons={FAILURE_NAMES[int(c)]: int(np.sum(reasons[failed] == c))
                                   for c in np.unique(reasons[failed])}))
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
@@ -524,6 +529,7 @@ def main(argv=None):
                                   failures_per_variant=r["failures_per_variant"],
                                   failures_per_ten_episodes=r["failures_per_ten_episodes"],
                                   repeated_gains_share=r["repeated_gains_share"],
+                                  repeated_gains_share_per_ten_episodes=r["repeated_gains_share_per_ten_episodes"],
                                   reasons=r["reasons"])
                              for r in rows]
         summary["figures"].extend(drawn_shapes(prot, d, figdir))

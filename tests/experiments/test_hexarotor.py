@@ -350,6 +350,9 @@ def test_protocol_summary_checks_come_from_the_histories(tmp_path):
         X = z[f"{m}/X"]
         repeats = [np.array_equal(X[r, i], X[r, i - 1]) for r in range(len(X)) for i in range(1, n)]
         assert row["repeated_gains_share"] == pytest.approx(np.mean(repeats))
+        first_ten = [np.array_equal(X[r, i], X[r, i - 1]) for r in range(len(X)) for i in range(1, min(n, 10))]
+        assert row["repeated_gains_share_per_ten_episodes"][0] == pytest.approx(np.sum(first_ten) / (len(X) * min(n, 10)))
+        assert len(row["repeated_gains_share_per_ten_episodes"]) == -(-n // 10)
         y = np.where(z[f"{m}/failed"], -np.inf, z[f"{m}/y"])[:, :10]
         et10 = z[f"{m}/tracking_error_m"][np.arange(len(y)), np.argmax(y, 1)]
         assert s["fast_start_10_episodes"][m]["tracking_error_m"] == pytest.approx(et10.mean())

@@ -268,6 +268,32 @@ def test_shell_sampling_finds_safe_steps_in_many_dimensions_where_uniform_boxes_
         safe_search.SafeSearchConfig(box_sampling="gauss")
 
 
+def test_line_steps_step_toward_the_best_sample_where_uniform_boxes_repeat_the_centre():
+    # the 12-D case above: uniform samples are all infeasible, the observed centre is the only
+    # candidate. With line steps the search goes part of the way from the centre toward the box's
+    # sample of highest acquisition, as far as P(safe) >= 0.99 allows: a new point, not the centre.
+    d = 12
+    centre = jnp.full((1, d), 0.5)
+    model = safe_search.fit_safety(safe_search.SafeSearchConfig(safety_lengthscale=0.2), jax.random.PRNGKey(0),
+                                   centre, jnp.array([0.5]), np.ones(1, bool))[0]
+    run = jax.jit(safe_search.maximize_safe, static_argnums=(1,), static_argnames=("num_steps", "line_steps"))
+    x0, v0 = run(jax.random.PRNGKey(1), right, model, 0.01, centre, np.ones(1, bool), 0.4, num_steps=0)
+    np.testing.assert_array_equal(np.asarray(x0), np.full(d, 0.5))
+    x, v = run(jax.random.PRNGKey(1), right, model, 0.01, centre, np.ones(1, bool), 0.4, num_steps=0, line_steps=8)
+    x = np.asarray(x)
+    assert float(v) > float(v0) and not np.array_equal(x, np.full(d, 0.5))
+    assert float(prob_safe(model, jnp.asarray(x)[None])[0]) >= 0.99 and np.all(np.abs(x - 0.5) <= 0.2 + 1e-12)
+    # it lies on the segment to the box's best uniform sample (same key: the same samples), at 2^-j
+    lo, hi = centre[0] - 0.2, centre[0] + 0.2
+    P = lo + jax.random.uniform(jax.random.PRNGKey(1), (1, 256, d), jnp.float64)[0] * (hi - lo)
+    target = np.asarray(P[int(np.argmax(jax.vmap(right)(P.at[0].set(centre[0]))))])
+    t = (x - 0.5) / (target - 0.5)
+    np.testing.assert_allclose(t, t[0], rtol=1e-9)
+    assert np.log2(t[0]) == pytest.approx(round(np.log2(t[0])), abs=1e-9) and 0 < t[0] < 1
+    with pytest.raises(ValueError, match="SafeSearchConfig.line_steps must be >= 0, got -1"):
+        safe_search.SafeSearchConfig(line_steps=-1)
+
+
 def test_errors_name_the_field():
     X, margin, model = _one_d_safety()
     C, valid = safe_search.region_centres(X, X[:, 0], margin > 0, margin, np.ones(4, bool), 4)
