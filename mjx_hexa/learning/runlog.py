@@ -292,7 +292,7 @@ class RoundLog:
         out = []
         for arrays in self._rounds():
             tree = _unflat({k: v for k, v in arrays.items() if not k.startswith("_")})
-            out.append(tuple((d["x"], Observation(d["y"], d["failed"], d["aux"]))
+            out.append(tuple((d["x"], Observation(d["y"], d["failed"], d.get("aux", {})))  # no aux: no keys
                              for _, d in sorted(tree.items(), key=lambda kv: int(kv[0]))))
         return out
 
