@@ -391,6 +391,27 @@ def _bo_starts(cfg, cells, out):
     return None, None
 
 
+def method_once(folder, name, meta, fn):
+    """(z, result) of one gradient method: fn() once, its outcome kept in folder/<name>.json, so
+    that a phase cut short (each method is one program of all its steps, minutes on the GPU)
+    resumes after its last finished method. A file of another `meta` (config, cells, start) is
+    refused."""
+    path = os.path.join(folder, f"{name}.json")
+    if os.path.exists(path):
+        with open(path) as f:
+            kept = json.load(f)
+        if kept["meta"] != json.loads(json.dumps(meta)):
+            raise runlog.CorruptLogError(f"{path}: a result of another configuration; remove it or use --force")
+        log(f"  {name}: done already ({path})")
+        return jnp.asarray(kept["z"], F64), kept["result"]
+    log(f"  {name}: running")
+    z, r = fn()
+    os.makedirs(folder, exist_ok=True)
+    runlog.atomic_write(path, json.dumps(dict(meta=meta, z=np.asarray(z, float).tolist(), result=r)))
+    log(f"  {name}: {r['wall_s']:.1f} s")
+    return z, r
+
+
 def phase_gradient(cfg, scene, spec, out):
     """Gradient ascent on the 4-D learned values in log space with optax Adam, at equal episode budgets:
     smoothed (antithetic, 2 * pairs + 1 episodes a step) and exact forward mode through the converged
@@ -445,16 +466,20 @@ def phase_gradient(cfg, scene, spec, out):
         z, vals = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))(sc, z0, task_b, keys)
         return z, dict(rewards=np.asarray(vals).tolist(), wall_s=time.perf_counter() - t0)
 
+    done = os.path.join(out, "rounds", "gradient")
+    meta = dict(config=cfg.to_dict(), cells=[list(c) for c in cells])
     last = {}  # each method's last iterate
-    last["smoothed"], r = timed(smoothed_grad, scene, z_defaults)
+    last["smoothed"], r = method_once(done, "smoothed", meta, lambda: timed(smoothed_grad, scene, z_defaults))
     res["smoothed"] = dict(episodes_per_step=2 * cfg.gradient_pairs + 1, **r)
-    last["exact"], r = timed(exact_grad, scene64, z_defaults)
+    last["exact"], r = method_once(done, "exact", meta, lambda: timed(exact_grad, scene64, z_defaults))
     res["exact"] = dict(episodes_per_step=1, **r)
     # Hybrid: polish BO's best (first seed of the protocol's main method on the same cells, or of the
     # batch phase's sequential q = 1 variant when the protocol did not run).
     x0, r0 = _bo_starts(cfg, cells, out)
     if x0 is not None:
-        last["hybrid"], r = timed(smoothed_grad, scene, jnp.log(jnp.asarray(np.asarray(x0), F64)))
+        z0 = jnp.log(jnp.asarray(np.asarray(x0), F64))
+        last["hybrid"], r = method_once(done, "hybrid", dict(meta, start=np.asarray(x0, float).tolist()),
+                                        lambda: timed(smoothed_grad, scene, z0))
         res["hybrid"] = dict(start_reward=r0, **r)
     res["final"] = {}  # the reward and E_t of each method's last iterate
     for name, z in last.items():

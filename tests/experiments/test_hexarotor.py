@@ -360,3 +360,35 @@ def test_protocol_summary_checks_come_from_the_histories(tmp_path):
             z[f"{m}/failed"][:, :10].sum(1).mean())
     best = {m: np.asarray(b["tracking_error_m"]) for m, b in prot["best"].items()}
     assert s[f"paired_tracking_error_vs_{ref}"][other][0] == pytest.approx(np.mean(best[other] - best[ref]))
+
+
+@pytest.mark.slow
+def test_gradient_phase_cut_short_resumes_after_its_last_method(tmp_path, monkeypatch, capsys):
+    """Each gradient method is one program of all its steps (minutes on the GPU): a phase killed
+    after the smoothed method resumes with it loaded, and its results equal an uninterrupted run's."""
+    args = ["--config", "experiments/hexarotor/small.toml", "--phases", "gradient", "--set", "shapes=['circle']",
+            "--set", "batch_surfaces=['glass']", "--set", "gradient_steps=2", "--set", "gradient_pairs=1"]
+    assert runm.main(args + ["--out", str(tmp_path / "full")]) == 0
+    real = runm.method_once
+
+    def once_then_die(folder, name, meta, fn):
+        out = real(folder, name, meta, fn)
+        if name == "smoothed":
+            raise KeyboardInterrupt
+        return out
+
+    monkeypatch.setattr(runm, "method_once", once_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        runm.main(args + ["--out", str(tmp_path / "cut")])
+    monkeypatch.setattr(runm, "method_once", real)
+    assert not (tmp_path / "cut" / "gradient.json").exists()
+    capsys.readouterr()
+    assert runm.main(args + ["--out", str(tmp_path / "cut")]) == 0
+    assert "smoothed: done already" in capsys.readouterr().out
+    a, b = (json.load(open(tmp_path / d / "gradient.json")) for d in ("full", "cut"))
+    assert a["smoothed"]["rewards"] == b["smoothed"]["rewards"] and a["exact"]["rewards"] == b["exact"]["rewards"]
+    assert a["final"] == b["final"]
+    # a kept method of another configuration is refused, not used
+    (tmp_path / "cut" / "gradient.json").unlink()
+    with pytest.raises(runm.runlog.CorruptLogError, match="smoothed.json: a result of another configuration"):
+        runm.main(args + ["--out", str(tmp_path / "cut"), "--set", "gradient_lr=0.5"])
