@@ -73,6 +73,11 @@ class SafeSearchConfig:
       from its edge, a cautious one once the search closes on it.
     nonfinite_margin: the margin stored for a NaN/inf margin (the row is flagged failed); margins
       are best normalised to about [-1, 1].
+    failed_margin_floor: in [-1, 0): what the safety GP is told of a failed row is at least this
+      (-1, default: the margins as observed). The hexarotor's margin of a failed episode is the
+      share of the episode it lost, about -0.93 for the usual early loss of contact, while a safe
+      episode near the edge reads about 0: a cliff at the edge that a GP regression rings at. A
+      floor such as -0.05 says "failed, just past the edge" instead.
     coordinates: what the GPs and the boxes see: "linear" (the box scaled to the unit cube) or
       "log" (`coordinates.log_to_unit`: equal ratios are equal steps; needs bounds > 0), e.g. for
       gains that span decades.
@@ -107,6 +112,7 @@ class SafeSearchConfig:
     batch_delta: str = "per_pick"
     box_sampling: str = "uniform"
     line_steps: int = 0
+    failed_margin_floor: float = -1.0
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -143,6 +149,9 @@ class SafeSearchConfig:
                                         f"must exceed the noise floor {gpm.NOISE_FLOOR}, got {self.safety_noise}")
         validation.check_choice(self.safety_fit_optimizer, "SafeSearchConfig.safety_fit_optimizer",
                                 fitm.OPTIMIZERS)
+        if not -1.0 <= self.failed_margin_floor < 0.0:
+            raise validation.FieldError("SafeSearchConfig.failed_margin_floor",
+                                        f"must be in [-1, 0), got {self.failed_margin_floor}")
         if not np.isfinite(self.nonfinite_margin) or self.nonfinite_margin >= 0:
             raise validation.FieldError("SafeSearchConfig.nonfinite_margin",
                                         f"must be finite and < 0, got {self.nonfinite_margin}")
@@ -393,7 +402,10 @@ def propose_safe(config: bo.BOConfig, safe: SafeSearchConfig, state: bo.BOState,
     gm = bo.model_mask(model)
     margin = jnp.asarray(margin, _F64)
     margin = jnp.where(gm & jnp.isfinite(margin), margin, jnp.where(gm, safe.nonfinite_margin, 0.0))
-    safety, safety_info = fit_safety(safe, ks, Xu, margin, gm)
+    told = margin  # the default floor -1 leaves every margin as observed (nonfinite_margin may lie below it)
+    if safe.failed_margin_floor > -1.0:
+        told = jnp.where(state.failed, jnp.maximum(margin, safe.failed_margin_floor), margin)
+    safety, safety_info = fit_safety(safe, ks, Xu, told, gm)
     reward_mask = bo.model_mask(reward_state)
     safe_rows = safem.safe_observations(margin, gm, state.failed)
     centres, valid = region_centres(Xu, ys, safe_rows, margin, gm, safe.max_centres)

@@ -74,6 +74,9 @@ class StudyConfig(study_config.StudyConfig):
     # (SafeSearchConfig.line_steps; 0: none), so that a search with no feasible sample steps
     # instead of repeating the centre
     safe_line_steps: int = setting(0, lo=0, hi=30)
+    # what the margin GP is told of a failed episode is at least this (SafeSearchConfig.
+    # failed_margin_floor; -1: the margins as observed)
+    safe_failed_margin_floor: float = setting(-1.0, lo=-1.0, hi=-0.001)
     # the margin GP's lengthscale (SafeSearchConfig.safety_lengthscale, unit cube of the log gains)
     safe_lengthscale: float = setting(0.2, above=0, hi=10)
     # per-space overrides of safe_lengthscale, e.g. {"4d" = 0.05} (the fast task's CPU evidence,
@@ -160,7 +163,8 @@ class StudyConfig(study_config.StudyConfig):
                                             safety_lengthscale_bounds=tuple(self.safe_lengthscale_bounds),
                                             safety_fit_until=self.safe_fit_until,
                                             batch_delta=self.safe_batch_delta, box_sampling=self.safe_box_sampling,
-                                            line_steps=self.safe_line_steps, coordinates="log")
+                                            line_steps=self.safe_line_steps,
+                                            failed_margin_floor=self.safe_failed_margin_floor, coordinates="log")
 
 
 load_config = StudyConfig.load

@@ -294,6 +294,33 @@ def test_line_steps_step_toward_the_best_sample_where_uniform_boxes_repeat_the_c
         safe_search.SafeSearchConfig(line_steps=-1)
 
 
+def test_failed_margin_floor_tells_the_safety_gp_a_failure_just_past_the_edge():
+    # two safe rows and one failed row whose margin (-0.9: the share of the episode lost) is far
+    # below 0. With floor -0.05 the proposal equals the one made with that row's margin at -0.05.
+    cfg = bo.BOConfig(dims=1, budget=6, n_init=3, fit_restarts=1, fit_steps=5)
+    bounds = np.array([[0.0], [1.0]])
+    X, y, failed = np.array([[0.3], [0.5], [0.7]]), np.array([-1.0, -0.5, -100.0]), np.array([False, False, True])
+    state = bo.tell(cfg, bo.init(cfg, bounds, jax.random.PRNGKey(0)), X, y, failed)
+    margin = np.array([0.9, 0.6, -0.9, 0, 0, 0])
+    floored = safe_search.SafeSearchConfig(failed_margin_floor=-0.05, num_samples_per_box=64)
+    plain = safe_search.SafeSearchConfig(num_samples_per_box=64)
+    x_f, _, step_f = safe_search.propose_safe(cfg, floored, state, margin, jax.random.PRNGKey(3))
+    x_m, _, step_m = safe_search.propose_safe(cfg, plain, state, np.array([0.9, 0.6, -0.05, 0, 0, 0]),
+                                              jax.random.PRNGKey(3))
+    np.testing.assert_array_equal(x_f, x_m)
+    np.testing.assert_array_equal(step_f.p_safe, step_m.p_safe)
+    # what the floor does to the safety GP: next to the failure it is less sure of harm
+    mask = np.array([True] * 3 + [False] * 3)
+    rows, near = jnp.array([[0.3], [0.5], [0.7], [0.0], [0.0], [0.0]]), jnp.array([[0.65]])
+    p_raw, p_floor = (float(prob_safe(safe_search.fit_safety(plain, jax.random.PRNGKey(0), rows, jnp.asarray(m),
+                                                             mask)[0], near)[0])
+                      for m in (margin, np.array([0.9, 0.6, -0.05, 0, 0, 0])))
+    assert p_raw < 0.5 < p_floor < 0.99  # still not safe enough to propose at delta 0.01
+    for bad in (0.0, 0.3, -1.5):
+        with pytest.raises(ValueError, match=r"SafeSearchConfig.failed_margin_floor must be in \[-1, 0\)"):
+            safe_search.SafeSearchConfig(failed_margin_floor=bad)
+
+
 def test_errors_name_the_field():
     X, margin, model = _one_d_safety()
     C, valid = safe_search.region_centres(X, X[:, 0], margin > 0, margin, np.ones(4, bool), 4)
