@@ -300,7 +300,6 @@ def search_cost(res, npz, base, figdir):
         last = [int(np.max(np.where(rounds[0] <= r)[0])) for r in range(int(rounds.max()) + 1)]
         axes[2].plot(np.arange(len(last)), mu_e[last], color=colour, label=m)
     axes[2].set_ylabel("E_t of the best gains so far (cm, mean over runs)")
-    axes[1].set_title("reward includes a gains term: compare within a space", fontsize=9)
     axes[2].set_xlabel("rounds (0: initial design)")
     axes[2].grid(alpha=0.3)
     style_search_cost_axes(axes[:2])
