@@ -7,7 +7,8 @@ safety margin and with E_t. It explains what the safe learner meets (docs/study_
 
 Writes JSON: device, versions, settings, per point its offset from the default (unit cube of the
 log gains), failure flag and reason, safety margin and E_t; per gain the correlations; the share of
-points that failed and of those that halve the default's E_t.
+points that failed and of those that halve the default's E_t; which failure check binds (sets the
+episode margin) at the safe points, and their margin's quantiles.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import mjx_hexa as mh
 from gp_jax.coordinates import log_from_unit, log_to_unit
 from mjx_hexa.learning import GainObjective
 from mjx_hexa.learning.runlog import device_info
+from mjx_hexa.sim.failure import MARGIN_NAMES
 from mjx_hexa.sim.gains import search_space
 
 
@@ -57,8 +59,13 @@ def main(argv=None):
     margin = np.asarray(obs.aux["safety_margin"])[0]
     e_t = np.asarray(obs.aux["tracking_error_m"])[0]
     reason = np.asarray(obs.aux["failure_reason"])[0]
+    # which check binds (is the episode margin) at each safe point: the same episodes' per-check margins
+    m = mh.evaluate(scene, np.asarray(space.expand(jnp.asarray(X))), mh.broadcast_task(task, a.points),
+                    objective.spec, learned_mask=space.learned_mask())
+    per_check = np.stack([np.asarray(m.margins[k]) for k in MARGIN_NAMES])
     D = U - u0
     ok = ~failed
+    binding = np.asarray(MARGIN_NAMES)[np.argmin(per_check, 0)]
     corr = {name: dict(with_margin=float(np.corrcoef(D[:, j], margin)[0, 1]),
                        with_tracking_error_of_safe_points=float(np.corrcoef(D[ok, j], e_t[ok])[0, 1]))
             for j, name in enumerate(space.names)}
@@ -72,6 +79,9 @@ def main(argv=None):
                failure_reasons={mh.FAILURE_NAMES[int(c)]: int(np.sum(reason[failed] == c))
                                 for c in np.unique(reason[failed])},
                halved_share=float(halved.mean()), correlations=corr,
+               binding_check_of_safe_points={k: int(np.sum(binding[ok] == k)) for k in MARGIN_NAMES},
+               margin_of_safe_points_quantiles_5_25_50_75_95=np.quantile(margin[ok], [0.05, 0.25, 0.5, 0.75, 0.95]
+                                                                        ).round(4).tolist() if ok.any() else None,
                points_data=dict(offset_unit=np.round(D, 4).tolist(), failed=failed.tolist(),
                                 margin=np.round(margin, 4).tolist(),
                                 tracking_error_m=[None if not np.isfinite(v) else round(float(v), 5) for v in e_t]))
@@ -81,6 +91,7 @@ def main(argv=None):
     for name, c in corr.items():
         print(f"{name:8s} corr(offset, margin) {c['with_margin']:+.2f}   corr(offset, E_t of safe points) "
               f"{c['with_tracking_error_of_safe_points']:+.2f}")
+    print(f"binding check of the safe points: {out['binding_check_of_safe_points']}")
     print(f"failed {100 * out['failed_share']:.1f} % {out['failure_reasons']}, safe and halving the default's "
           f"E_t ({100 * e_t[0]:.2f} cm) {100 * out['halved_share']:.1f} %; wrote {a.out}")
 
