@@ -84,6 +84,7 @@ def main(argv=None):
                                                                         ).round(4).tolist() if ok.any() else None,
                points_data=dict(offset_unit=np.round(D, 4).tolist(), failed=failed.tolist(),
                                 margin=np.round(margin, 4).tolist(),
+                                margin_per_check={k: np.round(per_check[i], 4).tolist() for i, k in enumerate(MARGIN_NAMES)},
                                 tracking_error_m=[None if not np.isfinite(v) else round(float(v), 5) for v in e_t]))
     os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)
     with open(a.out, "w") as f:
