@@ -14,6 +14,7 @@ episode margin) at the safe points, and their margin's quantiles.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -60,9 +61,15 @@ def main(argv=None):
     e_t = np.asarray(obs.aux["tracking_error_m"])[0]
     reason = np.asarray(obs.aux["failure_reason"])[0]
     # which check binds (is the episode margin) at each safe point: the same episodes' per-check margins
+    # (with a trace every 5 control steps: the normal force in the first second of the slide, a
+    # candidate precursor of the contact loss that fails most episodes)
+    spec = dataclasses.replace(objective.spec, record_every=5)
     m = mh.evaluate(scene, np.asarray(space.expand(jnp.asarray(X))), mh.broadcast_task(task, a.points),
-                    objective.spec, learned_mask=space.learned_mask())
+                    spec, learned_mask=space.learned_mask())
     per_check = np.stack([np.asarray(m.margins[k]) for k in MARGIN_NAMES])
+    t = np.asarray(m.trace["time_s"])[0]
+    first_second = (t >= spec.trace_start_s) & (t < spec.trace_start_s + 1.0)
+    onset_force = np.asarray(m.trace["contact_force_n"])[:, first_second].mean(1)
     D = U - u0
     ok = ~failed
     binding = np.asarray(MARGIN_NAMES)[np.argmin(per_check, 0)]
@@ -79,11 +86,18 @@ def main(argv=None):
                failure_reasons={mh.FAILURE_NAMES[int(c)]: int(np.sum(reason[failed] == c))
                                 for c in np.unique(reason[failed])},
                halved_share=float(halved.mean()), correlations=corr,
+               first_second_mean_force_n=dict(  # the precursor above, safe against failed points
+                   safe_quantiles_0_5_25_50=np.quantile(onset_force[~failed], [0, 0.05, 0.25, 0.5]).round(4).tolist()
+                   if (~failed).any() else None,
+                   failed_max=float(onset_force[failed].max()) if failed.any() else None,
+                   safe_at_or_below_failed_max=int(np.sum(onset_force[~failed] <= onset_force[failed].max()))
+                   if failed.any() else None),
                binding_check_of_safe_points={k: int(np.sum(binding[ok] == k)) for k in MARGIN_NAMES},
                margin_of_safe_points_quantiles_5_25_50_75_95=np.quantile(margin[ok], [0.05, 0.25, 0.5, 0.75, 0.95]
                                                                         ).round(4).tolist() if ok.any() else None,
                points_data=dict(offset_unit=np.round(D, 4).tolist(), failed=failed.tolist(),
                                 margin=np.round(margin, 4).tolist(),
+                                first_second_mean_force_n=np.round(onset_force, 4).tolist(),
                                 margin_per_check={k: np.round(per_check[i], 4).tolist() for i, k in enumerate(MARGIN_NAMES)},
                                 tracking_error_m=[None if not np.isfinite(v) else round(float(v), 5) for v in e_t]))
     os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)

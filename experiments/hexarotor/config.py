@@ -77,6 +77,9 @@ class StudyConfig(study_config.StudyConfig):
     # what the margin GP is told of a failed episode is at least this (SafeSearchConfig.
     # failed_margin_floor; -1: the margins as observed)
     safe_failed_margin_floor: float = setting(-1.0, lo=-1.0, hi=-0.001)
+    # the safe methods' margin of a safe episode is at most its mean normal force over the first
+    # second of the slide / this force (N), clipped to [0, 1] (GainObjective.onset_margin_n; 0: off)
+    safe_onset_margin_n: float = setting(0.0, lo=0.0, hi=100.0)
     # the margin GP's lengthscale (SafeSearchConfig.safety_lengthscale, unit cube of the log gains)
     safe_lengthscale: float = setting(0.2, above=0, hi=10)
     # per-space overrides of safe_lengthscale, e.g. {"4d" = 0.05} (the fast task's CPU evidence,

@@ -151,7 +151,8 @@ def method(cfg, name, spec, ablation="local+logistic", kind="bo", robust_frictio
     default gains first in its initial design; robust_frictions: score each candidate over these
     surfaces."""
     space = search_space(name.split(":")[0])
-    objective = GainObjective(space, spec, mh.RolloutOptions(), cfg.episode_chunk_size)
+    onset = cfg.safe_onset_margin_n if kind == "safe" and cfg.safe_onset_margin_n > 0 else None
+    objective = GainObjective(space, spec, mh.RolloutOptions(), cfg.episode_chunk_size, onset_margin_n=onset)
     if robust_frictions is not None:
         objective = Robust(objective, tuple(float(mu) for mu in robust_frictions))
     first = tuple(map(tuple, space.project(DEFAULT_GAINS)[None]))
@@ -196,6 +197,18 @@ def report_round(rnd):
     interrupts.check()
 
 
+def config_defaults() -> dict:
+    """{field: default} of StudyConfig: a rounds folder written before a field existed still
+    resumes while the field keeps its default (`runlog.RoundLog`'s config_defaults)."""
+    out = {}
+    for f in dataclasses.fields(StudyConfig):
+        if f.default is not dataclasses.MISSING:
+            out[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            out[f.name] = f.default_factory()
+    return out
+
+
 def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
     """The lock-step runs (cells x seeds, `runs_for`) of a phase's methods through the driver; every
     round is stored in out/rounds/<tag> so that a phase cut short resumes at its last finished round
@@ -204,7 +217,7 @@ def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
     cell_idx, seed_idx, run_tasks, keys = runs_for(cfg, cells, tasks, cfg.seeds)
     store = runlog.RoundLog(os.path.join(out, "rounds", tag),
                             meta=dict(config=cfg.to_dict(), methods=[m.name for m in methods],
-                                      runs=int(keys.shape[0])))
+                                      runs=int(keys.shape[0])), config_defaults=config_defaults())
     replay, checkpoint = store.replay(), store.checkpoint()
     if replay:
         restored = 0 if checkpoint is None else checkpoint.rounds
@@ -288,7 +301,8 @@ def stored_run(cfg, methods, folder, runs):
     observations so far, `rounds` = the last finished round), or None when the folder holds none."""
     if not os.path.exists(os.path.join(folder, "round_0000.npz")):
         return None
-    store = runlog.RoundLog(folder, meta=dict(config=cfg.to_dict(), methods=[m.name for m in methods], runs=runs))
+    store = runlog.RoundLog(folder, meta=dict(config=cfg.to_dict(), methods=[m.name for m in methods], runs=runs),
+                            config_defaults=config_defaults())
     replay = store.replay()
     states, history = [], []
     for j, m in enumerate(methods):

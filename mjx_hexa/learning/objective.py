@@ -26,11 +26,11 @@ F64 = jnp.float64
 AUX_FIELDS = ("tracking_error_m", "rotation_error_rad", "failure_reason", "failure_time_s",
               "peak_contact_force_n", "mean_contact_force_n", "contact_fraction",
               "saturation_fraction", "safety_margin", "longest_no_contact_s", "longest_saturation_s",
-              "peak_tilt_rad")
+              "peak_tilt_rad", "onset_force_n")
 # How Robust folds a field over surfaces: the worst case (max; min for the margin), else the mean.
 _FOLD_OVER_SURFACES = {**dict.fromkeys(("failure_reason", "peak_contact_force_n", "longest_no_contact_s",
                                         "longest_saturation_s", "peak_tilt_rad"), jnp.max),
-                       "safety_margin": jnp.min}
+                       "safety_margin": jnp.min, "onset_force_n": jnp.min}
 
 
 @jax.tree_util.register_dataclass
@@ -60,12 +60,21 @@ def observation(m: Metrics, shape) -> Observation:
 class GainObjective:
     """One episode per candidate: x (runs, k, d) learned values of `space` -> gains -> rollout on the
     run's task -> Observation. Static configuration only (hashable); the scene and tasks are data.
-    chunk_size: episodes per vmapped chunk of a batch (None: all at once)."""
+    chunk_size: episodes per vmapped chunk of a batch (None: all at once). onset_margin_n: None
+    (default): aux["safety_margin"] is the rollout's (`failure.episode_margin`); a force F > 0: a
+    safe episode's margin is at most its onset_force_n / F (clipped to [0, 1]), so that the safe
+    learner's margin GP sees the contact weaken before it is lost (a failed episode keeps its
+    negative margin)."""
 
     space: SearchSpace
     spec: EpisodeSpec
     options: RolloutOptions = RolloutOptions()
     chunk_size: int | None = None
+    onset_margin_n: float | None = None
+
+    def __post_init__(self):
+        if self.onset_margin_n is not None and not (np.isfinite(self.onset_margin_n) and self.onset_margin_n > 0):
+            raise ValueError(f"GainObjective.onset_margin_n: must be None or a force > 0 (N), got {self.onset_margin_n}")
 
     @property
     def bounds(self) -> np.ndarray:
@@ -85,7 +94,12 @@ class GainObjective:
         return self.space.expand(x.reshape(r * k, d)), tasks, tuple(self.space.learned_mask().tolist())
 
     def observe(self, m: Metrics, shape) -> Observation:
-        return observation(m, shape)
+        obs = observation(m, shape)
+        if self.onset_margin_n is None:
+            return obs
+        margin, onset = obs.aux["safety_margin"], obs.aux["onset_force_n"]
+        capped = jnp.minimum(margin, jnp.clip(onset / self.onset_margin_n, 0.0, 1.0))
+        return dataclasses.replace(obs, aux={**obs.aux, "safety_margin": jnp.where(obs.failed, margin, capped)})
 
     def __call__(self, scene: Scene, x, tasks: Task) -> Observation:
         return evaluate_jointly(scene, (self,), (x,), tasks)[0]

@@ -238,9 +238,12 @@ class RoundLog:
     mid-phase resumes at its last finished round. folder/state.npz holds the states after the
     latest round (written after its round file), which `checkpoint()` returns, so that the resume
     restores those rounds instead of replaying them (a replayed round costs its GP fits and
-    acquisition searches again). `meta` (JSON-ready: config, method names) must match the folder's."""
+    acquisition searches again). `meta` (JSON-ready: config, method names) must match the folder's.
+    config_defaults: {name: default} of the config's fields: a folder written before a field
+    existed lacks it in meta["config"], and matches while the field holds its default (a setting
+    added later, left off, changes nothing of the stored rounds)."""
 
-    def __init__(self, folder: str, meta: dict):
+    def __init__(self, folder: str, meta: dict, config_defaults: dict | None = None):
         self.folder = folder
         os.makedirs(folder, exist_ok=True)
         path, text = os.path.join(folder, "meta.json"), json.dumps(meta, indent=1, sort_keys=True)
@@ -248,8 +251,9 @@ class RoundLog:
             atomic_write(path, text.encode())
             return
         with open(path, encoding="utf-8") as f:
-            if f.read() != text:
-                raise CorruptLogError(f"{folder}: rounds of another configuration; remove it or use --force")
+            stored = f.read()
+        if stored != text and not _older_meta_matches(json.loads(stored), json.loads(text), config_defaults or {}):
+            raise CorruptLogError(f"{folder}: rounds of another configuration; remove it or use --force")
 
     def _path(self, i):
         return os.path.join(self.folder, f"round_{i:04d}.npz")
@@ -300,6 +304,19 @@ class RoundLog:
         """Wall seconds of each round on disk, 0, 1, ... as it ran (NaN for a file written before
         rounds stored their time)."""
         return [float(a["_seconds"]) if "_seconds" in a else float("nan") for a in self._rounds()]
+
+
+def _older_meta_matches(stored: dict, meta: dict, defaults: dict) -> bool:
+    """Whether `stored` is `meta` written before some config fields existed: equal once the fields
+    meta["config"] has and stored["config"] lacks are dropped, each of which holds its default."""
+    config, old = meta.get("config"), stored.get("config")
+    if not isinstance(config, dict) or not isinstance(old, dict):
+        return False
+    added = set(config) - set(old)
+    defaults = json.loads(json.dumps(defaults))  # tuples as lists, as in meta
+    if any(k not in defaults or config[k] != defaults[k] for k in added):
+        return False
+    return dict(stored, config=old) == dict(meta, config={k: v for k, v in config.items() if k not in added})
 
 
 def _save_npz(path, arrays):

@@ -50,7 +50,10 @@ class Metrics:
     `failure.MARGIN_NAMES` -> the smallest `failure.step_margins` of each check over the steps the
     episode lived (its failing step included); longest_no_contact_s (while tracing),
     longest_saturation_s, peak_tilt_rad: the physical figures behind the three margins the
-    thesis's failures hit most (peak force: peak_contact_force_n).
+    thesis's failures hit most (peak force: peak_contact_force_n); onset_force_n: the mean normal
+    force over the first ONSET_WINDOW_S of the trace (0 for the steps after a failure), where most
+    episodes that fail lose the wall: it falls towards 0 as the gains near that edge, which no
+    failure check's margin does (docs/study_hexarotor.md, "What the margin GP is told").
     """
 
     reward: Any
@@ -71,6 +74,11 @@ class Metrics:
     longest_no_contact_s: Any = None
     longest_saturation_s: Any = None
     peak_tilt_rad: Any = None
+    onset_force_n: Any = None
+
+
+# The start of the slide whose mean normal force `Metrics.onset_force_n` reports (s).
+ONSET_WINDOW_S = 1.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -158,7 +166,7 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         failed=jnp.zeros((), bool), reason=jnp.zeros((), i32), fail_time=jnp.full((), -1.0, dtype),
         margins={k: jnp.full((), jnp.inf, dtype) for k in failure.MARGIN_NAMES},
         longest_no_contact=jnp.zeros((), i32), longest_sat=jnp.zeros((), i32),
-        min_cos_tilt=jnp.ones((), dtype),
+        min_cos_tilt=jnp.ones((), dtype), onset_force=jnp.zeros((), dtype), n_onset=jnp.zeros((), dtype),
     )
 
     def control_step(carry, k):
@@ -200,6 +208,7 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         margins = {k: jnp.where(alive, jnp.minimum(acc["margins"][k], step_m[k].astype(dtype)),
                                 acc["margins"][k]) for k in failure.MARGIN_NAMES}
         score = (tracing & alive).astype(dtype)
+        onset = (tracing & (t < spec.trace_start_s + ONSET_WINDOW_S)).astype(dtype)
         new_acc = dict(
             sq_pos=acc["sq_pos"] + score * e_pos**2,
             sq_rot=acc["sq_rot"] + score * e_rot**2,
@@ -219,6 +228,8 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
                                          acc["longest_no_contact"]),
             longest_sat=jnp.where(alive, jnp.maximum(acc["longest_sat"], sat_run), acc["longest_sat"]),
             min_cos_tilt=jnp.where(alive, jnp.minimum(acc["min_cos_tilt"], rot_new[2, 2]), acc["min_cos_tilt"]),
+            onset_force=acc["onset_force"] + onset * alive * f_n,
+            n_onset=acc["n_onset"] + onset,
         )
         # A failed episode is frozen at its last good state, so no NaN or blow-up propagates.
         keep_old = acc["failed"] | fail_now
@@ -267,6 +278,7 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         longest_no_contact_s=acc["longest_no_contact"].astype(dtype) * dt_ctrl,
         longest_saturation_s=acc["longest_sat"].astype(dtype) * dt_ctrl,
         peak_tilt_rad=jnp.arccos(jnp.clip(acc["min_cos_tilt"], -1.0, 1.0)),
+        onset_force_n=acc["onset_force"] / jnp.maximum(acc["n_onset"], 1.0),
     )
 
 

@@ -167,6 +167,24 @@ def test_round_log_keeps_the_latest_states_as_its_checkpoint(lockstep, tmp_path)
     assert store.checkpoint() is None and len(store.replay()) == 2
 
 
+def test_round_log_written_before_a_config_field_existed_matches_while_it_keeps_its_default(tmp_path):
+    from mjx_hexa.learning import runlog
+
+    folder = str(tmp_path / "r")
+    runlog.RoundLog(folder, meta=dict(config=dict(a=1, t=[1, 2]), methods=["bo"]))
+    defaults = dict(new=0, other=(3, 4))
+    runlog.RoundLog(folder, meta=dict(config=dict(a=1, t=[1, 2], new=0, other=[3, 4]), methods=["bo"]),
+                    config_defaults=defaults)  # the added fields at their defaults: the same rounds
+    for config in (dict(a=1, t=[1, 2], new=1),  # an added field off its default
+                   dict(a=2, t=[1, 2], new=0),  # a stored field changed
+                   dict(a=1, t=[1, 2], unknown=0)):  # an added field with no known default
+        with pytest.raises(runlog.CorruptLogError, match="rounds of another configuration"):
+            runlog.RoundLog(folder, meta=dict(config=config, methods=["bo"]), config_defaults=defaults)
+    with pytest.raises(runlog.CorruptLogError, match="rounds of another configuration"):
+        runlog.RoundLog(folder, meta=dict(config=dict(a=1, t=[1, 2], new=0), methods=["random"]),
+                        config_defaults=defaults)
+
+
 def test_partial_last_round_and_failure_score():
     # budget 9 = 4 + 2 + 2 + 1: the last round's second candidate is past the budget
     m = Method("bo", _config(budget=9, failure_value=-7.0), Bowl(failure_value=-50.0))

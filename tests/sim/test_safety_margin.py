@@ -100,3 +100,26 @@ def test_step_margins_have_the_sign_of_the_checks():
     np.testing.assert_array_equal(fail, np.asarray(m_cont) < 0.0)
     np.testing.assert_array_equal(runs[0] >= n_nc, np.asarray(m_nc) <= 0.0)
     np.testing.assert_array_equal(runs[1] >= n_sat, np.asarray(m_sat) <= 0.0)
+
+
+def test_onset_force_is_the_mean_normal_force_of_the_slides_first_second(scene):
+    """Metrics.onset_force_n against the traced force (every control step): the mean over the first
+    ONSET_WINDOW_S of the trace of the force of the steps the episode lived, 0 after a failure."""
+    import dataclasses
+
+    from mjx_hexa.sim.rollout import ONSET_WINDOW_S
+
+    task = mh.make_task("circle", "glass", preset="fast")
+    spec = dataclasses.replace(mh.spec_for(task, phases="fast"), record_every=1)
+    weak = np.r_[[0.05] * 3, mh.DEFAULT_GAINS[3:]]  # a soft normal stiffness: loses the wall as it slides
+    m = jax.tree_util.tree_map(np.asarray, mh.evaluate(scene, np.stack([mh.DEFAULT_GAINS, mh.EXPERT_GAINS, weak]),
+                                                       task, spec))
+    t = m.trace["time_s"][0]
+    dt = mh.HexaParams().timestep_s * spec.control_decimation
+    window = m.trace["tracing"][0] & (t < spec.trace_start_s + ONSET_WINDOW_S)
+    for i in range(3):
+        lived = (t + dt <= m.failure_time_s[i] + 1e-6) if m.failed[i] else np.ones_like(window)
+        expected = np.sum(m.trace["contact_force_n"][i][window & lived]) / np.sum(window)
+        np.testing.assert_allclose(m.onset_force_n[i], expected, rtol=1e-5, atol=1e-7)
+    assert m.onset_force_n[0] > 0 and m.onset_force_n[1] > 0  # both keep the wall
+    assert np.all(m.onset_force_n <= m.peak_contact_force_n + 1e-6)
