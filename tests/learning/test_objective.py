@@ -85,3 +85,27 @@ def test_joint_batch_needs_one_episode_spec(scene):
     other = GainObjective(S2, dataclasses.replace(SPEC, hold_s=0.2))
     with pytest.raises(ValueError, match="one episode spec"):
         evaluate_jointly(scene, (GainObjective(S4, SPEC), other), (X4, X2), _tasks(0.4, 1.4))
+
+
+def test_onset_margin_caps_a_safe_episodes_margin_at_its_onset_force():
+    """GainObjective(onset_margin_n=F): a safe episode's margin is min(margin, clip(onset / F, 0, 1)),
+    a failed one's stays as the rollout gave it; F must be a force > 0."""
+    from mjx_hexa.learning.objective import AUX_FIELDS
+    from mjx_hexa.sim.rollout import Metrics
+
+    n = 4
+    fields = {k: np.zeros(n, np.float32) for k in AUX_FIELDS}
+    fields.update(safety_margin=np.array([0.9, 0.9, 0.05, -0.8], np.float32),
+                  onset_force_n=np.array([0.02, 0.5, 0.5, 0.0], np.float32),
+                  failure_reason=np.zeros(n, np.int32))
+    m = Metrics(reward=np.zeros(n, np.float32), terms={}, failed=np.array([False, False, False, True]),
+                **{k: v for k, v in fields.items() if k != "failed"})
+    space = mh.search_space("4d")
+    spec = mh.spec_for(mh.make_task("circle", "glass", preset="fast"), phases="fast")
+    plain = GainObjective(space, spec).observe(m, (1, n)).aux["safety_margin"]
+    onset = GainObjective(space, spec, onset_margin_n=0.1).observe(m, (1, n)).aux["safety_margin"]
+    np.testing.assert_allclose(plain[0], [0.9, 0.9, 0.05, -0.8], rtol=1e-6)
+    np.testing.assert_allclose(onset[0], [0.2, 0.9, 0.05, -0.8], rtol=1e-6)  # 0.02 / 0.1; capped at 1; margin; failed
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="GainObjective.onset_margin_n: must be None or a force > 0"):
+            GainObjective(space, spec, onset_margin_n=bad)
