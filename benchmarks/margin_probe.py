@@ -14,7 +14,6 @@ episode margin) at the safe points, and their margin's quantiles.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -25,7 +24,6 @@ import numpy as np
 
 import mjx_hexa as mh
 from gp_jax.coordinates import log_from_unit, log_to_unit
-from mjx_hexa.learning import GainObjective
 from mjx_hexa.learning.runlog import device_info
 from mjx_hexa.sim.failure import MARGIN_NAMES
 from mjx_hexa.sim.gains import search_space
@@ -46,7 +44,7 @@ def main(argv=None):
         ap.error("--box-frac must be in (0, 1] and --points >= 8")
     task = mh.make_task(a.shape, a.surface, preset=a.preset)
     space = search_space(a.space)
-    objective = GainObjective(space, mh.spec_for(task, phases=a.preset))
+    spec = mh.spec_for(task, phases=a.preset)
     bounds = np.stack(space.lower_upper())
     rng = np.random.default_rng(a.seed)
     with jax.enable_x64(True):  # the log-coordinate maps are float64
@@ -55,21 +53,15 @@ def main(argv=None):
         U[0] = u0
         X = np.asarray(log_from_unit(U, bounds))
     scene = mh.make_scene()
-    obs = jax.jit(lambda x, t: objective(scene, x, t))(jnp.asarray(X[None]), mh.broadcast_task(task, 1))
-    failed = np.asarray(obs.failed)[0]
-    margin = np.asarray(obs.aux["safety_margin"])[0]
-    e_t = np.asarray(obs.aux["tracking_error_m"])[0]
-    reason = np.asarray(obs.aux["failure_reason"])[0]
-    # which check binds (is the episode margin) at each safe point: the same episodes' per-check margins
-    # (with a trace every 5 control steps: the normal force in the first second of the slide, a
-    # candidate precursor of the contact loss that fails most episodes)
-    spec = dataclasses.replace(objective.spec, record_every=5)
-    m = mh.evaluate(scene, np.asarray(space.expand(jnp.asarray(X))), mh.broadcast_task(task, a.points),
-                    spec, learned_mask=space.learned_mask())
-    per_check = np.stack([np.asarray(m.margins[k]) for k in MARGIN_NAMES])
-    t = np.asarray(m.trace["time_s"])[0]
-    first_second = (t >= spec.trace_start_s) & (t < spec.trace_start_s + 1.0)
-    onset_force = np.asarray(m.trace["contact_force_n"])[:, first_second].mean(1)
+    # one batch of the study objective's episodes: its figures, each check's margin (which one binds at a
+    # safe point) and the mean normal force over the slide's first second (Metrics.onset_force_n,
+    # a candidate precursor of the contact loss that fails most episodes)
+    m = jax.tree_util.tree_map(np.asarray, mh.evaluate(
+        scene, np.asarray(space.expand(jnp.asarray(X))), mh.broadcast_task(task, a.points), spec,
+        learned_mask=space.learned_mask()))
+    failed, margin, e_t, reason = m.failed, m.safety_margin, m.tracking_error_m, m.failure_reason
+    per_check = np.stack([m.margins[k] for k in MARGIN_NAMES])
+    onset_force = m.onset_force_n
     D = U - u0
     ok = ~failed
     binding = np.asarray(MARGIN_NAMES)[np.argmin(per_check, 0)]
@@ -86,7 +78,7 @@ def main(argv=None):
                failure_reasons={mh.FAILURE_NAMES[int(c)]: int(np.sum(reason[failed] == c))
                                 for c in np.unique(reason[failed])},
                halved_share=float(halved.mean()), correlations=corr,
-               first_second_mean_force_n=dict(  # the precursor above, safe against failed points
+               onset_force_n=dict(  # the precursor above, safe against failed points
                    safe_quantiles_0_5_25_50=np.quantile(onset_force[~failed], [0, 0.05, 0.25, 0.5]).round(4).tolist()
                    if (~failed).any() else None,
                    failed_max=float(onset_force[failed].max()) if failed.any() else None,
@@ -97,7 +89,7 @@ def main(argv=None):
                                                                         ).round(4).tolist() if ok.any() else None,
                points_data=dict(offset_unit=np.round(D, 4).tolist(), failed=failed.tolist(),
                                 margin=np.round(margin, 4).tolist(),
-                                first_second_mean_force_n=np.round(onset_force, 4).tolist(),
+                                onset_force_n=np.round(onset_force, 4).tolist(),
                                 margin_per_check={k: np.round(per_check[i], 4).tolist() for i, k in enumerate(MARGIN_NAMES)},
                                 tracking_error_m=[None if not np.isfinite(v) else round(float(v), 5) for v in e_t]))
     os.makedirs(os.path.dirname(os.path.abspath(a.out)), exist_ok=True)

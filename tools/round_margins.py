@@ -1,5 +1,5 @@
-"""What the safe learner's margin GP is told: the episode safety margins of a study phase's stored
-rounds (out/rounds/<phase>/, `learning.runlog.RoundLog`), per method, split into safe and failed
+"""The safety margins the objective reported (what the safe learner's margin GP learns, before any
+SafeSearchConfig.failed_margin_floor) in a study phase's stored rounds (out/rounds/<phase>/, `learning.runlog.RoundLog`), per method, split into safe and failed
 episodes, with when the failed ones failed. Reads the round files only (no config, no simulator),
 so it works on a phase in flight or cut short.
 
@@ -44,6 +44,8 @@ def summarise(folder: str) -> dict:
             raise ValueError(f"{folder}: method {name!r} stored no aux 'safety_margin'")
         margin = np.concatenate([o.aux["safety_margin"] for o in obs], 1).ravel()
         failed = np.concatenate([o.failed for o in obs], 1).ravel().astype(bool)
+        if "failure_time_s" not in obs[0].aux:
+            raise ValueError(f"{folder}: method {name!r} stored no aux 'failure_time_s'")
         t_fail = np.concatenate([o.aux["failure_time_s"] for o in obs], 1).ravel()
         out["methods"][name] = dict(episodes=int(margin.size), failed_share=float(failed.mean()),
                                     margin_safe=_quantiles(margin[~failed]), margin_failed=_quantiles(margin[failed]),

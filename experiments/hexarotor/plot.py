@@ -345,7 +345,7 @@ def batch_plot(res_batch, res_prot, npz_prot, results_dir, figdir):
         pcells = [tuple(c) for c in res_prot["cells"]]
         bcells = [tuple(c) for c in res_batch["cells"]]
         sel = np.isin(npz_prot["cell_idx"], [pcells.index(c) for c in bcells if c in pcells])
-        curves.append(("4d, q = 1 (sequential)", npz_prot[f"{main}/y"][sel], npz_prot[f"{main}/obs_round"][sel],
+        curves.append((f"{main.split(':')[0]}, q = 1 (sequential)", npz_prot[f"{main}/y"][sel], npz_prot[f"{main}/obs_round"][sel],
                        incumbent_error(npz_prot, main)[sel]))
     keyed = [("4d, q = 1 (sequential)" if v["q"] == 1 else f"4d, q = {v['q']}", f"q{v['q']}")
              for v in res_batch["variants"]]
@@ -394,11 +394,13 @@ def batch_plot(res_batch, res_prot, npz_prot, results_dir, figdir):
 
 
 def _partial_rounds(res_batch):
-    """(last round on disk, rounds of the phase) of a partial batch result, None for a finished one."""
+    """(last round on disk, rounds of the phase) of a partial batch result, None for a finished one;
+    with several q, the least advanced variant's."""
     rows = res_batch["variants"] + res_batch.get("safe_variants", [])
     if not rows or "rounds_done" not in rows[0]:
         return None
-    return rows[0]["rounds_done"], rows[0]["rounds"]
+    row = min(rows, key=lambda v: v["rounds_done"] / v["rounds"])
+    return row["rounds_done"], row["rounds"]
 
 
 def robust_plot(res_rob, figdir):
@@ -589,7 +591,7 @@ def main(argv=None):
             v["method"]: paired_vs({"4d": four[v["q"]], v["method"]: v["best_tracking_error_m"]}, "4d",
                                    higher_is_better=False)[v["method"]]
             for v in bat.get("safe_variants", ())}
-        summary["batch_versus_4d_per_variant"] = {  # the issue's "at or below on 7 of 8" at equal rounds
+        summary["batch_versus_4d_per_variant"] = {  # for issue 13's target: at or below on >= 7 of 8, equal rounds
             v["method"]: versus_per_variant(per_variant(four[v["q"]], bnpz_cells, len(bat["cells"])),
                                             per_variant(v["best_tracking_error_m"], bnpz_cells, len(bat["cells"])))
             for v in bat.get("safe_variants", ())}

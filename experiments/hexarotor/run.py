@@ -200,13 +200,7 @@ def report_round(rnd):
 def config_defaults() -> dict:
     """{field: default} of StudyConfig: a rounds folder written before a field existed still
     resumes while the field keeps its default (`runlog.RoundLog`'s config_defaults)."""
-    out = {}
-    for f in dataclasses.fields(StudyConfig):
-        if f.default is not dataclasses.MISSING:
-            out[f.name] = f.default
-        elif f.default_factory is not dataclasses.MISSING:
-            out[f.name] = f.default_factory()
-    return out
+    return StudyConfig().to_dict()  # to_dict's own keys and values (the BO settings spread flat)
 
 
 def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
@@ -571,8 +565,12 @@ def main(argv=None):
         physics = {k: getattr(HexaParams(), k)
                    for k in ("solver_iterations", "motor_dyntype", "solver_ls_iterations")}
         json.dump(dict(cfg.to_dict(), device=runlog.device_info(), physics=physics), f, indent=1)
-    with gp_jax.float64():  # BO and the float64 gradient scene; the MJX episodes stay float32
-        return _run_phases(cfg, phases, out, args.force)
+    try:
+        with gp_jax.float64():  # BO and the float64 gradient scene; the MJX episodes stay float32
+            return _run_phases(cfg, phases, out, args.force)
+    except runlog.CorruptLogError as e:  # stored rounds or results of another configuration
+        print(f"error: {e}", file=sys.stderr)
+        return 2
 
 
 def _write_partial(cfg, phases, out):
@@ -583,6 +581,8 @@ def _write_partial(cfg, phases, out):
     for p in phases:
         with gp_jax.float64():
             res = globals()[f"phase_{p}"](cfg, None, spec, out, partial=True)
+        if not res["variants"]:
+            raise ValueError(f"--partial: {out} holds no stored rounds of the {p} phase of this configuration")
         path = os.path.join(out, f"{p}.partial.json")
         runlog.atomic_write(path, json.dumps(res))
         log(f"{p}: wrote {path}")

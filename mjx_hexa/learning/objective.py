@@ -56,13 +56,18 @@ def observation(m: Metrics, shape) -> Observation:
     return Observation(y=f(m.reward), failed=jnp.reshape(m.failed, shape), aux=aux)
 
 
+# The least margin the onset cap gives a safe episode (GainObjective.onset_margin_n).
+ONSET_MARGIN_FLOOR = 1e-3
+
+
 @dataclasses.dataclass(frozen=True)
 class GainObjective:
     """One episode per candidate: x (runs, k, d) learned values of `space` -> gains -> rollout on the
     run's task -> Observation. Static configuration only (hashable); the scene and tasks are data.
     chunk_size: episodes per vmapped chunk of a batch (None: all at once). onset_margin_n: None
     (default): aux["safety_margin"] is the rollout's (`failure.episode_margin`); a force F > 0: a
-    safe episode's margin is at most its onset_force_n / F (clipped to [0, 1]), so that the safe
+    safe episode's margin is at most its onset_force_n / F (clipped to [ONSET_MARGIN_FLOOR, 1], so
+    that it stays > 0), so that the safe
     learner's margin GP sees the contact weaken before it is lost (a failed episode keeps its
     negative margin)."""
 
@@ -98,7 +103,8 @@ class GainObjective:
         if self.onset_margin_n is None:
             return obs
         margin, onset = obs.aux["safety_margin"], obs.aux["onset_force_n"]
-        capped = jnp.minimum(margin, jnp.clip(onset / self.onset_margin_n, 0.0, 1.0))
+        # from ONSET_MARGIN_FLOOR, not 0: a safe episode keeps a margin > 0 (the safe set's rows)
+        capped = jnp.minimum(margin, jnp.clip(onset / self.onset_margin_n, ONSET_MARGIN_FLOOR, 1.0))
         return dataclasses.replace(obs, aux={**obs.aux, "safety_margin": jnp.where(obs.failed, margin, capped)})
 
     def __call__(self, scene: Scene, x, tasks: Task) -> Observation:

@@ -228,7 +228,7 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
                                          acc["longest_no_contact"]),
             longest_sat=jnp.where(alive, jnp.maximum(acc["longest_sat"], sat_run), acc["longest_sat"]),
             min_cos_tilt=jnp.where(alive, jnp.minimum(acc["min_cos_tilt"], rot_new[2, 2]), acc["min_cos_tilt"]),
-            onset_force=acc["onset_force"] + onset * alive * f_n,
+            onset_force=acc["onset_force"] + jnp.where(alive & (onset > 0), f_n, 0.0),  # no 0 * NaN
             n_onset=acc["n_onset"] + onset,
         )
         # A failed episode is frozen at its last good state, so no NaN or blow-up propagates.

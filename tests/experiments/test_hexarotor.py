@@ -82,6 +82,16 @@ def test_stored_rounds_read_back_as_the_runs_so_far(tmp_path):
         runm.stored_run(cfg, [m], folder, runs=3)
 
 
+def test_partial_refuses_a_folder_without_the_phases_rounds(tmp_path, capsys):
+    args = ["--config", "experiments/hexarotor/small.toml", "--phases", "batch", "--partial", "--out", str(tmp_path)]
+    assert runm.main(args) == 2
+    assert "has no stored rounds (rounds/)" in capsys.readouterr().err
+    (tmp_path / "rounds" / "protocol").mkdir(parents=True)  # rounds of another phase only
+    assert runm.main(args) == 2
+    assert "holds no stored rounds of the batch phase of this configuration" in capsys.readouterr().err
+    assert not (tmp_path / "batch.partial.json").exists()
+
+
 TINY = ["shapes=['circle']", "surfaces=['glass', 'silver']", "batch_surfaces=['glass']", "seeds=1",
         "budget=13", "n_init=3", "batch_q=[2]", "batch_rounds=[5]", "fit_restarts=1", "fit_steps=5",
         "num_raw_samples=64", "num_restarts=2", "num_steps=5", "num_samples_per_box=16"]
@@ -390,5 +400,6 @@ def test_gradient_phase_cut_short_resumes_after_its_last_method(tmp_path, monkey
     assert a["final"] == b["final"]
     # a kept method of another configuration is refused, not used
     (tmp_path / "cut" / "gradient.json").unlink()
-    with pytest.raises(runm.runlog.CorruptLogError, match="smoothed.json: a result of another configuration"):
-        runm.main(args + ["--out", str(tmp_path / "cut"), "--set", "gradient_lr=0.5"])
+    capsys.readouterr()
+    assert runm.main(args + ["--out", str(tmp_path / "cut"), "--set", "gradient_lr=0.5"]) == 2
+    assert "smoothed.json: a result of another configuration" in capsys.readouterr().err

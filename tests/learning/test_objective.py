@@ -90,22 +90,25 @@ def test_joint_batch_needs_one_episode_spec(scene):
 def test_onset_margin_caps_a_safe_episodes_margin_at_its_onset_force():
     """GainObjective(onset_margin_n=F): a safe episode's margin is min(margin, clip(onset / F, 0, 1)),
     a failed one's stays as the rollout gave it; F must be a force > 0."""
-    from mjx_hexa.learning.objective import AUX_FIELDS
+    from mjx_hexa.learning.objective import AUX_FIELDS, ONSET_MARGIN_FLOOR
     from mjx_hexa.sim.rollout import Metrics
 
-    n = 4
+    n = 5
     fields = {k: np.zeros(n, np.float32) for k in AUX_FIELDS}
-    fields.update(safety_margin=np.array([0.9, 0.9, 0.05, -0.8], np.float32),
-                  onset_force_n=np.array([0.02, 0.5, 0.5, 0.0], np.float32),
+    fields.update(safety_margin=np.array([0.9, 0.9, 0.05, -0.8, 0.9], np.float32),
+                  onset_force_n=np.array([0.02, 0.5, 0.5, 0.0, 0.0], np.float32),
                   failure_reason=np.zeros(n, np.int32))
-    m = Metrics(reward=np.zeros(n, np.float32), terms={}, failed=np.array([False, False, False, True]),
+    m = Metrics(reward=np.zeros(n, np.float32), terms={}, failed=np.array([False, False, False, True, False]),
                 **{k: v for k, v in fields.items() if k != "failed"})
     space = mh.search_space("4d")
     spec = mh.spec_for(mh.make_task("circle", "glass", preset="fast"), phases="fast")
     plain = GainObjective(space, spec).observe(m, (1, n)).aux["safety_margin"]
     onset = GainObjective(space, spec, onset_margin_n=0.1).observe(m, (1, n)).aux["safety_margin"]
-    np.testing.assert_allclose(plain[0], [0.9, 0.9, 0.05, -0.8], rtol=1e-6)
-    np.testing.assert_allclose(onset[0], [0.2, 0.9, 0.05, -0.8], rtol=1e-6)  # 0.02 / 0.1; capped at 1; margin; failed
+    np.testing.assert_allclose(plain[0], [0.9, 0.9, 0.05, -0.8, 0.9], rtol=1e-6)
+    # 0.02 / 0.1; capped at 1; the margin; failed: as given; a safe episode with no onset force keeps
+    # the floor, > 0 (the safe set's rows are those with margin > 0)
+    np.testing.assert_allclose(onset[0], [0.2, 0.9, 0.05, -0.8, ONSET_MARGIN_FLOOR], rtol=1e-6)
+    assert onset[0, 4] > 0
     for bad in (0.0, -1.0, float("nan")):
         with pytest.raises(ValueError, match="GainObjective.onset_margin_n: must be None or a force > 0"):
             GainObjective(space, spec, onset_margin_n=bad)

@@ -111,15 +111,20 @@ def test_onset_force_is_the_mean_normal_force_of_the_slides_first_second(scene):
 
     task = mh.make_task("circle", "glass", preset="fast")
     spec = dataclasses.replace(mh.spec_for(task, phases="fast"), record_every=1)
-    weak = np.r_[[0.05] * 3, mh.DEFAULT_GAINS[3:]]  # a soft normal stiffness: loses the wall as it slides
-    m = jax.tree_util.tree_map(np.asarray, mh.evaluate(scene, np.stack([mh.DEFAULT_GAINS, mh.EXPERT_GAINS, weak]),
+    weak = np.r_[[0.05] * 3, mh.DEFAULT_GAINS[3:]]  # a soft normal stiffness: never holds the wall
+    # softer than the default: holds the wall, then loses it inside the window (fails at 2.17 s)
+    late = np.r_[[1.5] * 3, mh.DEFAULT_GAINS[3:9], [2.0] * 3]
+    m = jax.tree_util.tree_map(np.asarray, mh.evaluate(scene, np.stack([mh.DEFAULT_GAINS, mh.EXPERT_GAINS, weak, late]),
                                                        task, spec))
     t = m.trace["time_s"][0]
     dt = mh.HexaParams().timestep_s * spec.control_decimation
     window = m.trace["tracing"][0] & (t < spec.trace_start_s + ONSET_WINDOW_S)
-    for i in range(3):
+    for i in range(4):
         lived = (t + dt <= m.failure_time_s[i] + 1e-6) if m.failed[i] else np.ones_like(window)
         expected = np.sum(m.trace["contact_force_n"][i][window & lived]) / np.sum(window)
         np.testing.assert_allclose(m.onset_force_n[i], expected, rtol=1e-5, atol=1e-7)
     assert m.onset_force_n[0] > 0 and m.onset_force_n[1] > 0  # both keep the wall
+    assert m.failed[2:].tolist() == [True, True] and m.onset_force_n[2] == 0.0  # never touched
+    fail_t = m.failure_time_s[3]  # touched, then failed inside the window: its force counts until then
+    assert spec.trace_start_s < fail_t < spec.trace_start_s + ONSET_WINDOW_S and m.onset_force_n[3] > 0
     assert np.all(m.onset_force_n <= m.peak_contact_force_n + 1e-6)
