@@ -260,11 +260,14 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
         data = (scene, tasks)
         states = tuple(jax.vmap(functools.partial(_init, m))(jnp.asarray(keys)) for m in methods)
         t0 = time.perf_counter()
-        programs, templates, like = _compile(methods, data, states)
+        lowered, templates, like = _lower(methods, data, states)
+        restored = ()
+        if checkpoint is not None:  # checked before the compile: a refused checkpoint costs no compile
+            states, restored = _restore(methods, checkpoint, replay, templates, like)
+        programs = tuple(p.compile() for p in lowered)
         compile_s, t_run = time.perf_counter() - t0, time.perf_counter()
         history, start = [], 0
         if checkpoint is not None:
-            states, restored = _restore(methods, checkpoint, replay, templates, like)
             for i, (xs, obs, first) in enumerate(restored):
                 history.append(obs)
                 if on_round is not None:
@@ -291,10 +294,10 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
     return Run(jax.tree_util.tree_map(np.asarray, states), hist, n, compile_s, run_s)
 
 
-def _compile(methods, data, states):
-    """The two round programs (initial designs; later rounds), compiled ahead of time, once each,
-    the shapes of what each is told (a replayed round's log is cast to them), and the shapes of
-    the states a later round takes (a checkpoint's leaves must have them)."""
+def _lower(methods, data, states):
+    """The two round programs (initial designs; later rounds), lowered ahead of time (`run`
+    compiles them once each), the shapes of what each is told (a replayed round's log is cast to
+    them), and the shapes of the states a later round takes (a checkpoint's leaves must have them)."""
     shape = lambda f, *a: jax.eval_shape(functools.partial(f, methods), *a)  # noqa: E731
     flag = jax.ShapeDtypeStruct((), bool)
     xs0 = jax.eval_shape(lambda s: tuple(s_.X[:, : m.config.n_init] for m, s_ in zip(methods, s)), states)
@@ -305,7 +308,7 @@ def _compile(methods, data, states):
     xs1, _ = shape(_ask, states1)
     told1 = (xs1, shape(_simulate, data, xs1))
     later = jax.jit(functools.partial(_bo_round, methods)).lower(data, states1, told1, flag)
-    return tuple(p.compile() for p in (first, later)), (told0, told1), states1
+    return (first, later), (told0, told1), states1
 
 
 def _restore(methods, checkpoint, replay, templates, like):

@@ -302,11 +302,14 @@ def test_failed_margin_floor_tells_the_safety_gp_a_failure_just_past_the_edge():
     X, y, failed = np.array([[0.3], [0.5], [0.7]]), np.array([-1.0, -0.5, -100.0]), np.array([False, False, True])
     state = bo.tell(cfg, bo.init(cfg, bounds, jax.random.PRNGKey(0)), X, y, failed)
     margin = np.array([0.9, 0.6, -0.9, 0, 0, 0])
-    floored = safe_search.SafeSearchConfig(failed_margin_floor=-0.05, num_samples_per_box=64)
-    plain = safe_search.SafeSearchConfig(num_samples_per_box=64)
-    x_f, _, step_f = safe_search.propose_safe(cfg, floored, state, margin, jax.random.PRNGKey(3))
-    x_m, _, step_m = safe_search.propose_safe(cfg, plain, state, np.array([0.9, 0.6, -0.05, 0, 0, 0]),
-                                              jax.random.PRNGKey(3))
+    small = dict(num_samples_per_box=32, num_restarts_per_box=1, num_steps=0)
+    floored = safe_search.SafeSearchConfig(failed_margin_floor=-0.05, **small)
+    plain = safe_search.SafeSearchConfig(**small)
+    def propose(safe, m):  # one jit each: eager, the fit's pieces compile one by one (30 s)
+        return jax.jit(lambda st, mm: safe_search.propose_safe(cfg, safe, st, mm, jax.random.PRNGKey(3)))(state, m)
+
+    x_f, _, step_f = propose(floored, margin)
+    x_m, _, step_m = propose(plain, np.array([0.9, 0.6, -0.05, 0, 0, 0]))
     np.testing.assert_array_equal(x_f, x_m)
     np.testing.assert_array_equal(step_f.p_safe, step_m.p_safe)
     # what the floor does to the safety GP: next to the failure it is less sure of harm

@@ -66,17 +66,16 @@ def test_every_proposal_met_its_safety_constraint(lockstep):
 
 def test_safe_method_resumes_bit_for_bit(lockstep):
     methods, scene, tasks, keys, full, rounds = lockstep
+    # round 0 restored from a checkpoint of the safe states (margins and P(safe) included), round 1
+    # replayed through the round program, round 2 run: one resumed run covers both resume paths
     replay = [tuple((r.x[i], r.obs[i]) for i in range(2)) for r in rounds[:2]]
-    seen = []
-    resumed = driver.run(methods, scene, tasks, keys, on_round=seen.append, replay=replay)
-    assert [r.replayed for r in seen] == [True, True, False]
-    for a, b in zip(jax.tree_util.tree_leaves(full.states), jax.tree_util.tree_leaves(resumed.states)):
-        np.testing.assert_array_equal(a, b)
-    # and from a checkpoint of the safe states (margins and P(safe) included): no replay at all
-    ckpt = driver.Checkpoint(2, driver.state_leaves(rounds[1].states))
+    ckpt = driver.Checkpoint(1, driver.state_leaves(rounds[0].states))
     assert any(k.endswith(".margin") for k in ckpt.leaves) and any(k.endswith(".p_safe") for k in ckpt.leaves)
-    restored = driver.run(methods, scene, tasks, keys, replay=replay, checkpoint=ckpt)
-    for a, b in zip(jax.tree_util.tree_leaves(full.states), jax.tree_util.tree_leaves(restored.states)):
+    seen = []
+    resumed = driver.run(methods, scene, tasks, keys, on_round=seen.append, replay=replay, checkpoint=ckpt)
+    assert [r.replayed for r in seen] == [True, True, False]
+    assert [r.states is None for r in seen] == [True, False, False]
+    for a, b in zip(jax.tree_util.tree_leaves(full.states), jax.tree_util.tree_leaves(resumed.states)):
         np.testing.assert_array_equal(a, b)
 
 
