@@ -185,6 +185,8 @@ def protocol_methods(cfg, spec):
 
 # The running study's live report (mjx_hexa.app.report.StudyProgress), refreshed every round.
 _LIVE: list = []
+# How a phase cut short is resumed (main's --unchecked-replay): check_replay of `driver.run`.
+_RESUME = dict(check_replay=True)
 
 
 def report_round(rnd):
@@ -224,7 +226,7 @@ def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
         report_round(rnd)  # a safe point after each stored round: a rerun replays up to here
 
     result = driver.run(methods, scene, run_tasks, keys, on_round=on_round, replay=replay,
-                        checkpoint=checkpoint)
+                        checkpoint=checkpoint, check_replay=_RESUME["check_replay"])
     if replay:  # run_s: every round's own time, those of the earlier process(es) included
         here, result.run_s = result.run_s, float(np.nansum(store.seconds()))
         log(f"  resumed after {len(replay)} rounds; run time {result.run_s:.1f} s over all rounds "
@@ -542,7 +544,12 @@ def main(argv=None):
                     help="run nothing: write the results of a phase cut short from its stored rounds "
                          f"(<phase>.partial.json; phases: {', '.join(PARTIAL_PHASES)}), with the config "
                          "and --set of the run that stored them")
+    ap.add_argument("--unchecked-replay", action="store_true",
+                    help="resume a phase cut short on another backend or GPU model: tell the stored rounds "
+                         "as they are instead of checking that each replayed round asks for the logged "
+                         "candidates (which differ in the last bits there)")
     args = ap.parse_args(argv)
+    _RESUME["check_replay"] = not args.unchecked_replay
     compile_cache.enable()
     try:
         overrides = dict(parse_override(item, flat=True) for item in args.set)
@@ -570,6 +577,9 @@ def main(argv=None):
             return _run_phases(cfg, phases, out, args.force)
     except runlog.CorruptLogError as e:  # stored rounds or results of another configuration
         print(f"error: {e}", file=sys.stderr)
+        return 2
+    except driver.ReplayMismatch as e:  # stored rounds of another backend (or program)
+        print(f"error: {e}; on another backend or GPU model, resume with --unchecked-replay", file=sys.stderr)
         return 2
 
 

@@ -403,3 +403,35 @@ def test_gradient_phase_cut_short_resumes_after_its_last_method(tmp_path, monkey
     capsys.readouterr()
     assert runm.main(args + ["--out", str(tmp_path / "cut"), "--set", "gradient_lr=0.5"]) == 2
     assert "smoothed.json: a result of another configuration" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_replay_of_rounds_from_another_backend_needs_unchecked_replay(tmp_path, monkeypatch, capsys):
+    """Rounds whose candidates differ in the last bits (as on another GPU model) stop a checked
+    replay with exit 2 and a hint; --unchecked-replay tells them as they are and finishes."""
+    args = ["--config", "experiments/hexarotor/small.toml", "--phases", "batch", "--out", str(tmp_path / "cut")]
+    for s in TINY:
+        args += ["--set", s]
+    real = runm.runlog.RoundLog.append
+
+    def append_then_die(self, rnd):
+        real(self, rnd)
+        if rnd.index == 2:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(runm.runlog.RoundLog, "append", append_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        runm.main(args)
+    monkeypatch.setattr(runm.runlog.RoundLog, "append", real)
+    folder = tmp_path / "cut" / "rounds" / "batch-q2"
+    (folder / "state.npz").unlink()  # no checkpoint: the rounds replay through the program
+    with np.load(folder / "round_0001.npz") as z:
+        arrays = dict(z)
+    arrays["0/x"] = np.nextafter(arrays["0/x"], np.inf)  # another backend's last bits
+    np.savez(folder / "round_0001.npz", **arrays)
+    capsys.readouterr()
+    assert runm.main(args) == 2
+    err = capsys.readouterr().err
+    assert "round 1, 4d:q2, run 0: logged candidate" in err and "--unchecked-replay" in err
+    assert runm.main(args + ["--unchecked-replay"]) == 0
+    assert json.load(open(tmp_path / "cut" / "batch.json"))["variants"][0]["budget"] == 13
