@@ -7,7 +7,8 @@ so it works on a phase in flight or cut short.
       [--out margins.json]
 
 Prints JSON: per method the episodes, the failed share, quantiles (0, 5, 25, 50, 75, 95, 100 %) of
-the margin of safe and of failed episodes, and of a failed episode's failure time in seconds.
+the margin of safe and of failed episodes, of a failed episode's failure time in seconds, and (for
+rounds that hold it) of the onset force (`Metrics.onset_force_n`) of safe and of failed episodes.
 A margin that sits near +m for safe and near -m for failed episodes is close to a binary label:
 a GP regression on it has no slope to follow towards the edge of the safe set.
 """
@@ -34,22 +35,23 @@ def summarise(folder: str) -> dict:
         raise ValueError(f"{folder}: no meta.json (not a RoundLog folder)")
     with open(meta_path) as f:
         meta = json.load(f)
-    rounds = runlog.RoundLog(folder, meta).replay()
-    if not rounds:
+    store = runlog.RoundLog(folder, meta)
+    history = store.history()
+    if not history:
         raise ValueError(f"{folder}: no round files")
-    out = dict(folder=folder, rounds=len(rounds), quantiles=list(QUANTILES), methods={})
-    for j, name in enumerate(meta["methods"]):
-        obs = [r[j][1] for r in rounds]
-        if "safety_margin" not in obs[0].aux:
-            raise ValueError(f"{folder}: method {name!r} stored no aux 'safety_margin'")
-        margin = np.concatenate([o.aux["safety_margin"] for o in obs], 1).ravel()
-        failed = np.concatenate([o.failed for o in obs], 1).ravel().astype(bool)
-        if "failure_time_s" not in obs[0].aux:
-            raise ValueError(f"{folder}: method {name!r} stored no aux 'failure_time_s'")
-        t_fail = np.concatenate([o.aux["failure_time_s"] for o in obs], 1).ravel()
-        out["methods"][name] = dict(episodes=int(margin.size), failed_share=float(failed.mean()),
-                                    margin_safe=_quantiles(margin[~failed]), margin_failed=_quantiles(margin[failed]),
-                                    failure_time_s=_quantiles(t_fail[failed]))
+    out = dict(folder=folder, rounds=int(history[0][2].max()) + 1, quantiles=list(QUANTILES), methods={})
+    for name, (_, obs, _) in zip(meta["methods"], history):
+        for field in ("safety_margin", "failure_time_s"):
+            if field not in obs.aux:
+                raise ValueError(f"{folder}: method {name!r} stored no aux {field!r}")
+        margin, failed = obs.aux["safety_margin"].ravel(), np.asarray(obs.failed, bool).ravel()
+        row = dict(episodes=int(margin.size), failed_share=float(failed.mean()),
+                   margin_safe=_quantiles(margin[~failed]), margin_failed=_quantiles(margin[failed]),
+                   failure_time_s=_quantiles(obs.aux["failure_time_s"].ravel()[failed]))
+        if "onset_force_n" in obs.aux:  # rounds stored since the rollout reports it
+            onset = obs.aux["onset_force_n"].ravel()
+            row.update(onset_force_n_safe=_quantiles(onset[~failed]), onset_force_n_failed=_quantiles(onset[failed]))
+        out["methods"][name] = row
     return out
 
 

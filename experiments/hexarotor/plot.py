@@ -336,7 +336,7 @@ def batch_plot(res_batch, res_prot, npz_prot, results_dir, figdir):
     A partial result (`run --partial`: a phase cut short) draws the rounds it holds."""
     plt = _plt()
     partial = _partial_rounds(res_batch)
-    bnpz = np.load(os.path.join(results_dir, "batch.partial.npz" if partial else "batch.npz"))
+    bnpz = _batch_npz(results_dir, res_batch)
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.2))
     main = res_prot["methods"][0] if res_prot else None
     curves = []  # (label, y (R, n), round of each episode (R, n), incumbent E_t (R, n) or None)
@@ -391,6 +391,11 @@ def batch_plot(res_batch, res_prot, npz_prot, results_dir, figdir):
     fig.savefig(p, dpi=120)
     plt.close(fig)
     return p
+
+
+def _batch_npz(results_dir, res_batch):
+    """The per-episode arrays of a batch result: batch.npz, or batch.partial.npz for a partial one."""
+    return np.load(os.path.join(results_dir, "batch.partial.npz" if _partial_rounds(res_batch) else "batch.npz"))
 
 
 def _partial_rounds(res_batch):
@@ -575,7 +580,7 @@ def main(argv=None):
             return list(map(float, mean_ci(np.asarray(a, float))))
 
         partial = _partial_rounds(bat)
-        bnpz_cells = np.load(os.path.join(d, "batch.partial.npz" if partial else "batch.npz"))["cell_idx"]
+        bnpz_cells = _batch_npz(d, bat)["cell_idx"]
 
         summary["batch"] = {name: dict(q=v["q"], rounds=v["rounds"], episodes=v["budget"],
                                        best_tracking_error_m=ci(v["best_tracking_error_m"]),

@@ -299,17 +299,15 @@ def stored_run(cfg, methods, folder, runs):
         return None
     store = runlog.RoundLog(folder, meta=dict(config=cfg.to_dict(), methods=[m.name for m in methods], runs=runs),
                             config_defaults=config_defaults())
-    replay = store.replay()
     states, history = [], []
-    for j, m in enumerate(methods):
-        x, obs = (np.concatenate(a, 1) for a in zip(*((r[j][0], r[j][1].y) for r in replay)))
-        hist = jax.tree_util.tree_map(lambda *a: np.concatenate(a, 1), *[r[j][1] for r in replay])
-        failed = np.asarray(hist.failed, bool) | ~np.isfinite(obs)
-        obs_round = np.concatenate([np.full(np.shape(r[j][1].y), i) for i, r in enumerate(replay)], 1)
-        states.append(StoredState(X=x, y=np.where(failed, m.config.failure_value, obs), mask=np.ones(obs.shape, bool),
-                                  failed=failed, obs_round=obs_round))
+    for m, (x, hist, round_of) in zip(methods, store.history()):
+        failed = np.asarray(hist.failed, bool) | ~np.isfinite(hist.y)  # as bo.tell scores them
+        states.append(StoredState(X=x, y=np.where(failed, m.config.failure_value, hist.y),
+                                  mask=np.ones(hist.y.shape, bool), failed=failed,
+                                  obs_round=np.broadcast_to(round_of, hist.y.shape)))
         history.append(hist)
-    return driver.Run(tuple(states), tuple(history), len(replay) - 1, float("nan"), float(np.nansum(store.seconds())))
+    return driver.Run(tuple(states), tuple(history), int(round_of.max()), float("nan"),
+                      float(np.nansum(store.seconds())))
 
 
 def phase_batch(cfg, scene, spec, out, partial=False):

@@ -266,14 +266,12 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
             states, restored = _restore(methods, checkpoint, replay, templates, like)
         programs = tuple(p.compile() for p in lowered)
         compile_s, t_run = time.perf_counter() - t0, time.perf_counter()
-        history, start = [], 0
-        if checkpoint is not None:
-            for i, (xs, obs, first) in enumerate(restored):
-                history.append(obs)
-                if on_round is not None:
-                    on_round(Round(i, n, xs, obs, first, None, 0.0, True))
-            start = checkpoint.rounds
-        for i in range(start, n + 1):
+        history = []
+        for i, (xs, obs, first) in enumerate(restored):
+            history.append(obs)
+            if on_round is not None:
+                on_round(Round(i, n, xs, obs, first, None, 0.0, True))
+        for i in range(len(restored), n + 1):
             t1 = time.perf_counter()
             first = tuple(int(np.asarray(s.count)[0]) for s in states)
             replayed = i < len(replay)

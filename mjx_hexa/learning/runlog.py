@@ -20,6 +20,7 @@ import json
 import os
 import shutil
 
+import jax
 import numpy as np
 
 from .driver import Checkpoint, state_leaves
@@ -299,6 +300,17 @@ class RoundLog:
             out.append(tuple((d["x"], Observation(d["y"], d["failed"], d.get("aux", {})))  # no aux: no keys
                              for _, d in sorted(tree.items(), key=lambda kv: int(kv[0]))))
         return out
+
+    def history(self) -> tuple:
+        """Per method, the rounds on disk joined along the episodes: (x (R, n, d), Observation with
+        (R, n) leaves, the round of each episode (n,)); () when there is none."""
+        rounds = self.replay()
+        out = []
+        for j in range(len(rounds[0]) if rounds else 0):
+            x, obs = jax.tree_util.tree_map(lambda *a: np.concatenate(a, 1), *[r[j] for r in rounds])
+            sizes = [np.shape(r[j][1].y)[1] for r in rounds]
+            out.append((x, obs, np.repeat(np.arange(len(rounds)), sizes)))
+        return tuple(out)
 
     def seconds(self) -> list:
         """Wall seconds of each round on disk, 0, 1, ... as it ran (NaN for a file written before

@@ -97,6 +97,21 @@ TINY = ["shapes=['circle']", "surfaces=['glass', 'silver']", "batch_surfaces=['g
         "num_raw_samples=64", "num_restarts=2", "num_steps=5", "num_samples_per_box=16"]
 
 
+def _kill_after_round(monkeypatch, index, args):
+    """Run the study with `args` and kill it (an exception in the round hook) once round `index` is stored."""
+    real = runm.runlog.RoundLog.append
+
+    def append_then_die(self, rnd):
+        real(self, rnd)
+        if rnd.index == index:
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(runm.runlog.RoundLog, "append", append_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        runm.main(args)
+    monkeypatch.setattr(runm.runlog.RoundLog, "append", real)
+
+
 @pytest.mark.slow
 def test_a_phase_cut_short_resumes_at_its_last_round(tmp_path, monkeypatch, capsys):
     """Kill the batch phase after round 3 (an exception in the round hook), run again: rounds 0..3
@@ -106,17 +121,7 @@ def test_a_phase_cut_short_resumes_at_its_last_round(tmp_path, monkeypatch, caps
     for s in TINY:
         args += ["--set", s]
     assert runm.main(args + ["--out", str(tmp_path / "full")]) == 0
-    real = runm.runlog.RoundLog.append
-
-    def append_then_die(self, rnd):
-        real(self, rnd)
-        if rnd.index == 3:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(runm.runlog.RoundLog, "append", append_then_die)
-    with pytest.raises(KeyboardInterrupt):
-        runm.main(args + ["--out", str(tmp_path / "cut")])
-    monkeypatch.setattr(runm.runlog.RoundLog, "append", real)
+    _kill_after_round(monkeypatch, 3, args + ["--out", str(tmp_path / "cut")])
     assert not (tmp_path / "cut" / "batch.json").exists()
     assert len(list((tmp_path / "cut" / "rounds" / "batch-q2").glob("round_*.npz"))) == 4
     store = runm.runlog.RoundLog(str(tmp_path / "cut" / "rounds" / "batch-q2"),
@@ -412,17 +417,7 @@ def test_a_replay_of_rounds_from_another_backend_needs_unchecked_replay(tmp_path
     args = ["--config", "experiments/hexarotor/small.toml", "--phases", "batch", "--out", str(tmp_path / "cut")]
     for s in TINY:
         args += ["--set", s]
-    real = runm.runlog.RoundLog.append
-
-    def append_then_die(self, rnd):
-        real(self, rnd)
-        if rnd.index == 2:
-            raise KeyboardInterrupt
-
-    monkeypatch.setattr(runm.runlog.RoundLog, "append", append_then_die)
-    with pytest.raises(KeyboardInterrupt):
-        runm.main(args)
-    monkeypatch.setattr(runm.runlog.RoundLog, "append", real)
+    _kill_after_round(monkeypatch, 2, args)
     folder = tmp_path / "cut" / "rounds" / "batch-q2"
     (folder / "state.npz").unlink()  # no checkpoint: the rounds replay through the program
     with np.load(folder / "round_0001.npz") as z:
