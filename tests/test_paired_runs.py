@@ -107,3 +107,18 @@ def test_batch_phase_variants_pair_at_equal_rounds(tmp_path, capsys):
     assert (safe["at_or_below"], safe["within_10_percent"]) == (1, 2)
     with pytest.raises(ValueError, match=r"no method 'safe'; it has \['12d_stable:safe:q16', '4d:q16'\]"):
         paired_runs.load(f"{tmp_path / 'b'}:safe")
+
+
+def test_common_runs_pair_a_run_of_fewer_seeds_on_the_seeds_it_has(tmp_path, capsys):
+    _run(tmp_path / "a", {"plain": [0.030, 0.032, 0.040, 0.042]})
+    _run(tmp_path / "b", {"safe": [0.031, 0.038]}, cell_idx=(0, 1), seed_idx=(0, 0))  # seed 0 only
+    assert paired_runs.main([f"{tmp_path / 'a'}:plain", f"{tmp_path / 'b'}:safe"]) == 2
+    assert "--common-runs pairs on the runs both hold" in capsys.readouterr().err
+    row = paired_runs.compare(f"{tmp_path / 'a'}:plain", [f"{tmp_path / 'b'}:safe"], common_runs=True)[
+        f"{tmp_path / 'b'}:safe"]
+    # against the reference's seed-0 runs 0.030 and 0.040: +1 mm and -2 mm
+    assert row["runs"] == 2 and row["paired_tracking_error_m"][0] == pytest.approx(-0.5e-3, abs=1e-12)
+    assert (row["at_or_below"], row["within_10_percent"]) == (1, 2)
+    _run(tmp_path / "c", {"safe": [0.031]}, cell_idx=(0,), seed_idx=(5,))  # a seed the reference lacks
+    with pytest.raises(ValueError, match=r"runs \(variant, seed\) \[\(0, 5\)\] are not among"):
+        paired_runs.compare(f"{tmp_path / 'a'}:plain", [f"{tmp_path / 'c'}:safe"], common_runs=True)

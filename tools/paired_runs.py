@@ -8,7 +8,7 @@ summaries (docs/results/<study>/ with protocol.json and config.json, no protocol
 
   python tools/paired_runs.py results/hexarotor/fast8_safe_cpu:4d:local+logistic \\
       results/hexarotor/fast8_safe_delta001:4d:safe results/hexarotor/fast8_safe_delta001:12d_stable:safe \\
-      [--out paired.json] [--figure learners.png]
+      [--out paired.json] [--figure learners.png] [--common-runs]
 
 Prints JSON (and writes it to --out, since importing MuJoCo's MJX may print warnings to stdout): per
 other method, E_t at its best minus the reference's (mean and 95 % half-width over
@@ -87,18 +87,31 @@ def load(spec: str):
     return cells, cell_idx, seed_idx, study.get("seed"), e_t
 
 
-def compare(ref: str, others: list[str]) -> dict:
+def compare(ref: str, others: list[str], common_runs: bool = False) -> dict:
+    """Per other FOLDER:METHOD, its E_t at the best paired with the reference's. common_runs: an
+    other whose runs are some of the reference's (the same variants, fewer seeds) pairs on those,
+    the reference's other runs left out (`runs` says how many pair)."""
     cells, cell_idx, seed_idx, seed, r = load(ref)
     out = {}
     for spec in others:
         c, ci, si, s, v = load(spec)
-        if c != cells or not np.array_equal(ci, cell_idx) or not np.array_equal(si, seed_idx):
-            raise ValueError(f"{spec}: its runs are not {ref}'s variants and seeds in the same order")
+        rr, rci = r, cell_idx
+        same = c == cells and np.array_equal(ci, cell_idx) and np.array_equal(si, seed_idx)
+        if not same and common_runs and c == cells:
+            where = {(int(a), int(b)): i for i, (a, b) in enumerate(zip(cell_idx, seed_idx))}
+            missing = [(int(a), int(b)) for a, b in zip(ci, si) if (int(a), int(b)) not in where]
+            if missing:
+                raise ValueError(f"{spec}: runs (variant, seed) {missing[:3]} are not among {ref}'s")
+            rows = np.asarray([where[(int(a), int(b))] for a, b in zip(ci, si)])
+            rr, rci, same = r[rows], np.asarray(ci), True
+        if not same:
+            raise ValueError(f"{spec}: its runs are not {ref}'s variants and seeds in the same order"
+                             + ("" if common_runs else " (--common-runs pairs on the runs both hold)"))
         if None not in (seed, s) and s != seed:
             raise ValueError(f"{spec}: study seed {s}, but {ref}'s is {seed}: its runs start elsewhere")
-        d = paired_vs({"ref": r, "other": v}, "ref", higher_is_better=False)["other"]
-        out[spec] = dict(paired_tracking_error_m=d, **versus_per_variant(
-            per_variant(r, cell_idx, len(cells), np.mean), per_variant(v, cell_idx, len(cells), np.mean)))
+        d = paired_vs({"ref": rr, "other": v}, "ref", higher_is_better=False)["other"]
+        out[spec] = dict(paired_tracking_error_m=d, runs=int(len(v)), **versus_per_variant(
+            per_variant(rr, rci, len(cells), np.mean), per_variant(v, rci, len(cells), np.mean)))
     return out
 
 
@@ -128,9 +141,12 @@ def main(argv=None):
     ap.add_argument("others", nargs="+", help="FOLDER:METHOD, paired against the reference")
     ap.add_argument("--out", help="also write the JSON here")
     ap.add_argument("--figure", help="also draw failures and E_t against episodes of every method here (PNG)")
+    ap.add_argument("--common-runs", action="store_true",
+                    help="pair a method run on some of the reference's runs (the same variants, fewer seeds) on those")
     args = ap.parse_args(argv)
     try:
-        text = json.dumps(dict(reference=args.reference, vs=compare(args.reference, args.others)), indent=1)
+        text = json.dumps(dict(reference=args.reference, vs=compare(args.reference, args.others, args.common_runs)),
+                          indent=1)
         if args.out:
             with open(args.out, "w") as f:
                 f.write(text + "\n")

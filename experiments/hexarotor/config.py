@@ -27,6 +27,9 @@ ABLATIONS = {
     "neither": ("global", "none"),
 }
 SURFACES, SPACES = tuple(FRICTION_PRESETS), tuple(SEARCH_SPACES)
+# The gradient phase's methods: smoothed (antithetic) and exact (forward mode) ascent from the
+# default gains, and the hybrid (BO's best polished by smoothed steps).
+GRADIENT_METHODS = ("smoothed", "exact", "hybrid")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -58,6 +61,8 @@ class StudyConfig(study_config.StudyConfig):
     gradient_pairs: int = setting(2, lo=1)
     gradient_sigma: float = setting(0.1, above=0)
     gradient_lr: float = setting(0.08, above=0)
+    # which of the gradient phase's methods run (the hybrid needs a protocol or a q = 1 batch result)
+    gradient_methods: tuple[str, ...] = setting(GRADIENT_METHODS, choices=GRADIENT_METHODS)
     # The safe learner in the protocol (driver Method kind "safe", gp_jax.safe_search, log
     # coordinates): one method per space named here, e.g. ["4d", "12d_stable"]; none by default.
     safe_spaces: tuple[str, ...] = setting((), choices=SPACES)
@@ -80,6 +85,10 @@ class StudyConfig(study_config.StudyConfig):
     # the safe methods' margin of a safe episode is at most its mean normal force over the first
     # second of the slide / this force (N), clipped to [0, 1] (GainObjective.onset_margin_n; 0: off)
     safe_onset_margin_n: float = setting(0.0, lo=0.0, hi=100.0)
+    # the gradient start: the first k episodes of each safe method's initial design are an exact
+    # gradient ascent path from the default gains (mjx_hexa.learning.ascent, forward mode, float64,
+    # Adam at gradient_lr in log space, one episode a step), the rest its own design (0: off; k <= n_init)
+    safe_gradient_start: int = setting(0, lo=0)
     # the margin GP's lengthscale (SafeSearchConfig.safety_lengthscale, unit cube of the log gains)
     safe_lengthscale: float = setting(0.2, above=0, hi=10)
     # per-space overrides of safe_lengthscale, e.g. {"4d" = 0.05} (the fast task's CPU evidence,
@@ -109,6 +118,8 @@ class StudyConfig(study_config.StudyConfig):
     def check(self):
         if not self.n_init < self.budget:
             fail("n_init", f"must be in [1, budget - 1 = {self.budget - 1}], got {self.n_init}")
+        if self.safe_gradient_start > self.n_init:
+            fail("safe_gradient_start", f"must be in [0, n_init = {self.n_init}], got {self.safe_gradient_start}")
         if len(self.batch_q) != len(self.batch_rounds):
             fail("batch_rounds", f"must have one entry per batch_q, got {self.batch_rounds}")
         if len(self.cmaes_popsize) != len(self.cmaes_rounds):

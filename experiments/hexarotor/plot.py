@@ -408,23 +408,40 @@ def _partial_rounds(res_batch):
     return row["rounds_done"], row["rounds"]
 
 
-def robust_plot(res_rob, figdir):
+def robust_plot(res_rob, figdir, res_prot=None):
+    """E_t of the one robust gain set per shape on each training friction and the unseen one
+    (mean and 95 % interval over seeds), the default gains', and, where a protocol is given, its
+    per-surface BO optimum (mean of its seeds) on the same shape and surface."""
     plt = _plt()
     ev = res_rob["evaluations"]
-    mus = ev[0]["frictions"]
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for sh in sorted({e["shape"] for e in ev}):
-        r = np.array([e["robust_tracking_error_m"] for e in ev if e["shape"] == sh])
-        d = np.array([e["default_tracking_error_m"] for e in ev if e["shape"] == sh])
+    order = np.argsort(ev[0]["frictions"])
+    mus = np.asarray(ev[0]["frictions"])[order]
+    per_surface = {}
+    if res_prot and res_prot["methods"][0].startswith("4d"):
+        et = np.asarray(res_prot["best"][res_prot["methods"][0]]["tracking_error_m"])
+        runs = len(et) // len(res_prot["cells"])  # run_layout: cell-major, seeds within a cell
+        for i, (sh, surf) in enumerate(res_prot["cells"]):
+            per_surface.setdefault(sh, []).append((FRICTION_PRESETS[surf], et[i * runs:(i + 1) * runs].mean()))
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    for k, sh in enumerate(sorted({e["shape"] for e in ev})):
+        r = np.array([e["robust_tracking_error_m"] for e in ev if e["shape"] == sh])[:, order]
+        d = np.array([e["default_tracking_error_m"] for e in ev if e["shape"] == sh])[:, order]
         mu, ci = mean_ci(r)
-        ax.errorbar(mus, 100 * mu, yerr=100 * ci, marker="o", capsize=3, label=f"{sh}: robust gains")
-        ax.plot(mus, 100 * d.mean(0), "x--", label=f"{sh}: default gains")
+        c = f"C{2 * k}"
+        ax.errorbar(mus, 100 * mu, yerr=100 * ci, marker="o", capsize=3, color=c,
+                    label=f"{sh}: one robust gain set ({len(r)} seeds)")
+        ax.plot(mus, 100 * d.mean(0), "x--", color=f"C{2 * k + 1}", label=f"{sh}: default gains")
+        if sh in per_surface:
+            m, e = zip(*sorted(per_surface[sh]))
+            ax.plot(m, 100 * np.asarray(e), "s", mfc="none", color=c, ms=8,
+                    label=f"{sh}: BO per surface ({res_prot['methods'][0]})")
     ax.axvline(res_rob["unseen_friction"], color="gray", ls=":", label="unseen mu")
     ax.set_xlabel("sliding friction mu")
-    ax.set_ylabel("tracking error E_t (cm)")
+    ax.set_ylabel("tracking error E_t (cm, log scale)")
+    log_cm_axis(ax)
     ax.set_title("One gain set for all surfaces, tested on an unseen friction")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, loc="center right")
     fig.tight_layout()
     p = os.path.join(figdir, "robust_gains.png")
     fig.savefig(p, dpi=120)
@@ -432,10 +449,45 @@ def robust_plot(res_rob, figdir):
     return p
 
 
+def _protocol_rows(res_prot, npz_prot, cells):
+    """Per cell, the protocol's run rows of that cell (its main method must be 4-D, and every
+    cell in it), or None."""
+    if not res_prot or not res_prot["methods"][0].startswith("4d"):
+        return None
+    pcells = [tuple(c) for c in res_prot["cells"]]
+    if any(tuple(c) not in pcells for c in cells):
+        return None
+    return [np.flatnonzero(np.asarray(npz_prot["cell_idx"]) == pcells.index(tuple(c))) for c in cells]
+
+
+def gradient_incumbent_ratio(res_method):
+    """(cells, episodes) E_t of the best iterate so far over the default gains' E_t (the first
+    iterate), per episode of a gradient method (a step costs episodes_per_step episodes; a failed
+    iterate is never the best); None for a result that kept no E_t."""
+    if "tracking_error_m" not in res_method:
+        return None
+    y = np.where(res_method["failed"], -np.inf, np.asarray(res_method["rewards"], float))
+    et = np.asarray(res_method["tracking_error_m"], float)
+    idx = np.maximum.accumulate(np.where(y >= np.maximum.accumulate(y, axis=1), np.arange(y.shape[1]), 0), axis=1)
+    ratio = np.take_along_axis(et, idx, axis=1) / et[:, :1]
+    return np.repeat(ratio, res_method["episodes_per_step"], axis=1)
+
+
 def gradient_plot(res_grad, res_prot, npz_prot, figdir):
+    """Left: the best reward so far against episodes (gradient ascent, the hybrid, and the
+    protocol's BO where given). Middle: E_t of each method's last iterate per cell, next to the BO
+    protocol's best gains (the seed the hybrid starts from, and the mean over its seeds). Right,
+    where the methods kept their E_t: the fast start, the best E_t so far over the defaults' per
+    cell against episodes, with the protocol's BO (mean of its seeds)."""
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 4))
-    for name in ("smoothed", "exact"):
+    methods = [m for m in ("smoothed", "exact") if m in res_grad]
+    ratios = {m: gradient_incumbent_ratio(res_grad[m]) for m in methods}
+    ratios = {m: r for m, r in ratios.items() if r is not None}
+    panels = 3 if ratios else 2
+    fig, axes = plt.subplots(1, panels, figsize=(6 * panels, 4.4))
+    ax, ax_et = axes[0], axes[1]
+    rows = _protocol_rows(res_prot, npz_prot, res_grad["cells"])
+    for name in methods:
         r = np.asarray(res_grad[name]["rewards"])
         eps = res_grad[name]["episodes_per_step"] * np.arange(1, r.shape[1] + 1)
         mu, ci = mean_ci(np.maximum.accumulate(r, axis=1))
@@ -452,16 +504,50 @@ def gradient_plot(res_grad, res_prot, npz_prot, figdir):
         if "q1/y" in bnpz:
             y = best_so_far(bnpz["q1/y"])
             ax.plot(np.arange(1, y.shape[1] + 1), y.mean(0), "k-", label="BO 4d local+logistic (q = 1)")
-    if res_prot and res_prot["methods"][0].startswith("4d"):
-        pcells = [tuple(c) for c in res_prot["cells"]]
-        sel = np.isin(npz_prot["cell_idx"], [pcells.index(tuple(c)) for c in res_grad["cells"]])
-        y = best_so_far(npz_prot[f"{res_prot['methods'][0]}/y"][sel])
+    if rows is not None:
+        y = best_so_far(npz_prot[f"{res_prot['methods'][0]}/y"][np.concatenate(rows)])
         ax.plot(np.arange(1, y.shape[1] + 1), y.mean(0), "k-", label=f"BO {res_prot['methods'][0]}")
     ax.set_xlabel("episodes")
     ax.set_ylabel("best reward so far")
-    ax.set_title("Gradient-based tuning at equal episode budgets")
+    ax.set_title("Gradient-based tuning against BO")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+    cells = [f"{sh}\n{surf}" for sh, surf in res_grad["cells"]]
+    bars = {f"{name}, last iterate": 100 * np.asarray(v["tracking_error_m"]) for name, v in res_grad["final"].items()}
+    if rows is not None:
+        best = np.asarray(res_prot["best"][res_prot["methods"][0]]["tracking_error_m"])
+        bars[f"BO {res_prot['methods'][0]}, seed 0"] = 100 * np.array([best[r[0]] for r in rows])
+        bars[f"BO, mean of {len(rows[0])} seeds"] = 100 * np.array([best[r].mean() for r in rows])
+    width = 0.8 / len(bars)
+    for k, (label, v) in enumerate(bars.items()):
+        ax_et.bar(np.arange(len(cells)) + (k - (len(bars) - 1) / 2) * width, v, width, label=label)
+    ax_et.set_xticks(np.arange(len(cells)), cells, fontsize=7 if len(cells) > 4 else 8)
+    ax_et.set_ylabel("tracking error E_t (cm)")
+    ax_et.set_title("E_t of the tuned gains, per task")
+    ax_et.grid(alpha=0.3, axis="y")
+    ax_et.legend(fontsize=7)
+    if ratios:
+        ax_fs = axes[2]
+        for k, (name, r) in enumerate(ratios.items()):
+            n = np.arange(1, r.shape[1] + 1)
+            for i in range(r.shape[0]):
+                ax_fs.plot(n, r[i], color=f"C{k}", alpha=0.5, lw=1, label=f"{name} (one line a task)" if i == 0 else None)
+        if rows is not None:
+            m = res_prot["methods"][0]
+            inc = incumbent_error(npz_prot, m)
+            base = np.asarray(res_grad[next(iter(ratios))]["tracking_error_m"], float)[:, :1]
+            r = np.stack([np.nanmean(inc[rr], axis=0) for rr in rows]) / base
+            for i in range(r.shape[0]):
+                ax_fs.plot(np.arange(1, r.shape[1] + 1), r[i], "k-", alpha=0.4, lw=1,
+                           label=f"BO {m}, mean of seeds" if i == 0 else None)
+        ax_fs.axhline(0.5, color="gray", ls="--", lw=1, label="half the default E_t")
+        ax_fs.axvline(10, color="gray", ls=":", lw=1, label="10 episodes")
+        ax_fs.set_xlim(0.5, 30.5)
+        ax_fs.set_xlabel("episodes")
+        ax_fs.set_ylabel("best E_t so far / default gains' E_t")
+        ax_fs.set_title("Fast start")
+        ax_fs.grid(alpha=0.3)
+        ax_fs.legend(fontsize=7)
     fig.tight_layout()
     p = os.path.join(figdir, "gradient_baselines.png")
     fig.savefig(p, dpi=120)
@@ -514,8 +600,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--results", required=True)
     ap.add_argument("--reference-protocol", metavar="DIR",
-                    help="a study folder whose protocol (protocol.json, protocol.npz) the batch figure draws "
-                         "as the sequential q = 1 line, for a batch phase run in a folder of its own")
+                    help="a study folder whose protocol (protocol.json, protocol.npz) the batch and gradient "
+                         "figures draw as the sequential BO line, for phases run in a folder of their own")
     args = ap.parse_args(argv)
     d = args.results
     figdir = os.path.join(d, "figures")
@@ -523,7 +609,19 @@ def main(argv=None):
     base = _load(os.path.join(d, "baselines.json"))
     prot = _load(os.path.join(d, "protocol.json"))
     summary = dict(figures=[])
+    if prot and not os.path.exists(os.path.join(d, "protocol.npz")):
+        # a protocol.json alone is a study's result copied in as the gradient phase's hybrid start
+        # (run.py's _bo_starts), not a protocol run here: no protocol figures
+        print(f"note: {d} has protocol.json without protocol.npz (a borrowed hybrid start); "
+              "no protocol figures (--reference-protocol draws a protocol's BO curve)")
+        prot = None
     npz = np.load(os.path.join(d, "protocol.npz")) if prot else None
+    ref_prot, ref_npz = prot, npz  # the sequential BO that the batch and gradient figures draw
+    if args.reference_protocol:
+        ref_prot = _load(os.path.join(args.reference_protocol, "protocol.json"))
+        if ref_prot is None or not os.path.exists(os.path.join(args.reference_protocol, "protocol.npz")):
+            raise SystemExit(f"--reference-protocol: {args.reference_protocol} has no protocol.json and protocol.npz")
+        ref_npz = np.load(os.path.join(args.reference_protocol, "protocol.npz"))
     if prot:
         summary["figures"].append(learning_curves(prot, npz, figdir))
         p, rows = safety(prot, npz, figdir)
@@ -566,12 +664,6 @@ def main(argv=None):
         summary["paired_tracking_error_vs_" + ref] = paired_vs(best_et, ref, higher_is_better=False)
     bat = _load(os.path.join(d, "batch.json")) or _load(os.path.join(d, "batch.partial.json"))
     if bat:
-        ref_prot, ref_npz = prot, npz
-        if args.reference_protocol:
-            ref_prot = _load(os.path.join(args.reference_protocol, "protocol.json"))
-            if ref_prot is None or not os.path.exists(os.path.join(args.reference_protocol, "protocol.npz")):
-                raise SystemExit(f"--reference-protocol: {args.reference_protocol} has no protocol.json and protocol.npz")
-            ref_npz = np.load(os.path.join(args.reference_protocol, "protocol.npz"))
         summary["figures"].append(batch_plot(bat, ref_prot, ref_npz, d, figdir))
         rows = [(f"4d:q{v['q']}", v) for v in bat["variants"]]
         rows += [(v["method"], v) for v in bat.get("safe_variants", ())]
@@ -604,10 +696,10 @@ def main(argv=None):
             summary["batch_partial"] = dict(rounds_done=partial[0], rounds=partial[1])
     rob = _load(os.path.join(d, "robust.json"))
     if rob:
-        summary["figures"].append(robust_plot(rob, figdir))
+        summary["figures"].append(robust_plot(rob, figdir, ref_prot))
     grad = _load(os.path.join(d, "gradient.json"))
     if grad:
-        summary["figures"].append(gradient_plot(grad, prot, npz, figdir))
+        summary["figures"].append(gradient_plot(grad, ref_prot, ref_npz, figdir))
         summary["gradient_final"] = grad["final"]
     es = _load(os.path.join(d, "cmaes.json"))
     if es:

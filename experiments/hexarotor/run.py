@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import os
 import shutil
@@ -35,14 +36,13 @@ if __name__ == "__main__":  # a bad MUJOCO_GL: one line (mujoco reads it when fi
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-import optax  # noqa: E402
 
 import gp_jax  # noqa: E402
 import mjx_hexa as mh  # noqa: E402
 from experiments.hexarotor.config import StudyConfig, load_config  # noqa: E402
 from mjx_hexa.app import compile_cache, interrupts, outdir  # noqa: E402
 from mjx_hexa.app.config import parse_override  # noqa: E402
-from mjx_hexa.learning import driver, runlog  # noqa: E402
+from mjx_hexa.learning import ascent, driver, runlog  # noqa: E402
 from mjx_hexa.learning.objective import GainObjective, Robust  # noqa: E402
 from mjx_hexa.sim.gains import DEFAULT_GAINS, EXPERT_GAINS, GAIN_BOUNDS, search_space  # noqa: E402
 from mjx_hexa.sim.model import HexaParams  # noqa: E402
@@ -225,13 +225,46 @@ def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
         store.append(rnd)
         report_round(rnd)  # a safe point after each stored round: a rerun replays up to here
 
+    designs = gradient_starts(cfg, methods, run_tasks, keys, store.folder)
     result = driver.run(methods, scene, run_tasks, keys, on_round=on_round, replay=replay,
-                        checkpoint=checkpoint, check_replay=_RESUME["check_replay"])
+                        checkpoint=checkpoint, check_replay=_RESUME["check_replay"], designs=designs)
     if replay:  # run_s: every round's own time, those of the earlier process(es) included
         here, result.run_s = result.run_s, float(np.nansum(store.seconds()))
         log(f"  resumed after {len(replay)} rounds; run time {result.run_s:.1f} s over all rounds "
             f"({here:.1f} s in this process)")
     return result, cell_idx, seed_idx, run_tasks
+
+
+def gradient_starts(cfg, methods, run_tasks, keys, folder):
+    """The driver's designs: per safe method, with cfg.safe_gradient_start = k > 0, each run's exact
+    gradient ascent path of k episodes from the default gains (`ascent.ascent`, float64 scene) as
+    the first k points of its initial design; None for the other methods (and all, with k = 0).
+    Kept in folder/gradient_start_<method>.npz (the rounds' meta holds the config), so that a
+    resume tells round 0 the same design without flying the path again."""
+    k = cfg.safe_gradient_start
+    if k == 0 or not any(m.kind == "safe" for m in methods):
+        return None
+    out, scene64 = [], None
+    for i, m in enumerate(methods):
+        if m.kind != "safe":
+            out.append(None)
+            continue
+        path = os.path.join(folder, f"gradient_start_{i}.npz")
+        if os.path.exists(path):
+            with np.load(path) as z:
+                out.append(z["x"])
+            continue
+        if scene64 is None:
+            scene64 = mh.make_scene(dtype=jnp.float64)
+        x0 = jnp.broadcast_to(jnp.asarray(m.initial_points[0], F64), (keys.shape[0], m.config.dims))
+        log(f"  {m.name}: gradient start, {k} exact ascent episodes a run from the default gains")
+        t0 = time.perf_counter()
+        run = jax.jit(functools.partial(ascent.ascent, m.objective, steps=k, lr=cfg.gradient_lr))
+        x = np.asarray(run(scene64, x0, run_tasks, keys).x)
+        runlog.save_npz(path, dict(x=x))
+        log(f"  {m.name}: gradient start {time.perf_counter() - t0:.1f} s")
+        out.append(x)
+    return tuple(out)
 
 
 def phase_protocol(cfg, scene, spec, out):
@@ -364,17 +397,21 @@ def phase_robust(cfg, scene, spec, out):
     b = best_of(state, result.history[0])
     gains = np.asarray(space.expand(jnp.asarray(b["x"])))
     test_mus, evals = frictions + [cfg.unseen_friction], []
-    n = len(test_mus)
-    for r in range(len(cell_idx)):
-        sh = cfg.shapes[cell_idx[r]]
-        ts = mh.stack_tasks([mh.make_task(sh, mu, preset=cfg.preset) for mu in test_mus] * 2)
-        g = np.concatenate([np.tile(gains[r], (n, 1)), np.tile(DEFAULT_GAINS, (n, 1))])
-        mm = evaluate_gains(scene, spec, g, ts, learned_mask=space.learned_mask())
-        evals.append(dict(shape=sh, seed=int(seed_idx[r]), frictions=test_mus,
-                          robust_tracking_error_m=mm.tracking_error_m[:n].tolist(),
-                          default_tracking_error_m=mm.tracking_error_m[n:].tolist(),
-                          robust_reward=mm.reward[:n].tolist(), default_reward=mm.reward[n:].tolist(),
-                          robust_failed=mm.failed[:n].tolist()))
+    n, runs = len(test_mus), len(cell_idx)
+    # One rollout of every run's learned gains and the defaults on each test friction (2 n episodes
+    # a run): a round of latency, not one per run.
+    ts = mh.stack_tasks([mh.make_task(cfg.shapes[cell_idx[r]], mu, preset=cfg.preset)
+                         for r in range(runs) for mu in test_mus * 2])
+    g = np.concatenate([np.concatenate([np.tile(gains[r], (n, 1)), np.tile(DEFAULT_GAINS, (n, 1))])
+                        for r in range(runs)])
+    mm = evaluate_gains(scene, spec, g, ts, learned_mask=space.learned_mask())
+    for r in range(runs):
+        lg, dg = 2 * n * r, 2 * n * r + n  # this run's learned-gain rows lg:dg, default rows dg:dg + n
+        evals.append(dict(shape=cfg.shapes[cell_idx[r]], seed=int(seed_idx[r]), frictions=test_mus,
+                          robust_tracking_error_m=mm.tracking_error_m[lg:dg].tolist(),
+                          default_tracking_error_m=mm.tracking_error_m[dg:dg + n].tolist(),
+                          robust_reward=mm.reward[lg:dg].tolist(), default_reward=mm.reward[dg:dg + n].tolist(),
+                          robust_failed=mm.failed[lg:dg].tolist()))
     np.savez_compressed(os.path.join(out, "robust.npz"), y=np.asarray(state.y, np.float32),
                         gains=gains, cell_idx=cell_idx)
     return dict(compile_s=result.compile_s, run_s=result.run_s, unseen_friction=cfg.unseen_friction,
@@ -408,7 +445,7 @@ def method_once(folder, name, meta, fn):
     if os.path.exists(path):
         with open(path) as f:
             kept = json.load(f)
-        if kept["meta"] != json.loads(json.dumps(meta)):
+        if not runlog.same_meta(kept["meta"], json.loads(json.dumps(meta)), config_defaults()):
             raise runlog.CorruptLogError(f"{path}: a result of another configuration; remove it or use --force")
         log(f"  {name}: done already ({path})")
         return jnp.asarray(kept["z"], F64), kept["result"]
@@ -430,64 +467,41 @@ def phase_gradient(cfg, scene, spec, out):
     lo, hi = space.bounds
     objective = GainObjective(space, spec, mh.RolloutOptions())
     scene64 = mh.make_scene(dtype=jnp.float64)
-    opt = optax.adam(cfg.gradient_lr)
-
-    def reward_fn(sc, z, task):
-        """The objective at the learned values exp(z) (clipped to the bounds): one episode."""
-        x = jnp.clip(jnp.exp(z), lo, hi)[None, None]
-        return objective(sc, x, jax.tree_util.tree_map(lambda a: a[None], task)).y[0, 0]
-
-    def smoothed_grad(z, key, sc, task):
-        """The antithetic estimate of the gradient at z, and the reward at z."""
-        eps = jax.random.normal(key, (cfg.gradient_pairs, z.shape[0]), z.dtype)
-        zz = jnp.concatenate([z + cfg.gradient_sigma * eps, z - cfg.gradient_sigma * eps, z[None]])
-        vals = jax.vmap(lambda zi: reward_fn(sc, zi.astype(jnp.float32), task))(zz)
-        n = cfg.gradient_pairs
-        return jnp.mean(0.5 * (vals[:n] - vals[n:2 * n])[:, None] * eps, 0) / cfg.gradient_sigma, vals[-1]
-
-    def exact_grad(z, _, sc, task):
-        # Forward mode: the converged solver's while loop is not reverse-differentiable, and the
-        # 4 learned values need only 4 tangents (mjx_hexa/sim/gradients.py).
-        grad, val = jax.jacfwd(lambda zi: (reward_fn(sc, zi, task),) * 2, has_aux=True)(z)
-        return jnp.where(jnp.isfinite(grad), grad, 0.0), val
-
     _, _, task_b, keys = runs_for(cfg, cells, tasks, 1)  # one run per cell, seed 0
-    z_default = jnp.log(jnp.asarray(space.project(DEFAULT_GAINS), F64))
-    z_defaults = jnp.broadcast_to(z_default, (len(cells), z_default.shape[0]))
+    x_defaults = jnp.broadcast_to(jnp.asarray(space.project(DEFAULT_GAINS), F64), (len(cells), space.dim))
     res = dict(cells=cells, steps=cfg.gradient_steps, pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma)
 
-    def timed(grad_fn, sc, z0):
-        """cfg.gradient_steps Adam steps along grad_fn from each z0 on its task: one jit of a vmap
-        over (z0, task, key), the scene an argument, not a constant. Returns (last z, rewards and
-        wall time)."""
-        def one(sc, z0, task, key):
-            def step(carry, k):
-                z, st = carry
-                grad, val = grad_fn(z, k, sc, task)
-                upd, st = opt.update(-grad, st, z)
-                return (optax.apply_updates(z, upd), st), val
-
-            (z, _), vals = jax.lax.scan(step, (z0, opt.init(z0)), jax.random.split(key, cfg.gradient_steps))
-            return z, vals
-
+    def timed(estimate, sc, x0):
+        """cfg.gradient_steps Adam steps (`ascent.ascent`) from each x0 on its task: one program, the
+        scene an argument, not a constant. Returns (log of the last iterate, per cell and step at the
+        iterate the step starts from: its reward, E_t and failure flag, and the wall time)."""
         t0 = time.perf_counter()
-        z, vals = jax.jit(jax.vmap(one, in_axes=(None, 0, 0, 0)))(sc, z0, task_b, keys)
-        return z, dict(rewards=np.asarray(vals).tolist(), wall_s=time.perf_counter() - t0)
+        run = jax.jit(functools.partial(
+            ascent.ascent, objective, steps=cfg.gradient_steps, lr=cfg.gradient_lr, estimate=estimate,
+            pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma,
+            episode_dtype=jnp.float32 if estimate == "smoothed" else None))
+        path = run(sc, x0, task_b, keys)
+        o = jax.tree_util.tree_map(np.asarray, path.obs)
+        return jnp.log(path.last), dict(rewards=o.y.tolist(), tracking_error_m=o.aux["tracking_error_m"].tolist(),
+                                        failed=o.failed.tolist(), wall_s=time.perf_counter() - t0)
 
     done = os.path.join(out, "rounds", "gradient")
     meta = dict(config=cfg.to_dict(), cells=[list(c) for c in cells])
     last = {}  # each method's last iterate
-    last["smoothed"], r = method_once(done, "smoothed", meta, lambda: timed(smoothed_grad, scene, z_defaults))
-    res["smoothed"] = dict(episodes_per_step=2 * cfg.gradient_pairs + 1, **r)
-    last["exact"], r = method_once(done, "exact", meta, lambda: timed(exact_grad, scene64, z_defaults))
-    res["exact"] = dict(episodes_per_step=1, **r)
+    if "smoothed" in cfg.gradient_methods:
+        last["smoothed"], r = method_once(done, "smoothed", meta, lambda: timed("smoothed", scene, x_defaults))
+        res["smoothed"] = dict(episodes_per_step=2 * cfg.gradient_pairs + 1, **r)
+    if "exact" in cfg.gradient_methods:
+        last["exact"], r = method_once(done, "exact", meta, lambda: timed("exact", scene64, x_defaults))
+        res["exact"] = dict(episodes_per_step=1, **r)
     # Hybrid: polish BO's best (first seed of the protocol's main method on the same cells, or of the
     # batch phase's sequential q = 1 variant when the protocol did not run).
-    x0, r0 = _bo_starts(cfg, cells, out)
+    x0, r0 = _bo_starts(cfg, cells, out) if "hybrid" in cfg.gradient_methods else (None, None)
+    if "hybrid" in cfg.gradient_methods and x0 is None:
+        log("  hybrid: skipped (no protocol.json of a 4-D method, nor a q = 1 batch result, in the study folder)")
     if x0 is not None:
-        z0 = jnp.log(jnp.asarray(np.asarray(x0), F64))
         last["hybrid"], r = method_once(done, "hybrid", dict(meta, start=np.asarray(x0, float).tolist()),
-                                        lambda: timed(smoothed_grad, scene, z0))
+                                        lambda: timed("smoothed", scene, jnp.asarray(np.asarray(x0), F64)))
         res["hybrid"] = dict(start_reward=r0, **r)
     res["final"] = {}  # the reward and E_t of each method's last iterate
     for name, z in last.items():

@@ -8,6 +8,7 @@ import) does not import MJX."""
 from mjx_hexa.lazy import exports
 
 __getattr__, __dir__, __all__ = exports(__name__, dict(
+    ascent=("AscentPath",),
     driver=("Checkpoint", "Method", "ReplayMismatch", "Round", "Run", "run", "state_leaves"),
     objective=("GainObjective", "Observation", "Robust", "evaluate_jointly", "observation"),
 ))

@@ -224,7 +224,8 @@ def _bo_round(methods, data, states, logged, use_logged):
 # ----------------------------------------------------------------------------- the host loop
 def run(methods: Sequence[Method], scene, tasks, keys, *,
         on_round: Callable[[Round], None] | None = None, replay: Sequence = (),
-        check_replay: bool = True, checkpoint: Checkpoint | None = None, device=None) -> Run:
+        check_replay: bool = True, checkpoint: Checkpoint | None = None, device=None,
+        designs: Sequence | None = None) -> Run:
     """All methods on all runs in lock-step rounds (see the module docstring).
 
     Args:
@@ -246,6 +247,10 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
       device: the jax device every round runs on (the scene, tasks and states are put there);
         None: JAX's default. `sim.placement.Placement.device_for` picks the CPU for rounds of few
         episodes on an accelerator host, where the CPU's step has less latency.
+      designs: per method, None or (R, k, d) learned values, k <= n_init: the first k points of
+        each run's initial design (data, e.g. an `ascent` path from the default gains), in place of
+        the method's own (its initial_points and drawn design); the rest of the design stays. A
+        resume must pass the same designs (a replay checks round 0 against the log).
     """
     methods = tuple(methods)
     if len({(m.config.num_rounds, m.config.q) for m in methods}) != 1:
@@ -259,6 +264,7 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
             scene, tasks, keys = jax.device_put((scene, tasks, jnp.asarray(keys)), device)
         data = (scene, tasks)
         states = tuple(jax.vmap(functools.partial(_init, m))(jnp.asarray(keys)) for m in methods)
+        states = _with_designs(methods, states, designs, int(np.shape(keys)[0]))
         t0 = time.perf_counter()
         lowered, templates, like = _lower(methods, data, states)
         restored = ()
@@ -290,6 +296,30 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
     hist = tuple(jax.tree_util.tree_map(lambda *a, b=m.config.budget: np.concatenate(a, 1)[:, :b],
                                         *[h[j] for h in history]) for j, m in enumerate(methods))
     return Run(jax.tree_util.tree_map(np.asarray, states), hist, n, compile_s, run_s)
+
+
+def _with_designs(methods, states, designs, runs):
+    """The states with each given design in the first rows of its initial design (`run`)."""
+    if designs is None:
+        return states
+    if len(designs) != len(methods):
+        raise ValueError(f"designs: {len(designs)} entries for {len(methods)} methods (None for a method's own design)")
+    out = []
+    for m, s, dz in zip(methods, states, designs):
+        if dz is None:
+            out.append(s)
+            continue
+        dz = jnp.asarray(dz, F64)
+        if dz.ndim != 3 or dz.shape[0] != runs or dz.shape[2] != m.config.dims or not 1 <= dz.shape[1] <= m.config.n_init:
+            raise ValueError(f"designs[{m.name}]: shape must be (runs {runs}, k in [1, n_init {m.config.n_init}], "
+                             f"dims {m.config.dims}), got {tuple(dz.shape)}")
+        lo, hi = (np.asarray(b, np.float64) for b in m.objective.bounds)
+        inside = np.all((np.asarray(dz) >= lo) & (np.asarray(dz) <= hi))
+        if not inside or not np.all(np.isfinite(np.asarray(dz))):
+            raise ValueError(f"designs[{m.name}]: points must be finite and inside the method's bounds "
+                             f"[{lo.tolist()}, {hi.tolist()}]")
+        out.append(dataclasses.replace(s, X=s.X.at[:, : dz.shape[1]].set(dz)))
+    return tuple(out)
 
 
 def _lower(methods, data, states):

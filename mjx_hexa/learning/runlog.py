@@ -253,7 +253,7 @@ class RoundLog:
             return
         with open(path, encoding="utf-8") as f:
             stored = f.read()
-        if stored != text and not _older_meta_matches(json.loads(stored), json.loads(text), config_defaults or {}):
+        if stored != text and not same_meta(json.loads(stored), json.loads(text), config_defaults or {}):
             raise CorruptLogError(f"{folder}: rounds of another configuration; remove it or use --force")
 
     def _path(self, i):
@@ -265,9 +265,9 @@ class RoundLog:
             arrays = {f"{m}/{k}": v for m, (x, o) in enumerate(zip(rnd.x, rnd.obs))
                       for k, v in _flat(dict(x=x, y=o.y, failed=o.failed, aux=o.aux)).items()}
             arrays["_seconds"] = np.float64(rnd.seconds)
-            _save_npz(self._path(rnd.index), arrays)
+            save_npz(self._path(rnd.index), arrays)
         if rnd.states is not None:  # a round replayed through the program has its states too
-            _save_npz(self._state_path, {"_rounds": np.int64(rnd.index + 1), **state_leaves(rnd.states)})
+            save_npz(self._state_path, {"_rounds": np.int64(rnd.index + 1), **state_leaves(rnd.states)})
 
     @property
     def _state_path(self):
@@ -318,6 +318,13 @@ class RoundLog:
         return [float(a["_seconds"]) if "_seconds" in a else float("nan") for a in self._rounds()]
 
 
+def same_meta(stored: dict, meta: dict, defaults: dict) -> bool:
+    """Whether stored results of `stored` meta (JSON-ready: config, ...) belong to `meta`: equal, or
+    written before some of its config fields existed, each of which holds its default in `meta`
+    (defaults: {field: default})."""
+    return stored == meta or _older_meta_matches(stored, meta, defaults)
+
+
 def _older_meta_matches(stored: dict, meta: dict, defaults: dict) -> bool:
     """Whether `stored` is `meta` written before some config fields existed: equal once the fields
     meta["config"] has and stored["config"] lacks are dropped, each of which holds its default."""
@@ -331,7 +338,8 @@ def _older_meta_matches(stored: dict, meta: dict, defaults: dict) -> bool:
     return dict(stored, config=old) == dict(meta, config={k: v for k, v in config.items() if k not in added})
 
 
-def _save_npz(path, arrays):
+def save_npz(path, arrays):
+    """Write {name: array} to path as an .npz, atomically (`atomic_write`)."""
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     atomic_write(path, buf.getvalue())

@@ -403,6 +403,21 @@ def test_gradient_phase_cut_short_resumes_after_its_last_method(tmp_path, monkey
     a, b = (json.load(open(tmp_path / d / "gradient.json")) for d in ("full", "cut"))
     assert a["smoothed"]["rewards"] == b["smoothed"]["rewards"] and a["exact"]["rewards"] == b["exact"]["rewards"]
     assert a["final"] == b["final"]
+    # every step keeps the E_t and failure flag of the iterate it starts from: the first is the
+    # default gains, whose E_t an independent re-simulation must give
+    cfg = runm.load_config("experiments/hexarotor/small.toml", dict(shapes=("circle",)))
+    mm = runm.evaluate_gains(mh.make_scene(), runm.episode_spec(cfg), np.asarray(runm.DEFAULT_GAINS)[None],
+                             mh.stack_tasks([mh.make_task("circle", "glass", preset=cfg.preset)]),
+                             learned_mask=runm.search_space("4d").learned_mask())
+    for name in ("smoothed", "exact"):
+        assert np.shape(a[name]["tracking_error_m"]) == np.shape(a[name]["failed"]) == (1, 2)
+        assert a[name]["tracking_error_m"][0][0] == pytest.approx(float(mm.tracking_error_m[0]), abs=1e-4)
+    # gradient_methods picks the methods: the others are not run
+    capsys.readouterr()
+    assert runm.main(args + ["--out", str(tmp_path / "one"), "--set", "gradient_methods=['smoothed']"]) == 0
+    one = json.load(open(tmp_path / "one" / "gradient.json"))
+    assert "exact" not in one and "hybrid" not in one and set(one["final"]) == {"smoothed"}
+    assert one["smoothed"]["rewards"] == a["smoothed"]["rewards"]
     # a kept method of another configuration is refused, not used
     (tmp_path / "cut" / "gradient.json").unlink()
     capsys.readouterr()

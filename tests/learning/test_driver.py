@@ -221,3 +221,24 @@ def test_rounds_placed_on_the_cpu_device_are_the_same_rounds(lockstep):
     from mjx_hexa.sim.placement import Placement
 
     assert Placement().device_for(1) is None  # a CPU-only host: nothing to move
+
+
+def test_given_designs_replace_the_first_design_points_and_are_checked():
+    """designs: each run's given points are its first initial-design rows (told in round 0, then
+    the method's own rows); another method keeps its design; bad shapes and points are refused."""
+    methods = [Method("given", _config(), Bowl(), initial_points=((0.5, 0.5),)),
+               Method("own", _config(), Bowl(), initial_points=((0.5, 0.5),))]
+    given = np.broadcast_to(np.asarray([[0.1, 0.2], [0.3, 0.4]]), (3, 2, 2)) + np.arange(3)[:, None, None] * 0.1
+    rounds = []
+    result = driver.run(methods, None, TASKS, KEYS, designs=(given, None), on_round=rounds.append)
+    np.testing.assert_array_equal(rounds[0].x[0][:, :2], given)
+    np.testing.assert_array_equal(rounds[0].x[0][:, 2:], rounds[0].x[1][:, 2:])  # the rest: the own design
+    np.testing.assert_array_equal(rounds[0].x[1][:, 0], np.full((3, 2), 0.5))
+    d2 = np.sum((given - np.asarray(TASKS)[:, None]) ** 2, -1)
+    np.testing.assert_allclose(result.history[0].y[:, :2], -d2, rtol=1e-12)
+    with pytest.raises(ValueError, match=r"designs\[given\]: shape must be"):
+        driver.run(methods, None, TASKS, KEYS, designs=(np.zeros((3, 5, 2)) + 0.5, None))
+    with pytest.raises(ValueError, match=r"designs\[given\]: points must be finite and inside"):
+        driver.run(methods, None, TASKS, KEYS, designs=(given + 1.0, None))
+    with pytest.raises(ValueError, match="designs: 1 entries for 2 methods"):
+        driver.run(methods, None, TASKS, KEYS, designs=(given,))
