@@ -281,6 +281,43 @@ def test_batch_safe_spaces_join_the_batch_phase_at_its_q_and_rounds():
 
 
 @pytest.mark.slow
+def test_safe_gradient_start_must_fit_the_initial_design():
+    with pytest.raises(ValueError, match=r"safe_gradient_start.*\[0, n_init = 10\]"):
+        cfgm.load_config("experiments/hexarotor/small.toml", {"safe_gradient_start": 11})
+
+
+@pytest.mark.slow
+def test_safe_gradient_start_puts_the_ascent_path_first_in_the_safe_design(tmp_path, capsys):
+    """safe_gradient_start = 2: each safe run's design begins with the exact ascent path from the
+    default gains (kept in the rounds folder), the plain method's design is its own, and a rerun
+    takes the kept path instead of flying it again."""
+    out = tmp_path / "g"
+    args = ["--config", "experiments/hexarotor/small.toml", "--phases", "protocol", "--out", str(out),
+            "--set", "safe_spaces=['4d']", "--set", "ablations=['local+logistic']", "--set", "learn_12d=false",
+            "--set", "random_search=false", "--set", "safe_gradient_start=2"]
+    for s in TINY:
+        args += ["--set", s]
+    assert runm.main(args) == 0
+    path = np.load(out / "rounds" / "protocol" / "gradient_start_1.npz")["x"]
+    z = np.load(out / "protocol.npz")
+    default = runm.search_space("4d").project(runm.DEFAULT_GAINS)
+    assert path.shape == (2, 2, 4)  # 2 runs (circle on glass and silver), 2 steps, 4 gains
+    np.testing.assert_allclose(path[:, 0], np.broadcast_to(default, (2, 4)), rtol=1e-12)
+    # Adam's first step: each log gain moves by at most lr (exactly lr where its gradient is not 0)
+    step = np.abs(np.log(path[:, 1] / path[:, 0]))
+    assert np.all(step <= 0.08 + 1e-9) and np.isclose(step, 0.08).any()
+    np.testing.assert_allclose(z["4d:safe/X"][:, :2], path, rtol=1e-6)  # protocol.npz keeps float32
+    assert not np.allclose(z["4d:safe/X"][:, 2], z["4d:safe/X"][:, 1])  # then its own design
+    np.testing.assert_allclose(z["4d:local+logistic/X"][:, 0], np.broadcast_to(default, (2, 4)), rtol=1e-12)
+    assert not np.array_equal(z["4d:local+logistic/X"][:, 1], path[:, 1])
+    first = json.load(open(out / "protocol.json"))
+    (out / "protocol.json").unlink()
+    capsys.readouterr()
+    assert runm.main(args) == 0
+    assert "gradient start," not in capsys.readouterr().out  # the kept path, not flown again
+    assert json.load(open(out / "protocol.json"))["best"] == first["best"]
+
+
 def test_batch_phase_with_the_safe_learner_feeds_the_plot(tmp_path):
     """The safe 12-D learner in lock-step with 4-D batch BO: its history has the 4-D variant's
     shape, its best point has 12 values, and the plot's summary pairs its E_t with the 4-D one's."""
