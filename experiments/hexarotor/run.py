@@ -256,11 +256,10 @@ def gradient_starts(cfg, methods, run_tasks, keys, folder):
             continue
         if scene64 is None:
             scene64 = mh.make_scene(dtype=jnp.float64)
-        x0 = jnp.broadcast_to(jnp.asarray(m.initial_points[0], F64), (keys.shape[0], m.config.dims))
         log(f"  {m.name}: gradient start, {k} exact ascent episodes a run from the default gains")
         t0 = time.perf_counter()
-        run = jax.jit(functools.partial(ascent.ascent, m.objective, steps=k, lr=cfg.gradient_lr))
-        x = np.asarray(run(scene64, x0, run_tasks, keys).x)
+        x = ascent.start_design(m.objective, scene64, m.initial_points[0], run_tasks, keys, steps=k,
+                                lr=cfg.gradient_lr)
         runlog.save_npz(path, dict(x=x))
         log(f"  {m.name}: gradient start {time.perf_counter() - t0:.1f} s")
         out.append(x)

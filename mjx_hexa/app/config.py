@@ -55,7 +55,10 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     "learn": dict(space="4d", bounds=None, first_point_default=True,
                   **_lists(bo.settings(exclude=BO_NOT_IN_CONFIG))),
     # enabled: learn with the safe method (GP on the reward and on the episode's safety margin).
-    "safe": dict(enabled=False, **_lists(safe_search.settings())),
+    # gradient_start = k: the first k initial-design points are an exact gradient ascent path from
+    # the first initial point (the default gains), Adam at gradient_lr in log space
+    # (learning.ascent.start_design); 0: off.
+    "safe": dict(enabled=False, gradient_start=0, gradient_lr=0.08, **_lists(safe_search.settings())),
     # cpu_max_batch: rounds of at most this many episodes run on the CPU backend when the default
     # backend is an accelerator (sim.placement; 0: never).
     "evaluate": dict(chunk_size=1024, max_batch=1_000_000, figure=True, cpu_max_batch=16),
@@ -69,7 +72,7 @@ _CHOICES = {
 # (lowest allowed, highest allowed) of numeric keys; None = unbounded on that side.
 _RANGES = {
     "run.seed": (0, 2**31 - 1), "episode.control_decimation": (1, 1000), "evaluate.chunk_size": (1, 10_000_000),
-    "evaluate.cpu_max_batch": (0, 1_000_000),
+    "evaluate.cpu_max_batch": (0, 1_000_000), "safe.gradient_start": (0, 100_000), "safe.gradient_lr": (1e-6, 10.0),
     "evaluate.max_batch": (1, 1_000_000_000), "render.width": (16, 4096),
     "render.height": (16, 4096), "render.fps": (1, 240), "render.max_frames": (1, 100_000),
     "render.elevation": (-90.0, 90.0), "render.distance": (0.1, 100.0),
@@ -171,6 +174,12 @@ def validate(cfg: dict) -> dict:
     if b is not None and (len(b) != 2 or not lo <= b[0] < b[1] <= hi):
         raise ConfigError(f"learn.bounds: expected [lower, upper] with {lo} <= lower < upper <= {hi} "
                           f"(inside the gain range), got {b!r}")
+    k = out["safe"]["gradient_start"]
+    if k > out["learn"]["n_init"]:
+        raise ConfigError(f"safe.gradient_start: must be in [0, learn.n_init = {out['learn']['n_init']}], got {k}")
+    if k > 0 and not out["learn"]["first_point_default"]:
+        raise ConfigError("safe.gradient_start: the path starts at the default gains; it needs "
+                          "learn.first_point_default = true")
     if out["evaluate"]["chunk_size"] > out["evaluate"]["max_batch"]:
         raise ConfigError("evaluate.chunk_size: must be <= evaluate.max_batch")
     return out

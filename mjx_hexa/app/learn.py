@@ -17,11 +17,13 @@ import os
 import time
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
+import gp_jax
 from gp_jax import bo, safe_search
 
-from ..learning import driver, runlock, runlog
+from ..learning import ascent, driver, runlock, runlog
 from ..learning.objective import AUX_FIELDS, GainObjective, Observation
 from ..learning.runlog import atomic_write, device_info
 from ..sim.failure import FAILURE_NAMES
@@ -93,8 +95,22 @@ def build_method(cfg: dict, config: bo.BOConfig, objective, initial_points) -> d
     """The run's learner: plain BO, or the safe method when safe.enabled ([safe]'s SafeSearchConfig)."""
     if not cfg["safe"]["enabled"]:
         return driver.Method("learn", config, objective, initial_points=initial_points)
-    safe = safe_search.SafeSearchConfig(**{k: v for k, v in cfg["safe"].items() if k != "enabled"})
+    safe = safe_search.SafeSearchConfig(**{k: v for k, v in cfg["safe"].items() if k in cfgm.SAFE_KEYS})
     return driver.Method("learn", config, objective, kind="safe", initial_points=initial_points, safe=safe)
+
+
+def _gradient_start(cfg: dict, method: driver.Method, scene, tasks, keys, echo):
+    """The driver's designs for [safe] gradient_start = k > 0: the exact ascent path of k episodes
+    from the default gains (`learning.ascent.start_design`, on a float64 twin of the scene), flown
+    again on a resume (the same program gives the same path; the replay checks it); else None."""
+    k = cfg["safe"]["gradient_start"]
+    if method.kind != "safe" or k == 0:
+        return None
+    echo(f"gradient start: {k} exact ascent episodes from the default gains (float64)")
+    with gp_jax.float64():
+        twin = make_scene(scene.params, jnp.float64, scene.controller)
+        return (ascent.start_design(method.objective, twin, method.initial_points[0], tasks, keys, steps=k,
+                                    lr=cfg["safe"]["gradient_lr"]),)
 
 
 def build_objective(cfg: dict, space: SearchSpace, spec: EpisodeSpec) -> GainObjective:
@@ -320,8 +336,9 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
         try:
             # A round of few episodes runs where a step has the least latency (the CPU, on a GPU host).
             device = Placement(cfg["evaluate"]["cpu_max_batch"]).device_for(max(config.n_init, config.q))
+            designs = _gradient_start(cfg, method, scene, tasks, keys, echo)
             result = driver.run([method], scene, tasks, keys, on_round=on_round, device=device,
-                                replay=_replay(logged, config), check_replay=check_replay)
+                                replay=_replay(logged, config), check_replay=check_replay, designs=designs)
         except driver.ReplayMismatch as err:  # a logged point this run would not have asked
             raise runlog.CorruptLogError(f"{log_path}: {err}") from None
         finally:

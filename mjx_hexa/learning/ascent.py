@@ -19,9 +19,11 @@ which halves the defaults' E_t within 10 episodes on the reference task).
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from .objective import Observation
@@ -99,3 +101,14 @@ def ascent(objective, scene, x0, tasks, keys, *, steps: int, lr: float, estimate
     z0 = jnp.log(jnp.clip(x0, lo, hi))
     xs, obs, last = jax.vmap(one)(z0, tasks, jnp.asarray(keys))
     return AscentPath(xs, obs, last)
+
+
+def start_design(objective, scene, x0, tasks, keys, *, steps: int, lr: float) -> np.ndarray:
+    """The gradient start of a learner's initial design: each run's exact ascent path of `steps`
+    episodes from x0 (d,) (e.g. the default gains' learned values), as `driver.run`'s `designs`
+    entry (R, steps, d), numpy. One jitted program; call it inside `gp_jax.float64()` with a float64
+    scene (the exact estimate through contact)."""
+    check("exact", steps, lr)
+    x0 = jnp.broadcast_to(jnp.asarray(x0, jnp.float64), (np.shape(keys)[0], np.shape(x0)[-1]))
+    run = jax.jit(functools.partial(ascent, objective, steps=steps, lr=lr))
+    return np.asarray(run(scene, x0, tasks, keys).x)

@@ -49,3 +49,38 @@ def test_safe_learn_logs_margins_and_resumes_as_a_replay(tmp_path):
     assert learn.history(resumed.records) == learn.history(full.records)
     # the replayed state holds the logged margins (told from the log, not NaN)
     assert float(np.asarray(resumed.state.margin)[3]) == recs[3]["metrics"]["safety_margin"]
+
+
+def test_gradient_start_flies_the_exact_ascent_path_first_and_resumes(tmp_path):
+    """[safe] gradient_start = 2: the first two evaluations are the default gains and one Adam step
+    of lr in log space along the reward's gradient sign (tiny.toml learns Kt_xx and Kt_yy; the
+    bowl's optimum is Kt_xx = 9 above the default 6 and Kt_yy = 4 below it; Adam's first step is
+    lr / (1 + eps / |g|)); a resume from the initial design flies the same path and history."""
+    cfg = cfgm.load(TINY, {"run.out": str(tmp_path / "full"), **SAFE, "safe.gradient_start": 2,
+                           "safe.gradient_lr": 0.05})
+    space = learn.build_space(cfg)
+    objective = MarginBowl(space)
+    full = learn.learn(cfg, objective=objective, show_progress="never", echo=None)
+    x0, x1 = (np.asarray(r["x"]) for r in full.records[:2])
+    np.testing.assert_allclose(x0, space.project(np.asarray(space.base)), rtol=1e-12)
+    assert space.names[:2] == ("Kt_xx", "Kt_yy")
+    np.testing.assert_allclose(np.log(x1 / x0), [0.05, -0.05], rtol=1e-6)
+    part = str(tmp_path / "part")
+    os.makedirs(part)
+    with open(os.path.join(cfg["run"]["out"], learn.LOG_NAME)) as f:
+        lines = f.readlines()
+    with open(os.path.join(part, learn.LOG_NAME), "w") as f:
+        f.writelines(lines[:1 + 3])
+    resumed = learn.learn(cfg, out_dir=part, resume=True, objective=objective, show_progress="never", echo=None)
+    assert learn.history(resumed.records) == learn.history(full.records)
+
+
+def test_gradient_start_settings_are_checked():
+    import pytest
+
+    with pytest.raises(cfgm.ConfigError, match=r"safe.gradient_start: must be in \[0, learn.n_init = 3\]"):
+        cfgm.load(TINY, {**SAFE, "safe.gradient_start": 4})
+    with pytest.raises(cfgm.ConfigError, match="needs learn.first_point_default = true"):
+        cfgm.load(TINY, {**SAFE, "safe.gradient_start": 2, "learn.first_point_default": False})
+    with pytest.raises(cfgm.ConfigError, match="safe.gradient_lr"):
+        cfgm.load(TINY, {**SAFE, "safe.gradient_lr": 0.0})

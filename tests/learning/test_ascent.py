@@ -4,12 +4,12 @@ to the optimum, a failed iterate's non-finite gradient moves nothing, and bad se
 
 import dataclasses
 
-import gp_jax
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import gp_jax
 from mjx_hexa.learning import Observation, ascent
 
 F64 = jnp.float64
