@@ -18,7 +18,7 @@ MODULES = [
     ("mjx_hexa.sim.placement", ["Placement", "evaluate_placed"]),
     ("mjx_hexa.learning.objective", ["GainObjective", "Robust", "Observation", "evaluate_jointly",
                                      "observation"]),
-    ("mjx_hexa.learning.ascent", ["ascent", "AscentPath", "check"]),
+    ("mjx_hexa.learning.ascent", ["ascent", "start_design", "AscentPath", "check"]),
     ("mjx_hexa.learning.driver", ["run", "Method", "Round", "Run", "ReplayMismatch"]),
     ("mjx_hexa.learning.runlog", ["create", "read", "repair_truncated_tail", "repair_duplicates", "RunLog",
                                   "RoundLog", "CorruptLogError", "TruncatedLogError",
