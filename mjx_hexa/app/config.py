@@ -3,8 +3,9 @@ names the field, and the resolved config written back as TOML and JSON.
 
 The BO keys of [learn] are the fields of `gp_jax.BOConfig` (its defaults, its validation); only the
 learning run's own keys (space, bounds, first_point_default) are defined here. Likewise [safe] holds
-`gp_jax.safe_search.SafeSearchConfig`'s fields (its defaults, its validation) and `enabled`, which
-makes the run's learner the safe one (`learning.driver.Method` kind "safe").
+`gp_jax.safe_search.SafeSearchConfig`'s fields (its defaults, its validation), `enabled`, which
+makes the run's learner the safe one (`learning.driver.Method` kind "safe"), and `gradient_start`
+and `gradient_lr`, its gradient start (SAFE_OWN_KEYS).
 """
 
 from __future__ import annotations
@@ -33,6 +34,9 @@ class ConfigError(ValueError):
 BO_NOT_IN_CONFIG = ("dims", "failure_value")
 BO_KEYS = tuple(bo.settings(exclude=BO_NOT_IN_CONFIG))
 SAFE_KEYS = tuple(safe_search.settings())
+# [safe]'s keys of the tool's own, beside SafeSearchConfig's fields: the learner is the safe one,
+# and its gradient start (`learn._gradient_start`).
+SAFE_OWN_KEYS = ("enabled", "gradient_start", "gradient_lr")
 
 
 def _lists(settings: dict) -> dict:

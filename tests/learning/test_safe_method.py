@@ -122,8 +122,8 @@ def test_bad_safe_settings_name_the_field_and_range(field, value, match):
 
 
 def test_safe_section_is_safesearchconfig():
-    keys = set(cfgm.DEFAULTS["safe"]) - {"enabled"}
-    assert keys == set(safe_search.settings())
+    keys = set(cfgm.DEFAULTS["safe"]) - set(cfgm.SAFE_OWN_KEYS)
+    assert keys == set(safe_search.settings()) and not set(cfgm.SAFE_OWN_KEYS) & keys
     cfg = cfgm.load(None, ["safe.enabled=true", "safe.delta=0.1", "safe.coordinates=log"])
     assert cfg["safe"]["delta"] == 0.1 and cfg["safe"]["coordinates"] == "log"
     with pytest.raises(cfgm.ConfigError, match=r"safe\.bogus: unknown key"):
