@@ -118,8 +118,14 @@ class StudyConfig(study_config.StudyConfig):
     def check(self):
         if not self.n_init < self.budget:
             fail("n_init", f"must be in [1, budget - 1 = {self.budget - 1}], got {self.n_init}")
+        if not self.gradient_methods:
+            fail("gradient_methods", f"must name at least one of {list(GRADIENT_METHODS)} (switch the phase off "
+                 "with gradient = false or leave it out of --phases)")
         if self.safe_gradient_start > self.n_init:
             fail("safe_gradient_start", f"must be in [0, n_init = {self.n_init}], got {self.safe_gradient_start}")
+        if self.safe_gradient_start > 0 and not (self.safe_spaces or self.batch_safe_spaces):
+            warnings.warn("safe_gradient_start: set, but no safe method runs (safe_spaces and batch_safe_spaces "
+                          "are empty); it changes nothing", stacklevel=2)
         if len(self.batch_q) != len(self.batch_rounds):
             fail("batch_rounds", f"must have one entry per batch_q, got {self.batch_rounds}")
         if len(self.cmaes_popsize) != len(self.cmaes_rounds):

@@ -468,8 +468,9 @@ def gradient_incumbent_ratio(res_method):
         return None
     y = np.where(res_method["failed"], -np.inf, np.asarray(res_method["rewards"], float))
     et = np.asarray(res_method["tracking_error_m"], float)
-    idx = np.maximum.accumulate(np.where(y >= np.maximum.accumulate(y, axis=1), np.arange(y.shape[1]), 0), axis=1)
-    ratio = np.take_along_axis(et, idx, axis=1) / et[:, :1]
+    best = np.maximum.accumulate(y, axis=1)
+    idx = np.maximum.accumulate(np.where(y >= best, np.arange(y.shape[1]), 0), axis=1)
+    ratio = np.where(np.isfinite(best), np.take_along_axis(et, idx, axis=1), np.nan) / et[:, :1]
     return np.repeat(ratio, res_method["episodes_per_step"], axis=1)
 
 
@@ -497,8 +498,10 @@ def gradient_plot(res_grad, res_prot, npz_prot, figdir):
         r = np.asarray(res_grad["hybrid"]["rewards"])
         start = np.asarray(res_grad["hybrid"]["start_reward"])
         best = np.maximum(np.maximum.accumulate(r, axis=1), start[:, None])
-        eps = 50 + 5 * np.arange(1, r.shape[1] + 1)
-        ax.plot(eps, best.mean(0), marker=".", label="BO (50 episodes) + smoothed polishing")
+        h = res_grad["hybrid"]  # results written before these two fields: the 50-episode protocol, 2 pairs
+        n0, per = h.get("start_episodes", 50), h.get("episodes_per_step", 5)
+        eps = n0 + per * np.arange(1, r.shape[1] + 1)
+        ax.plot(eps, best.mean(0), marker=".", label=f"BO ({n0} episodes) + smoothed polishing")
     if res_prot is None and os.path.exists(os.path.join(os.path.dirname(figdir), "batch.npz")):
         bnpz = np.load(os.path.join(os.path.dirname(figdir), "batch.npz"))
         if "q1/y" in bnpz:
@@ -518,7 +521,7 @@ def gradient_plot(res_grad, res_prot, npz_prot, figdir):
         best = np.asarray(res_prot["best"][res_prot["methods"][0]]["tracking_error_m"])
         bars[f"BO {res_prot['methods'][0]}, seed 0"] = 100 * np.array([best[r[0]] for r in rows])
         bars[f"BO, mean of {len(rows[0])} seeds"] = 100 * np.array([best[r].mean() for r in rows])
-    width = 0.8 / len(bars)
+    width = 0.8 / max(len(bars), 1)
     for k, (label, v) in enumerate(bars.items()):
         ax_et.bar(np.arange(len(cells)) + (k - (len(bars) - 1) / 2) * width, v, width, label=label)
     ax_et.set_xticks(np.arange(len(cells)), cells, fontsize=7 if len(cells) > 4 else 8)
@@ -534,9 +537,8 @@ def gradient_plot(res_grad, res_prot, npz_prot, figdir):
                 ax_fs.plot(n, r[i], color=f"C{k}", alpha=0.5, lw=1, label=f"{name} (one line a task)" if i == 0 else None)
         if rows is not None:
             m = res_prot["methods"][0]
-            inc = incumbent_error(npz_prot, m)
-            base = np.asarray(res_grad[next(iter(ratios))]["tracking_error_m"], float)[:, :1]
-            r = np.stack([np.nanmean(inc[rr], axis=0) for rr in rows]) / base
+            inc = incumbent_error(npz_prot, m)  # over its own first episode, the default gains
+            r = np.stack([np.nanmean(inc[rr] / inc[rr][:, :1], axis=0) for rr in rows])
             for i in range(r.shape[0]):
                 ax_fs.plot(np.arange(1, r.shape[1] + 1), r[i], "k-", alpha=0.4, lw=1,
                            label=f"BO {m}, mean of seeds" if i == 0 else None)
@@ -612,8 +614,8 @@ def main(argv=None):
     if prot and not os.path.exists(os.path.join(d, "protocol.npz")):
         # a protocol.json alone is a study's result copied in as the gradient phase's hybrid start
         # (run.py's _bo_starts), not a protocol run here: no protocol figures
-        print(f"note: {d} has protocol.json without protocol.npz (a borrowed hybrid start); "
-              "no protocol figures (--reference-protocol draws a protocol's BO curve)")
+        print(f"note: {d} has protocol.json without protocol.npz (a summary folder, or a start borrowed "
+              "for the hybrid): no protocol figures (--reference-protocol draws a protocol's BO curve)")
         prot = None
     npz = np.load(os.path.join(d, "protocol.npz")) if prot else None
     ref_prot, ref_npz = prot, npz  # the sequential BO that the batch and gradient figures draw

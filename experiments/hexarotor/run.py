@@ -225,7 +225,7 @@ def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
         store.append(rnd)
         report_round(rnd)  # a safe point after each stored round: a rerun replays up to here
 
-    designs = gradient_starts(cfg, methods, run_tasks, keys, store.folder)
+    designs = gradient_starts(cfg, scene, methods, run_tasks, keys, store.folder)
     result = driver.run(methods, scene, run_tasks, keys, on_round=on_round, replay=replay,
                         checkpoint=checkpoint, check_replay=_RESUME["check_replay"], designs=designs)
     if replay:  # run_s: every round's own time, those of the earlier process(es) included
@@ -235,12 +235,12 @@ def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
     return result, cell_idx, seed_idx, run_tasks
 
 
-def gradient_starts(cfg, methods, run_tasks, keys, folder):
+def gradient_starts(cfg, scene, methods, run_tasks, keys, folder):
     """The driver's designs: per safe method, with cfg.safe_gradient_start = k > 0, each run's exact
-    gradient ascent path of k episodes from the default gains (`ascent.ascent`, float64 scene) as
-    the first k points of its initial design; None for the other methods (and all, with k = 0).
-    Kept in folder/gradient_start_<method>.npz (the rounds' meta holds the config), so that a
-    resume tells round 0 the same design without flying the path again."""
+    gradient ascent path of k episodes from the default gains (`ascent.start_design`, on a float64
+    twin of `scene`) as the first k points of its initial design; None for the other methods (and
+    all, with k = 0). Kept in folder/gradient_start_<method index>.npz (the rounds' meta holds the
+    config), so that a resume tells round 0 the same design without flying the path again."""
     k = cfg.safe_gradient_start
     if k == 0 or not any(m.kind == "safe" for m in methods):
         return None
@@ -250,12 +250,17 @@ def gradient_starts(cfg, methods, run_tasks, keys, folder):
             out.append(None)
             continue
         path = os.path.join(folder, f"gradient_start_{i}.npz")
+        want = (int(keys.shape[0]), k, m.config.dims)
         if os.path.exists(path):
             with np.load(path) as z:
-                out.append(z["x"])
+                x = z["x"]
+            if x.shape != want:
+                raise runlog.CorruptLogError(f"{path}: a path of shape {x.shape}, this run needs {want} "
+                                             "(runs, safe_gradient_start, gains); remove it or use --force")
+            out.append(x)
             continue
         if scene64 is None:
-            scene64 = mh.make_scene(dtype=jnp.float64)
+            scene64 = mh.make_scene(scene.params, jnp.float64, scene.controller)
         log(f"  {m.name}: gradient start, {k} exact ascent episodes a run from the default gains")
         t0 = time.perf_counter()
         x = ascent.start_design(m.objective, scene64, m.initial_points[0], run_tasks, keys, steps=k,
@@ -485,7 +490,10 @@ def phase_gradient(cfg, scene, spec, out):
                                         failed=o.failed.tolist(), wall_s=time.perf_counter() - t0)
 
     done = os.path.join(out, "rounds", "gradient")
-    meta = dict(config=cfg.to_dict(), cells=[list(c) for c in cells])
+    # which methods run is not part of a method's result: a later run with other gradient_methods
+    # reuses the kept ones
+    meta = dict(config={k: v for k, v in cfg.to_dict().items() if k != "gradient_methods"},
+                cells=[list(c) for c in cells])
     last = {}  # each method's last iterate
     if "smoothed" in cfg.gradient_methods:
         last["smoothed"], r = method_once(done, "smoothed", meta, lambda: timed("smoothed", scene, x_defaults))
@@ -501,7 +509,8 @@ def phase_gradient(cfg, scene, spec, out):
     if x0 is not None:
         last["hybrid"], r = method_once(done, "hybrid", dict(meta, start=np.asarray(x0, float).tolist()),
                                         lambda: timed("smoothed", scene, jnp.asarray(np.asarray(x0), F64)))
-        res["hybrid"] = dict(start_reward=r0, **r)
+        res["hybrid"] = dict(start_reward=r0, start_episodes=cfg.budget, episodes_per_step=2 * cfg.gradient_pairs + 1,
+                             **r)
     res["final"] = {}  # the reward and E_t of each method's last iterate
     for name, z in last.items():
         g = np.asarray(space.expand(jnp.clip(jnp.exp(z), lo, hi)))

@@ -181,6 +181,8 @@ def validate(cfg: dict) -> dict:
     k = out["safe"]["gradient_start"]
     if k > out["learn"]["n_init"]:
         raise ConfigError(f"safe.gradient_start: must be in [0, learn.n_init = {out['learn']['n_init']}], got {k}")
+    if k > 0 and not out["safe"]["enabled"]:
+        raise ConfigError("safe.gradient_start: it starts the safe learner's design; it needs safe.enabled = true")
     if k > 0 and not out["learn"]["first_point_default"]:
         raise ConfigError("safe.gradient_start: the path starts at the default gains; it needs "
                           "learn.first_point_default = true")

@@ -9,7 +9,10 @@ Two estimates of the gradient:
   2 pairs + 1 episodes a step (the centre gives the step's observation).
 
 A step's observation is the one at the iterate it starts from: the first is the start point. A
-failed iterate keeps a zero gradient where it is not finite; Adam's momentum carries on.
+non-finite gradient component counts as zero (a failed iterate; for the smoothed estimate one
+non-finite perturbed episode makes every component non-finite, so the whole step is zero);
+Adam's momentum carries on. z is not projected onto the box: a coordinate pushed past a bound is
+flown at the bound, where its gradient is zero, so it stays there while the momentum lasts.
 
 Uses: the study's gradient phase (experiments/hexarotor, both estimates) and the gradient start of
 the safe learners (their initial design begins with an exact ascent path from the default gains,
@@ -109,6 +112,10 @@ def start_design(objective, scene, x0, tasks, keys, *, steps: int, lr: float) ->
     entry (R, steps, d), numpy. One jitted program; call it inside `gp_jax.float64()` with a float64
     scene (the exact estimate through contact)."""
     check("exact", steps, lr)
+    dtype = np.dtype(getattr(scene, "dtype", np.float64))
+    if dtype != np.float64:
+        raise ValueError(f"start_design: scene dtype {dtype.name}; the exact gradient through contact needs a "
+                         "float64 scene (make_scene(params, jnp.float64) inside gp_jax.float64())")
     x0 = jnp.broadcast_to(jnp.asarray(x0, jnp.float64), (np.shape(keys)[0], np.shape(x0)[-1]))
     run = jax.jit(functools.partial(ascent, objective, steps=steps, lr=lr))
     return np.asarray(run(scene, x0, tasks, keys).x)

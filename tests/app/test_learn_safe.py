@@ -82,5 +82,7 @@ def test_gradient_start_settings_are_checked():
         cfgm.load(TINY, {**SAFE, "safe.gradient_start": 4})
     with pytest.raises(cfgm.ConfigError, match="needs learn.first_point_default = true"):
         cfgm.load(TINY, {**SAFE, "safe.gradient_start": 2, "learn.first_point_default": False})
+    with pytest.raises(cfgm.ConfigError, match="needs safe.enabled = true"):
+        cfgm.load(TINY, {**SAFE, "safe.enabled": False, "safe.gradient_start": 2})
     with pytest.raises(cfgm.ConfigError, match="safe.gradient_lr"):
         cfgm.load(TINY, {**SAFE, "safe.gradient_lr": 0.0})

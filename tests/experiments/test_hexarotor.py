@@ -482,3 +482,10 @@ def test_a_replay_of_rounds_from_another_backend_needs_unchecked_replay(tmp_path
     assert "round 1, 4d:q2, run 0: logged candidate" in err and "--unchecked-replay" in err
     assert runm.main(args + ["--unchecked-replay"]) == 0
     assert json.load(open(tmp_path / "cut" / "batch.json"))["variants"][0]["budget"] == 13
+
+
+def test_gradient_methods_must_name_one_and_a_gradient_start_without_safe_methods_warns():
+    with pytest.raises(ValueError, match="gradient_methods: must name at least one"):
+        cfgm.load_config("experiments/hexarotor/small.toml", {"gradient_methods": []})
+    with pytest.warns(UserWarning, match="safe_gradient_start: set, but no safe method runs"):
+        cfgm.load_config("experiments/hexarotor/small.toml", {"safe_gradient_start": 2})

@@ -81,3 +81,12 @@ def test_a_failed_iterate_has_no_gradient():
 def test_bad_settings_are_named(kw, match):
     with pytest.raises(ValueError, match=match):
         _run(**kw)
+
+
+def test_start_design_refuses_a_float32_scene():
+    @dataclasses.dataclass(frozen=True)
+    class Scene32:
+        dtype: object = jnp.float32
+
+    with pytest.raises(ValueError, match="start_design: scene dtype float32"):
+        ascent.start_design(LogBowl(), Scene32(), X0[0], TASKS, KEYS, steps=2, lr=0.1)
