@@ -99,13 +99,17 @@ def build_method(cfg: dict, config: bo.BOConfig, objective, initial_points) -> d
     return driver.Method("learn", config, objective, kind="safe", initial_points=initial_points, safe=safe)
 
 
-def _gradient_start(cfg: dict, method: driver.Method, scene, tasks, keys, echo):
+def _gradient_start(cfg: dict, method: driver.Method, scene, tasks, keys, echo, logged=()):
     """The driver's designs for [safe] gradient_start = k > 0: the exact ascent path of k episodes
-    from the default gains (`learning.ascent.start_design`, on a float64 twin of the scene), flown
-    again on a resume (the same program gives the same path; the replay checks it); else None."""
+    from the default gains (`learning.ascent.start_design`, on a float64 twin of the scene); on a
+    resume whose log holds them, the logged first k points (the log's config is this one's); else
+    None."""
     k = cfg["safe"]["gradient_start"]
     if method.kind != "safe" or k == 0:
         return None
+    first = [r for r in logged if r["round"] == 0][:k]
+    if len(first) == k:
+        return (np.asarray([r["x"] for r in first], np.float64)[None],)
     echo(f"gradient start: {k} exact ascent episodes from the default gains (float64)")
     with gp_jax.float64():
         twin = make_scene(scene.params, jnp.float64, scene.controller)
@@ -336,7 +340,7 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
         try:
             # A round of few episodes runs where a step has the least latency (the CPU, on a GPU host).
             device = Placement(cfg["evaluate"]["cpu_max_batch"]).device_for(max(config.n_init, config.q))
-            designs = _gradient_start(cfg, method, scene, tasks, keys, echo)
+            designs = _gradient_start(cfg, method, scene, tasks, keys, echo, logged)
             result = driver.run([method], scene, tasks, keys, on_round=on_round, device=device,
                                 replay=_replay(logged, config), check_replay=check_replay, designs=designs)
         except driver.ReplayMismatch as err:  # a logged point this run would not have asked

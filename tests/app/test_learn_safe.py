@@ -55,7 +55,8 @@ def test_gradient_start_flies_the_exact_ascent_path_first_and_resumes(tmp_path):
     """[safe] gradient_start = 2: the first two evaluations are the default gains and one Adam step
     of lr in log space along the reward's gradient sign (tiny.toml learns Kt_xx and Kt_yy; the
     bowl's optimum is Kt_xx = 9 above the default 6 and Kt_yy = 4 below it; Adam's first step is
-    lr / (1 + eps / |g|)); a resume from the initial design flies the same path and history."""
+    lr / (1 + eps / |g|)); a resume after the initial design takes the logged path (not flown
+    again) and gives the same history."""
     cfg = cfgm.load(TINY, {"run.out": str(tmp_path / "full"), **SAFE, "safe.gradient_start": 2,
                            "safe.gradient_lr": 0.05})
     space = learn.build_space(cfg)
@@ -71,8 +72,10 @@ def test_gradient_start_flies_the_exact_ascent_path_first_and_resumes(tmp_path):
         lines = f.readlines()
     with open(os.path.join(part, learn.LOG_NAME), "w") as f:
         f.writelines(lines[:1 + 3])
-    resumed = learn.learn(cfg, out_dir=part, resume=True, objective=objective, show_progress="never", echo=None)
+    said = []
+    resumed = learn.learn(cfg, out_dir=part, resume=True, objective=objective, show_progress="never", echo=said.append)
     assert learn.history(resumed.records) == learn.history(full.records)
+    assert not any("gradient start" in line for line in said)  # the logged path, not flown again
 
 
 def test_gradient_start_settings_are_checked():
