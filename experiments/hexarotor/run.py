@@ -225,7 +225,7 @@ def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
         store.append(rnd)
         report_round(rnd)  # a safe point after each stored round: a rerun replays up to here
 
-    designs = gradient_starts(cfg, scene, methods, run_tasks, keys, store.folder)
+    designs = gradient_starts(cfg, scene, methods, run_tasks, keys, store.folder, cell_idx)
     result = driver.run(methods, scene, run_tasks, keys, on_round=on_round, replay=replay,
                         checkpoint=checkpoint, check_replay=_RESUME["check_replay"], designs=designs)
     if replay:  # run_s: every round's own time, those of the earlier process(es) included
@@ -235,12 +235,14 @@ def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
     return result, cell_idx, seed_idx, run_tasks
 
 
-def gradient_starts(cfg, scene, methods, run_tasks, keys, folder):
+def gradient_starts(cfg, scene, methods, run_tasks, keys, folder, cell_idx):
     """The driver's designs: per safe method, with cfg.safe_gradient_start = k > 0, each run's exact
     gradient ascent path of k episodes from the default gains (`ascent.start_design`, on a float64
     twin of `scene`) as the first k points of its initial design; None for the other methods (and
     all, with k = 0). Kept in folder/gradient_start_<method index>.npz (the rounds' meta holds the
-    config), so that a resume tells round 0 the same design without flying the path again."""
+    config), so that a resume tells round 0 the same design without flying the path again. The
+    path depends on the task only (the default gains, no random draw), so it is flown once per
+    cell (cell_idx: each run's) and shared by the cell's seeds."""
     k = cfg.safe_gradient_start
     if k == 0 or not any(m.kind == "safe" for m in methods):
         return None
@@ -263,8 +265,10 @@ def gradient_starts(cfg, scene, methods, run_tasks, keys, folder):
             scene64 = mh.make_scene(scene.params, jnp.float64, scene.controller)
         log(f"  {m.name}: gradient start, {k} exact ascent episodes a run from the default gains")
         t0 = time.perf_counter()
-        x = ascent.start_design(m.objective, scene64, m.initial_points[0], run_tasks, keys, steps=k,
-                                lr=cfg.gradient_lr)
+        _, first, inverse = np.unique(np.asarray(cell_idx), return_index=True, return_inverse=True)
+        one_a_cell = jax.tree_util.tree_map(lambda a: a[first], run_tasks)
+        x = ascent.start_design(m.objective, scene64, m.initial_points[0], one_a_cell, keys[first], steps=k,
+                                lr=cfg.gradient_lr)[inverse]
         runlog.save_npz(path, dict(x=x))
         log(f"  {m.name}: gradient start {time.perf_counter() - t0:.1f} s")
         out.append(x)
