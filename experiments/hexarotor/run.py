@@ -46,6 +46,7 @@ from mjx_hexa.learning import ascent, driver, runlog  # noqa: E402
 from mjx_hexa.learning.objective import GainObjective, Robust  # noqa: E402
 from mjx_hexa.sim.gains import DEFAULT_GAINS, EXPERT_GAINS, GAIN_BOUNDS, search_space  # noqa: E402
 from mjx_hexa.sim.model import HexaParams  # noqa: E402
+from mjx_hexa.sim.scene import rebuilt_in  # noqa: E402
 
 F64 = jnp.float64
 
@@ -262,7 +263,7 @@ def gradient_starts(cfg, scene, methods, run_tasks, keys, folder, cell_idx):
             out.append(x)
             continue
         if scene64 is None:
-            scene64 = mh.make_scene(scene.params, jnp.float64, scene.controller)
+            scene64 = rebuilt_in(scene, jnp.float64)
         log(f"  {m.name}: gradient start, {k} exact ascent episodes a run from the default gains")
         t0 = time.perf_counter()
         _, first, inverse = np.unique(np.asarray(cell_idx), return_index=True, return_inverse=True)
@@ -474,7 +475,6 @@ def phase_gradient(cfg, scene, spec, out):
     space = search_space("4d")
     lo, hi = space.bounds
     objective = GainObjective(space, spec, mh.RolloutOptions())
-    scene64 = mh.make_scene(dtype=jnp.float64)
     _, _, task_b, keys = runs_for(cfg, cells, tasks, 1)  # one run per cell, seed 0
     x_defaults = jnp.broadcast_to(jnp.asarray(space.project(DEFAULT_GAINS), F64), (len(cells), space.dim))
     res = dict(cells=cells, steps=cfg.gradient_steps, pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma)
@@ -503,7 +503,8 @@ def phase_gradient(cfg, scene, spec, out):
         last["smoothed"], r = method_once(done, "smoothed", meta, lambda: timed("smoothed", scene, x_defaults))
         res["smoothed"] = dict(episodes_per_step=2 * cfg.gradient_pairs + 1, **r)
     if "exact" in cfg.gradient_methods:
-        last["exact"], r = method_once(done, "exact", meta, lambda: timed("exact", scene64, x_defaults))
+        last["exact"], r = method_once(done, "exact", meta,
+                                       lambda: timed("exact", rebuilt_in(scene, jnp.float64), x_defaults))
         res["exact"] = dict(episodes_per_step=1, **r)
     # Hybrid: polish BO's best (first seed of the protocol's main method on the same cells, or of the
     # batch phase's sequential q = 1 variant when the protocol did not run).

@@ -31,7 +31,7 @@ from ..sim.gains import DEFAULT_GAINS, EXPERT_GAINS, SearchSpace, search_space
 from ..sim.model import HexaParams
 from ..sim.placement import Placement
 from ..sim.rollout import RolloutOptions
-from ..sim.scene import make_scene
+from ..sim.scene import make_scene, rebuilt_in
 from ..sim.task import SHAPES, EpisodeSpec, Task, broadcast_task, make_task
 from ..sim.trajectories import TRACE_TOLERANCE, spec_for
 from . import config as cfgm
@@ -112,9 +112,8 @@ def _gradient_start(cfg: dict, method: driver.Method, scene, tasks, keys, echo, 
         return (np.asarray([r["x"] for r in first], np.float64)[None],)
     echo(f"gradient start: {k} exact ascent episodes from the default gains (float64)")
     with gp_jax.float64():
-        twin = make_scene(scene.params, jnp.float64, scene.controller)
-        return (ascent.start_design(method.objective, twin, method.initial_points[0], tasks, keys, steps=k,
-                                    lr=cfg["safe"]["gradient_lr"]),)
+        return (ascent.start_design(method.objective, rebuilt_in(scene, jnp.float64), method.initial_points[0],
+                                    tasks, keys, steps=k, lr=cfg["safe"]["gradient_lr"]),)
 
 
 def build_objective(cfg: dict, space: SearchSpace, spec: EpisodeSpec) -> GainObjective:

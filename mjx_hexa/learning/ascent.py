@@ -111,7 +111,6 @@ def start_design(objective, scene, x0, tasks, keys, *, steps: int, lr: float) ->
     episodes from x0 (d,) (e.g. the default gains' learned values), as `driver.run`'s `designs`
     entry (R, steps, d), numpy. One jitted program; call it inside `gp_jax.float64()` with a float64
     scene (the exact estimate through contact)."""
-    check("exact", steps, lr)
     dtype = np.dtype(getattr(scene, "dtype", np.float64))
     if dtype != np.float64:
         raise ValueError(f"start_design: scene dtype {dtype.name}; the exact gradient through contact needs a "

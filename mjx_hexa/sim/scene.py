@@ -87,6 +87,12 @@ def make_scene(params: HexaParams = HexaParams(), dtype=jnp.float32,
                  hover_thrust=jnp.asarray(hover, dtype), params=params, controller=controller)
 
 
+def rebuilt_in(scene: Scene, dtype) -> Scene:
+    """`scene`'s airframe and controller model rebuilt in `dtype` (e.g. the float64 twin that exact
+    gradients through contact need; `make_scene`'s note on 64-bit mode applies)."""
+    return make_scene(scene.params, dtype, scene.controller)
+
+
 def control_law(scene: Scene, physical_gains, qpos, qvel, cmd_pos, cmd_vel):
     """Rotor thrusts (6,) and saturation flag from the free-joint state (qpos (7,), qvel (6,)) and the
     command (identity orientation). Shared by the MJX rollout and the C MuJoCo benchmark baseline."""

@@ -28,6 +28,16 @@ class MarginBowl(_StandIn):
         return dataclasses.replace(obs, aux={**obs.aux, "safety_margin": margin})
 
 
+def _cut_log(run_dir, part, evaluations):
+    """A run folder `part` whose log holds the header and the first `evaluations` of run_dir's."""
+    os.makedirs(part)
+    with open(os.path.join(run_dir, learn.LOG_NAME)) as f:
+        lines = f.readlines()
+    with open(os.path.join(part, learn.LOG_NAME), "w") as f:
+        f.writelines(lines[:1 + evaluations])
+    return str(part)
+
+
 def test_safe_learn_logs_margins_and_resumes_as_a_replay(tmp_path):
     cfg = cfgm.load(TINY, {"run.out": str(tmp_path / "full"), **SAFE})
     objective = MarginBowl(learn.build_space(cfg))
@@ -38,12 +48,7 @@ def test_safe_learn_logs_margins_and_resumes_as_a_replay(tmp_path):
     assert all(r["p_safe"] >= 0.9 for r in recs[3:])  # each proposal met P(safe) >= 1 - delta
     assert all(r["failed"] == (r["metrics"]["safety_margin"] <= 0) for r in recs)
     # cut the log after the initial design and one round, resume: the same history
-    part = str(tmp_path / "part")
-    os.makedirs(part)
-    with open(os.path.join(cfg["run"]["out"], learn.LOG_NAME)) as f:
-        lines = f.readlines()
-    with open(os.path.join(part, learn.LOG_NAME), "w") as f:
-        f.writelines(lines[:1 + 4])
+    part = _cut_log(cfg["run"]["out"], tmp_path / "part", 4)
     resumed = learn.learn(cfg, out_dir=part, resume=True, objective=objective, show_progress="never", echo=None)
     assert resumed.summary["resumed_from"] == 4
     assert learn.history(resumed.records) == learn.history(full.records)
@@ -66,12 +71,7 @@ def test_gradient_start_flies_the_exact_ascent_path_first_and_resumes(tmp_path):
     np.testing.assert_allclose(x0, space.project(np.asarray(space.base)), rtol=1e-12)
     assert space.names[:2] == ("Kt_xx", "Kt_yy")
     np.testing.assert_allclose(np.log(x1 / x0), [0.05, -0.05], rtol=1e-6)
-    part = str(tmp_path / "part")
-    os.makedirs(part)
-    with open(os.path.join(cfg["run"]["out"], learn.LOG_NAME)) as f:
-        lines = f.readlines()
-    with open(os.path.join(part, learn.LOG_NAME), "w") as f:
-        f.writelines(lines[:1 + 3])
+    part = _cut_log(cfg["run"]["out"], tmp_path / "part", 3)
     said = []
     resumed = learn.learn(cfg, out_dir=part, resume=True, objective=objective, show_progress="never", echo=said.append)
     assert learn.history(resumed.records) == learn.history(full.records)
