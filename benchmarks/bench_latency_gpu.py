@@ -114,38 +114,41 @@ def command_buffers(variants, batches, steps, timeout_s):
     return res
 
 
-def reference_episode(repeats, placement):
+def reference_episode(repeats, placement, physics=("mjx",)):
     """One reference-circle episode (B = 1, 16,958 control steps) as `evaluate` runs it on the
-    default device, and through `evaluate_placed` (the CPU at this batch size)."""
+    default device, and through `evaluate_placed` (the CPU at this batch size), for each physics
+    step (RolloutOptions.physics)."""
     scene = mh.make_scene()
     task = mh.make_task("circle", "glass")
     spec = mh.spec_for(task)
     rows = []
-    for path, fn in (("evaluate", mh.evaluate),
-                     ("evaluate_placed", functools.partial(evaluate_placed, placement=placement))):
+    for (path, fn), phys in [(pf, ph) for ph in physics for pf in (
+            ("evaluate", mh.evaluate),
+            ("evaluate_placed", functools.partial(evaluate_placed, placement=placement)))]:
+        opts = mh.RolloutOptions(physics=phys)
         t0 = time.perf_counter()
-        m = fn(scene, mh.DEFAULT_GAINS, task, spec)
+        m = fn(scene, mh.DEFAULT_GAINS, task, spec, opts)
         jax.block_until_ready(m.reward)
         first = time.perf_counter() - t0
         runs = []
         for r in range(repeats):
             t0 = time.perf_counter()
-            m = fn(scene, mh.DEFAULT_GAINS * (1 + 0.001 * (r + 1)), task, spec)
+            m = fn(scene, mh.DEFAULT_GAINS * (1 + 0.001 * (r + 1)), task, spec, opts)
             jax.block_until_ready(m.reward)
             runs.append(time.perf_counter() - t0)
         steps = spec.num_control_steps(scene.params.timestep_s)
-        rows.append(dict(path=path, platform=list(m.reward.devices())[0].platform, batch=1,
+        rows.append(dict(path=path, physics=phys, platform=list(m.reward.devices())[0].platform, batch=1,
                          steps=steps, first_call_s=first, call_s=min(runs), runs_s=runs,
                          per_step_us=1e6 * min(runs) / steps,
                          tracking_error_m=float(np.asarray(m.tracking_error_m)[0]),
                          failure_reason=int(np.asarray(m.failure_reason)[0])))
-        print(f"  {path:16s} {rows[-1]['platform']:4s} {min(runs):7.3f} s per episode "
+        print(f"  {path:16s} {phys:5s} {rows[-1]['platform']:4s} {min(runs):7.3f} s per episode "
               f"({rows[-1]['per_step_us']:.1f} us/step), first call {first:.1f} s", flush=True)
     return dict(task="reference circle r=1 m v=0.2 m/s glass, reference phases", rows=rows,
                 placement=dataclasses.asdict(placement))
 
 
-def lone_learn(budget, placement, use_placement):
+def lone_learn(budget, placement, use_placement, physics="mjx"):
     """One `mjx-hexa learn` run's rounds through the learning driver: reference circle, glass, 4-D
     space, `budget` episodes, one per round after the initial design; on the device that
     `placement` picks (use_placement) or JAX's default. The driver compiles its two round programs
@@ -156,7 +159,7 @@ def lone_learn(budget, placement, use_placement):
 
     cfg = cfgm.load(None, {"task.preset": "reference", "task.shape": "circle", "learn.space": "4d",
                            "learn.budget": budget, "learn.n_init": min(8, budget),
-                           "run.out": tempfile.mkdtemp()})
+                           "evaluate.physics": physics, "run.out": tempfile.mkdtemp()})
     task = lm.build_task(cfg)
     spec, space = lm.build_spec(cfg, task), lm.build_space(cfg)
     config = lm.build_bo_config(cfg, space.dim)
@@ -170,7 +173,8 @@ def lone_learn(budget, placement, use_placement):
     y = np.asarray(res.states[0].y)[0]
     print(f"  learn budget={budget} on {device or jax.devices()[0]}: {res.run_s:.1f} s after "
           f"{res.compile_s:.1f} s of compilation", flush=True)
-    return dict(budget=budget, use_placement=use_placement, placement=dataclasses.asdict(placement),
+    return dict(budget=budget, use_placement=use_placement, physics=physics,
+                placement=dataclasses.asdict(placement),
                 learn_device=str(device or jax.devices()[0]), compile_s=res.compile_s, run_s=res.run_s,
                 wall_s=wall, per_episode_s=res.run_s / budget, best_reward=float(np.max(y)),
                 steps_per_episode=spec.num_control_steps(mh.make_scene().params.timestep_s))
@@ -190,7 +194,8 @@ def throughput(variants, batch, chunk_size, repeats):
         var = ps.VARIANTS[v]
         scene = ps.scene_for(var)
         # evaluate's program, jitted afresh per variant so that each one is traced (under ctx)
-        fn = jax.jit(functools.partial(mh.batch_rollout, spec=spec, chunk_size=chunk_size))
+        fn = jax.jit(functools.partial(mh.batch_rollout, spec=spec, chunk_size=chunk_size,
+                                       options=mh.RolloutOptions(physics=var.physics)))
         g = jax.numpy.asarray(gains, scene.dtype)
         t0 = time.perf_counter()
         with ps.trace_context(var, scene):
@@ -230,12 +235,19 @@ def main(argv=None):
                          "full GPU episode; 50 would not fit one call)")
     ap.add_argument("--cpu-max-batch", type=int, default=Placement().cpu_max_batch)
     ap.add_argument("--sections", default="step,episode,learn_placed,learn_old,throughput,cmdbuf")
+    ap.add_argument("--physics", default="mjx",
+                    help="RolloutOptions.physics values of the episode and learn sections (e.g. "
+                         "mjx,fused); a learn section of physics P != mjx writes <section>_P.json")
     a = ap.parse_args(argv)
     run = Run(a.out, a.time_limit_s)
     run.summary["command"] = "python " + " ".join([os.path.relpath(__file__)] + (argv or sys.argv[1:]))
     placement = Placement(cpu_max_batch=a.cpu_max_batch)
     variants = [v for v in a.variants.split(",") if v]
     sections = a.sections.split(",")
+    physics = [p for p in a.physics.split(",") if p]
+    for p in physics:
+        if p not in mh.PHYSICS:
+            ap.error(f"--physics: unknown {p!r}; allowed: {list(mh.PHYSICS)}")
     sb = [int(x) for x in a.step_batches.split(",")]
     ss = [int(x) for x in a.step_steps.split(",")]
     for name in sections:
@@ -245,11 +257,12 @@ def main(argv=None):
             run.section("throughput", throughput, a.throughput_variants.split(","),
                         a.throughput_batch, a.throughput_chunk, 2)
         elif name == "episode":
-            run.section("episode", reference_episode, 3, placement)
-        elif name == "learn_placed":
-            run.section("learn_placed", lone_learn, a.learn_budget, placement, True)
-        elif name == "learn_old":
-            run.section("learn_old", lone_learn, a.old_learn_budget, placement, False)
+            run.section("episode", reference_episode, 3, placement, physics)
+        elif name in ("learn_placed", "learn_old"):
+            budget = a.learn_budget if name == "learn_placed" else a.old_learn_budget
+            for ph in physics:
+                run.section(name if ph == "mjx" else f"{name}_{ph}", lone_learn, budget, placement,
+                            name == "learn_placed", ph)
         elif name == "cmdbuf":
             left = max(30, int(a.time_limit_s + 60 - run.elapsed()))
             run.section("cmdbuf", command_buffers, a.cmdbuf_variants.split(","), sb, ss, left)

@@ -17,6 +17,9 @@ Physics at HexaParams defaults (4 Newton iterations, filterexact motors). Varian
                      (jnp.where instead of while_loop / lax.cond; same iterates), see below
   no_contact         the tip/wall pair removed: a lower bound of what the contact costs (not physics)
   flags_select       neutral_flags + select_solver
+  fused              RolloutOptions(physics="fused"): mjx_hexa/sim/fused.py, the step written out
+                     for this scene (no solver loop; float64 check against MJX in the tests)
+  fused_unroll4/16   fused with the time scan unrolled by 4, 16
 The time a step takes is the wall time of the scanned program divided by the steps; the baseline
 (default) is measured in the same run.
 """
@@ -42,6 +45,8 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import mjx_hexa as mh  # noqa: E402
 from mjx_hexa.learning.runlog import device_info  # noqa: E402  (also bench_small_batch's)
+from mjx_hexa.sim import fused  # noqa: E402
+from mjx_hexa.sim.rollout import RolloutOptions  # noqa: E402
 from mjx_hexa.sim.step_options import PHYSICS_NEUTRAL_FLAGS, StepOptions, with_step_options  # noqa: E402
 
 control_law = mh.control_law
@@ -56,6 +61,7 @@ class Variant:
     wall_contact: bool = True
     loop_in_command: bool = False  # the square path's searchsorted as a loop (main at 7470714)
     physics_preserving: str = "yes"  # "yes" (by construction), "check" (test it), "no"
+    physics: str = "mjx"  # RolloutOptions.physics: "mjx" (mjx.step) or "fused" (sim/fused.py)
 
 
 VARIANTS = {v.name: v for v in [
@@ -71,6 +77,9 @@ VARIANTS = {v.name: v for v in [
     Variant("unroll8", unroll=8),
     Variant("select_solver", select_solver=True, physics_preserving="check"),
     Variant("no_contact", wall_contact=False, physics_preserving="no"),
+    Variant("fused", physics="fused", physics_preserving="check"),
+    Variant("fused_unroll4", physics="fused", unroll=4, physics_preserving="check"),
+    Variant("fused_unroll16", physics="fused", unroll=16, physics_preserving="check"),
     Variant("flags_select", StepOptions(disable=PHYSICS_NEUTRAL_FLAGS), select_solver=True,
             physics_preserving="check"),
 ]}
@@ -177,24 +186,30 @@ def scene_for(variant: Variant, params: mh.HexaParams = mh.HexaParams()):
     return with_step_options(mh.make_scene(params), variant.step)
 
 
-def closed_loop_step(scene, kphys, d, k, task, spec):
+def closed_loop_step(scene, kphys, d, k, task, spec, physics="mjx"):
     """One control step of the episode (decimation 1): command, impedance controller, allocation,
-    then mjx.step (motor lag, contact, Newton solver, Euler)."""
+    then the physics step (motor lag, contact, constraint solver, Euler): mjx.step, or
+    `fused.step` for physics="fused"."""
     p = scene.params
     t = (k * p.timestep_s).astype(scene.dtype)
     cmd_pos, cmd_vel, _, _ = mh.command(t, task, mh.DEFAULT_PATHS, p.wall_x_m, spec.settle_s,
                                         spec.ramp_s, spec.hold_s)
     thrust, _ = control_law(scene, kphys, d.qpos, d.qvel, cmd_pos, cmd_vel)
+    if physics == "fused":
+        return fused.step(fused.fused_model(p, scene.dtype), d.replace(ctrl=thrust), task.friction)
     return mjx.step(scene.model, d.replace(ctrl=thrust))
 
 
-def scanned_rollout(scene, kphys, qpos0, task, spec, num_steps, unroll):
+def scanned_rollout(scene, kphys, qpos0, task, spec, num_steps, unroll, physics="mjx"):
     """Final (qpos, qvel) of a batch: kphys leaves (B, 3), qpos0 (B, 7)."""
     def one(kp, q0):
-        d0 = scene.data0.replace(qpos=q0, act=scene.hover_thrust, ctrl=scene.hover_thrust)
+        if physics == "fused":
+            d0 = fused.initial_state(q0, scene.hover_thrust, scene.dtype)
+        else:
+            d0 = scene.data0.replace(qpos=q0, act=scene.hover_thrust, ctrl=scene.hover_thrust)
 
         def body(d, k):
-            return closed_loop_step(scene, kp, d, k, task, spec), None
+            return closed_loop_step(scene, kp, d, k, task, spec, physics), None
 
         d, _ = jax.lax.scan(body, d0, jnp.arange(num_steps, dtype=jnp.int32), unroll=unroll)
         return d.qpos, d.qvel
@@ -297,7 +312,7 @@ def compile_variant(variant: Variant, batch: int, num_steps: int, task, spec, de
     if device is not None:
         scene, kphys, qpos0, task = jax.device_put((scene, kphys, qpos0, task), device)
     fn = jax.jit(functools.partial(scanned_rollout, num_steps=num_steps, unroll=variant.unroll,
-                                   spec=spec))
+                                   spec=spec, physics=variant.physics))
     t0 = time.perf_counter()
     with trace_context(variant, scene):
         lowered = fn.lower(scene, kphys, qpos0, task)
@@ -360,7 +375,8 @@ def episode_traces(variant: Variant, gains=None):
     gains = check_gains() if gains is None else gains
     scene = scene_for(variant)
     tasks = mh.broadcast_task(task, len(gains))
-    fn = jax.jit(functools.partial(mh.batch_rollout, spec=spec))
+    fn = jax.jit(functools.partial(mh.batch_rollout, spec=spec,
+                                   options=RolloutOptions(physics=variant.physics)))
     with trace_context(variant, scene):
         lowered = fn.lower(scene, jnp.asarray(gains, scene.dtype),
                            jax.tree_util.tree_map(jnp.asarray, tasks))

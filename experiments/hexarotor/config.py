@@ -17,6 +17,7 @@ from gp_jax.bo import setting
 from gp_jax.validation import FieldError
 from mjx_hexa.sim.gains import SEARCH_SPACES
 from mjx_hexa.sim.model import FRICTION_PRESETS
+from mjx_hexa.sim.rollout import PHYSICS
 from mjx_hexa.sim.task import SHAPES
 
 # The thesis's four ablations: (optimizer, conditioning).
@@ -48,6 +49,9 @@ class StudyConfig(study_config.StudyConfig):
     ablations: tuple[str, ...] = setting(tuple(ABLATIONS), choices=tuple(ABLATIONS))
     # episodes per vmapped chunk of a round's MJX batch (None: all)
     episode_chunk_size: int | None = setting(None, lo=1)
+    # the physics step of every episode (RolloutOptions.physics): "mjx" (mjx.step, the committed
+    # results') or "fused" (mjx_hexa/sim/fused.py: the same physics for this scene, no solver loop)
+    physics: str = setting("mjx", choices=PHYSICS)
     # Beyond the thesis (each phase can be switched off).
     learn_12d: bool = True
     random_search: bool = True

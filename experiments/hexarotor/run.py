@@ -153,7 +153,7 @@ def method(cfg, name, spec, ablation="local+logistic", kind="bo", robust_frictio
     surfaces."""
     space = search_space(name.split(":")[0])
     onset = cfg.safe_onset_margin_n if kind == "safe" and cfg.safe_onset_margin_n > 0 else None
-    objective = GainObjective(space, spec, mh.RolloutOptions(), cfg.episode_chunk_size, onset_margin_n=onset)
+    objective = GainObjective(space, spec, mh.RolloutOptions(physics=cfg.physics), cfg.episode_chunk_size, onset_margin_n=onset)
     if robust_frictions is not None:
         objective = Robust(objective, tuple(float(mu) for mu in robust_frictions))
     first = tuple(map(tuple, space.project(DEFAULT_GAINS)[None]))
@@ -474,7 +474,7 @@ def phase_gradient(cfg, scene, spec, out):
     cells, tasks = task_grid(cfg, cfg.batch_surfaces)
     space = search_space("4d")
     lo, hi = space.bounds
-    objective = GainObjective(space, spec, mh.RolloutOptions())
+    objective = GainObjective(space, spec, mh.RolloutOptions(physics=cfg.physics))
     _, _, task_b, keys = runs_for(cfg, cells, tasks, 1)  # one run per cell, seed 0
     x_defaults = jnp.broadcast_to(jnp.asarray(space.project(DEFAULT_GAINS), F64), (len(cells), space.dim))
     res = dict(cells=cells, steps=cfg.gradient_steps, pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma)
@@ -537,7 +537,7 @@ def phase_cmaes(cfg, scene, spec, out):
     arrays = dict(cell_idx=cell_idx, seed_idx=seed_idx)
     for sp in cfg.cmaes_spaces:
         space = search_space(sp)
-        objective = GainObjective(space, spec, mh.RolloutOptions(), cfg.episode_chunk_size)
+        objective = GainObjective(space, spec, mh.RolloutOptions(physics=cfg.physics), cfg.episode_chunk_size)
         x0 = np.clip(space.project(DEFAULT_GAINS), *objective.bounds)
         for popsize, rounds in zip(cfg.cmaes_popsize, cfg.cmaes_rounds):
             name = f"{sp}:cmaes-p{popsize}x{rounds}"

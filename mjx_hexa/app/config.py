@@ -22,6 +22,7 @@ from gp_jax.validation import FieldError
 
 from ..sim.gains import GAIN_BOUNDS, NUM_GAINS, SEARCH_SPACES
 from ..sim.model import FRICTION_PRESETS
+from ..sim.rollout import PHYSICS
 from ..sim.task import PHASES, SHAPES
 
 
@@ -64,14 +65,15 @@ DEFAULTS: dict[str, dict[str, Any]] = {
     # (learning.ascent.start_design); 0: off.
     "safe": dict(enabled=False, gradient_start=0, gradient_lr=0.08, **_lists(safe_search.settings())),
     # cpu_max_batch: rounds of at most this many episodes run on the CPU backend when the default
-    # backend is an accelerator (sim.placement; 0: never).
-    "evaluate": dict(chunk_size=1024, max_batch=1_000_000, figure=True, cpu_max_batch=16),
+    # backend is an accelerator (sim.placement; 0: never). physics: "mjx" (mjx.step, the reference)
+    # or "fused" (sim/fused.py: the same physics written out for this scene, no solver loop).
+    "evaluate": dict(chunk_size=1024, max_batch=1_000_000, figure=True, cpu_max_batch=16, physics="mjx"),
     "render": dict(width=480, height=360, fps=20, frames=True, gif=True, max_frames=400,
                    azimuth=-30.0, elevation=-12.0, distance=None),
 }
 _CHOICES = {
     "task.shape": SHAPES, "task.preset": ("reference", "fast"), "episode.phases": tuple(PHASES),
-    "learn.space": tuple(SEARCH_SPACES),
+    "learn.space": tuple(SEARCH_SPACES), "evaluate.physics": PHYSICS,
 }
 # (lowest allowed, highest allowed) of numeric keys; None = unbounded on that side.
 _RANGES = {

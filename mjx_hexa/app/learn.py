@@ -117,7 +117,8 @@ def _gradient_start(cfg: dict, method: driver.Method, scene, tasks, keys, echo, 
 
 
 def build_objective(cfg: dict, space: SearchSpace, spec: EpisodeSpec) -> GainObjective:
-    return GainObjective(space, spec, RolloutOptions(), chunk_size=cfg["evaluate"]["chunk_size"])
+    return GainObjective(space, spec, RolloutOptions(physics=cfg["evaluate"]["physics"]),
+                         chunk_size=cfg["evaluate"]["chunk_size"])
 
 
 def airframe_record(scene=None, options: RolloutOptions = RolloutOptions()) -> dict:

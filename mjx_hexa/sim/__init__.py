@@ -32,7 +32,7 @@ from .model import (
     put_model,
 )
 from .rewards import FAILURE_REWARD, RewardWeights, episode_reward
-from .rollout import Metrics, RolloutOptions, batch_rollout, rollout
+from .rollout import PHYSICS, Metrics, RolloutOptions, batch_rollout, rollout
 from .scene import ControllerModel, Scene, control_law, make_scene
 from .task import EpisodeSpec, Task, broadcast_task, make_task, stack_tasks, validate_task
 from .trajectories import (

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from mujoco import mjx
 from mujoco.mjx._src.math import quat_to_mat
 
-from . import failure, rewards
+from . import failure, fused, rewards
 from .controller import vee
 from .gains import NUM_GAINS, to_physical
 from .model import with_friction
@@ -88,11 +88,23 @@ class RolloutOptions:
     paths: tuple[Path, ...] = DEFAULT_PATHS
     weights: rewards.RewardWeights = rewards.RewardWeights()
     parameterisation: str = "source"
+    # "mjx": `mjx.step`, the reference. "fused": `fused.step`, the same physics written out for this
+    # scene's one body and one contact (no solver loop; docs/latency.md, tests/sim/test_fused.py).
+    physics: str = "mjx"
+
+    def __post_init__(self):
+        if self.physics not in PHYSICS:
+            raise ValueError(f"RolloutOptions.physics: allowed {list(PHYSICS)}, got {self.physics!r}")
 
 
-def _contact_normal_force(d: mjx.Data):
+PHYSICS = ("mjx", "fused")
+
+
+def _contact_normal_force(d):
     # The scene's only constraint rows belong to the tip/wall pair; with the pyramidal cone the normal
     # force is the sum of the pyramid edge forces.
+    if isinstance(d, fused.FusedState):
+        return d.contact_force
     return jnp.sum(d._impl.efc_force)
 
 
@@ -153,8 +165,18 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
     cmd = functools.partial(command, task=task, paths=options.paths, wall_x_m=p.wall_x_m,
                             settle_s=spec.settle_s, ramp_s=spec.ramp_s, hold_s=spec.hold_s)
 
-    d0 = scene.data0.replace(qpos=start_qpos(scene, cmd, spec), qvel=jnp.zeros(6, dtype),
-                             act=scene.hover_thrust, ctrl=scene.hover_thrust)
+    if options.physics == "fused":
+        fused_model = fused.fused_model(p, dtype)
+        d0 = fused.initial_state(start_qpos(scene, cmd, spec), scene.hover_thrust, dtype)
+
+        def physics_step(dd):
+            return fused.step(fused_model, dd, task.friction)
+    else:
+        d0 = scene.data0.replace(qpos=start_qpos(scene, cmd, spec), qvel=jnp.zeros(6, dtype),
+                                 act=scene.hover_thrust, ctrl=scene.hover_thrust)
+
+        def physics_step(dd):
+            return mjx.step(model, dd)
     force_alpha = 1.0 if spec.force_filter_s <= 0 else 1.0 - math.exp(-dt_ctrl / spec.force_filter_s)
     i32 = jnp.int32
 
@@ -178,7 +200,7 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         body_pos = d.qpos[:3]
 
         def physics(dd, _):
-            return mjx.step(model, dd), None
+            return physics_step(dd), None
 
         d_new, _ = jax.lax.scan(physics, d.replace(ctrl=thrust), None, length=spec.control_decimation)
 

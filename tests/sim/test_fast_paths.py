@@ -156,3 +156,96 @@ def test_episode_command_has_no_loop():
     task = jax.tree_util.tree_map(jnp.asarray, mh.make_task("square", "glass"))
     fn = jax.jit(lambda t, task: mh.command(t, task, mh.DEFAULT_PATHS, 1.0, 1.0, 1.0, 0.5))
     assert " while(" not in fn.lower(jnp.float32(3.0), task).compile().as_text()
+
+
+# --- The fused step (mjx_hexa/sim/fused.py): the same physics, written out for this scene ---------
+
+def _random_states(rng, fm, n):
+    """n states near the wall (tip from 2 mm inside to 4 mm outside it), tilted up to ~0.2 rad,
+    moving, with random motor states, and one of the four surfaces' friction."""
+    import mujoco as mj
+
+    for _ in range(n):
+        quat = rng.normal(size=4) * np.array([1, 0.1, 0.1, 0.1])
+        quat[0] = abs(quat[0]) + 1
+        quat /= np.linalg.norm(quat)
+        rot = np.zeros(9)
+        mj.mju_quat2Mat(rot, quat)
+        centre_x = 1.0 - 0.01 + rng.uniform(-0.002, 0.004)  # wall at x = 1, tip radius 0.01
+        pos = np.array([centre_x, rng.uniform(-0.5, 0.5), rng.uniform(0.5, 1.5)]) - rot.reshape(3, 3) @ np.asarray(fm.tip)
+        yield (np.concatenate([pos, quat]), rng.normal(size=6) * np.array([.2, .2, .2, .5, .5, .5]),
+               rng.uniform(0, 8, size=6), float(rng.choice(list(mh.FRICTION_PRESETS.values()))))
+
+
+def test_fused_accelerations_equal_mjx_forward():
+    """In float64 the fused step's accelerations and pyramid edge forces are MJX's (converged
+    solver), in and out of contact, on every surface."""
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    from mjx_hexa.sim import fused
+    from mjx_hexa.sim.model import with_friction
+
+    with jax.enable_x64(True):
+        scene = mh.make_scene(mh.HexaParams(), jnp.float64)
+        fm = fused.fused_model(scene.params, jnp.float64)
+        forward = jax.jit(lambda m, d: mjx.forward(m, d))
+        acc = jax.jit(fused.accelerations)
+        touching = 0
+        for qpos, qvel, act, mu in _random_states(np.random.default_rng(0), fm, 16):
+            d = forward(with_friction(scene.model, jnp.float64(mu)),
+                        scene.data0.replace(qpos=jnp.asarray(qpos), qvel=jnp.asarray(qvel),
+                                            act=jnp.asarray(act), ctrl=jnp.asarray(act)))
+            state = fused.initial_state(qpos, act, jnp.float64).replace(qvel=jnp.asarray(qvel))
+            qacc, force = acc(fm, state, mu)
+            np.testing.assert_allclose(np.asarray(qacc), np.asarray(d.qacc), atol=1e-9, rtol=1e-9)
+            np.testing.assert_allclose(np.asarray(force), np.asarray(d._impl.efc_force), atol=1e-9, rtol=1e-9)
+            touching += int(np.sum(np.asarray(force)) > 0)
+    assert 4 <= touching <= 14  # both regimes were checked
+
+
+@pytest.fixture(scope="session")
+def fused_run(cpu_scene, check_setup):
+    gains, task, spec = check_setup
+    return mh.evaluate(cpu_scene, gains, task, spec, options=mh.RolloutOptions(physics="fused"), num_devices=1)
+
+
+def test_fused_episodes_equal_mjx_in_float64(check_setup):
+    """The check set's 8 episodes (2,250 control steps, 3 failure reasons) in float64: the tip of
+    the fused step stays within 1e-4 m of mjx.step's (measured: 3e-11 m), with the same failure
+    reasons and times."""
+    import jax
+    import jax.numpy as jnp
+
+    gains, task, spec = check_setup
+    with jax.enable_x64(True):
+        scene = mh.make_scene(mh.HexaParams(), jnp.float64)
+        runs = [mh.evaluate(scene, gains, task, spec, options=mh.RolloutOptions(physics=p), num_devices=1)
+                for p in ("mjx", "fused")]
+    runs = [jax.tree_util.tree_map(np.asarray, r) for r in runs]
+    np.testing.assert_array_equal(runs[1].failure_reason, runs[0].failure_reason)
+    np.testing.assert_allclose(runs[1].failure_time_s, runs[0].failure_time_s, atol=1e-9)
+    assert _max_tip_difference(runs[0], runs[1], mh.HexaParams().timestep_s) < TIP_TOLERANCE_M
+    np.testing.assert_allclose(runs[1].mean_contact_force_n, runs[0].mean_contact_force_n, rtol=1e-6, atol=1e-9)
+
+
+def test_fused_float32_episodes_keep_failure_reasons_and_errors(default_run, fused_run):
+    """In float32 the contact's onset is resolved to ~1e-7 m (positions near 1 m), so either step's
+    float32 episode can differ from its float64 one by millimetres (MJX's own: up to 2.7 mm on this
+    set, docs/latency.md); what must hold is what the studies score: the failure reasons, and E_t
+    to 0.5 % (different episodes of the set differ by > 10 %)."""
+    np.testing.assert_array_equal(np.asarray(fused_run.failure_reason), np.asarray(default_run.failure_reason))
+    np.testing.assert_allclose(np.asarray(fused_run.tracking_error_m),
+                               np.asarray(default_run.tracking_error_m), rtol=5e-3)
+
+
+def test_fused_refuses_what_it_does_not_model():
+    from mjx_hexa.sim import fused
+
+    with pytest.raises(ValueError, match="HexaParams.wall_contact"):
+        fused.fused_model(mh.HexaParams(wall_contact=False))
+    with pytest.raises(ValueError, match="pyramidal cone"):
+        fused.fused_model(mh.HexaParams(contact_cone="elliptic"))
+    with pytest.raises(ValueError, match="RolloutOptions.physics"):
+        mh.RolloutOptions(physics="warp")
