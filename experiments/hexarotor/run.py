@@ -593,10 +593,11 @@ def main(argv=None):
         print(f"error: {e}", file=sys.stderr)
         return 2
     with open(os.path.join(out, "config.json"), "w") as f:
-        # the studies' scenes are make_scene()'s: the default physics
+        # the studies' scenes are make_scene()'s: the default physics, stepped by cfg.physics
         physics = {k: getattr(HexaParams(), k)
                    for k in ("solver_iterations", "motor_dyntype", "solver_ls_iterations")}
-        json.dump(dict(cfg.to_dict(), device=runlog.device_info(), physics=physics), f, indent=1)
+        json.dump(dict(cfg.to_dict(), device=runlog.device_info(),
+                       physics_record=dict(physics, step=cfg.physics)), f, indent=1)
     try:
         with gp_jax.float64():  # BO and the float64 gradient scene; the MJX episodes stay float32
             return _run_phases(cfg, phases, out, args.force)

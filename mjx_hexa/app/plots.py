@@ -39,11 +39,18 @@ def add_footer(path: str, text: str) -> None:
 
 
 def physics_label(record: dict | None) -> str:
-    """The physics setting of a study's results, from its config.json's "physics" record."""
-    p = (record or {}).get("physics")
+    """The physics setting of a study's results, from its config.json's "physics_record" (before
+    2026-12-24: "physics", a record of the MJX step)."""
+    record = record or {}
+    p = record.get("physics_record")
+    if p is None and isinstance(record.get("physics"), dict):
+        p = record["physics"]
     if not p:
         return ("physics: not recorded (results of before 2026-12-15: 1-iteration Newton solver, "
                 "Euler motor filter, a bouncing contact)")
+    if p.get("step") == "fused":
+        return (f"physics: fused step (mjx_hexa/sim/fused.py: MJX's contact model, its constraint "
+                f"solved exactly), motor lag {p['motor_dyntype']}")
     return (f"physics: MuJoCo Newton solver, {p['solver_iterations']} iterations "
             f"({p['solver_ls_iterations']} line search), motor lag {p['motor_dyntype']}")
 

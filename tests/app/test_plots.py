@@ -26,3 +26,8 @@ def test_physics_label_names_the_setting_or_says_it_is_not_recorded():
     assert plots.physics_label(rec) == ("physics: MuJoCo Newton solver, 4 iterations (4 line search), "
                                         "motor lag filterexact")
     assert "not recorded" in plots.physics_label({}) and "1-iteration" in plots.physics_label(None)
+    # since physics became a study setting, the record is "physics_record" and names the step
+    fused = dict(physics="fused", physics_record=dict(rec["physics"], step="fused"))
+    assert plots.physics_label(fused).startswith("physics: fused step")
+    mjx = dict(physics="mjx", physics_record=dict(rec["physics"], step="mjx"))
+    assert plots.physics_label(mjx) == plots.physics_label(rec)
