@@ -70,7 +70,8 @@ def acquisition_from_moments(name: str, mu, sigma, y_best, param):
 
 
 def make_acquisition(name: str, post: gpm.Posterior, y_best, param):
-    """Closure x: (d,) (model space, unit cube) -> scalar acquisition value.
+    """Closure x: (d,) (model space, unit cube) -> scalar acquisition value. Its attribute
+    `batch` is the same over the rows of a matrix, X (m, d) -> (m,).
 
     name: static, one of {"pi", "ei", "ucb", "logei", "logpi"}. y_best (incumbent, model
     units) and param (xi, or kappa for "ucb") are data: new values never recompile.
@@ -83,4 +84,9 @@ def make_acquisition(name: str, post: gpm.Posterior, y_best, param):
         mu, var = gpm.mean_and_var(post, x)
         return acquisition_from_moments(name, mu, jnp.sqrt(var), y_best, param)
 
+    def batch(X):  # rows of X: (m, d) -> (m,): one matrix product instead of m per-point ones
+        mu, var = gpm.predict(post, X)
+        return acquisition_from_moments(name, mu, jnp.sqrt(var), y_best, param)
+
+    acq.batch = batch  # `optimize.evaluate_batch` uses it
     return acq

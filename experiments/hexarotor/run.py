@@ -125,10 +125,12 @@ def best_figures(reward, x, tracking_error_m, failed):
                 failures=np.asarray(failed).sum(1).tolist())
 
 
-def evaluate_gains(scene, spec, gains, tasks, record_every=0, learned_mask=None):
-    """Re-simulate gains (B, 12); learned_mask makes the reward's gains term match the study's score."""
+def evaluate_gains(scene, spec, gains, tasks, record_every=0, learned_mask=None, physics="mjx"):
+    """Re-simulate gains (B, 12); learned_mask makes the reward's gains term match the study's score;
+    physics: the study's step (`StudyConfig.physics`)."""
     s = dataclasses.replace(spec, record_every=record_every)
-    metrics = mh.evaluate(scene, np.clip(gains, *GAIN_BOUNDS), tasks, s, learned_mask=learned_mask)
+    metrics = mh.evaluate(scene, np.clip(gains, *GAIN_BOUNDS), tasks, s, mh.RolloutOptions(physics=physics),
+                          learned_mask=learned_mask)
     return jax.tree_util.tree_map(np.asarray, metrics)
 
 
@@ -167,7 +169,7 @@ def phase_baselines(cfg, scene, spec, out):
     n = len(cells)
     gains = np.concatenate([np.tile(DEFAULT_GAINS, (n, 1)), np.tile(EXPERT_GAINS, (n, 1))])
     t0 = time.perf_counter()
-    m = evaluate_gains(scene, spec, gains, mh.stack_tasks(tasks * 2), record_every=25)
+    m = evaluate_gains(scene, spec, gains, mh.stack_tasks(tasks * 2), record_every=25, physics=cfg.physics)
     res = dict(cells=cells, wall_s=time.perf_counter() - t0, default=scores(m, slice(None, n)),
                expert=scores(m, slice(n, None)))
     np.savez_compressed(os.path.join(out, "baseline_traces.npz"), **traces(m))
@@ -295,14 +297,14 @@ def phase_protocol(cfg, scene, spec, out):
     main, space = methods[0], methods[0].objective.space
     gains = np.asarray(space.expand(jnp.asarray(best[0]["x"])))
     rec = evaluate_gains(scene, spec, gains, jax.tree_util.tree_map(np.asarray, run_tasks), record_every=25,
-                         learned_mask=space.learned_mask())
+                         learned_mask=space.learned_mask(), physics=cfg.physics)
     np.savez_compressed(os.path.join(out, "learned_traces.npz"), **traces(rec),
                         gains=gains.astype(np.float32), cell_idx=cell_idx, seed_idx=seed_idx)
     summary["reevaluated_main"] = dict(method=main.name, **scores(rec))
     # Cross-surface check: the main method's best gains of each (shape, surface) on every surface,
     # as one batch (a call per cell would wait out the GPU's per-step latency once per cell).
     g, row_tasks = cross_surface_rows(cfg, cells, cell_idx, gains, best[0]["reward"])
-    mm = evaluate_gains(scene, spec, g, mh.stack_tasks(row_tasks), learned_mask=space.learned_mask())
+    mm = evaluate_gains(scene, spec, g, mh.stack_tasks(row_tasks), learned_mask=space.learned_mask(), physics=cfg.physics)
     summary["cross_surface_tracking_error_m"] = mm.tracking_error_m.reshape(len(cells), -1).tolist()
     return summary
 
@@ -413,7 +415,7 @@ def phase_robust(cfg, scene, spec, out):
                          for r in range(runs) for mu in test_mus * 2])
     g = np.concatenate([np.concatenate([np.tile(gains[r], (n, 1)), np.tile(DEFAULT_GAINS, (n, 1))])
                         for r in range(runs)])
-    mm = evaluate_gains(scene, spec, g, ts, learned_mask=space.learned_mask())
+    mm = evaluate_gains(scene, spec, g, ts, learned_mask=space.learned_mask(), physics=cfg.physics)
     for r in range(runs):
         lg, dg = 2 * n * r, 2 * n * r + n  # this run's learned-gain rows lg:dg, default rows dg:dg + n
         evals.append(dict(shape=cfg.shapes[cell_idx[r]], seed=int(seed_idx[r]), frictions=test_mus,
@@ -519,7 +521,7 @@ def phase_gradient(cfg, scene, spec, out):
     res["final"] = {}  # the reward and E_t of each method's last iterate
     for name, z in last.items():
         g = np.asarray(space.expand(jnp.clip(jnp.exp(z), lo, hi)))
-        mm = evaluate_gains(scene, spec, g, mh.stack_tasks(tasks), learned_mask=space.learned_mask())
+        mm = evaluate_gains(scene, spec, g, mh.stack_tasks(tasks), learned_mask=space.learned_mask(), physics=cfg.physics)
         res["final"][name] = dict(reward=mm.reward.tolist(), tracking_error_m=mm.tracking_error_m.tolist())
     return res
 

@@ -35,7 +35,9 @@ def record_best_trace(run_dir: str, scene=None, record_every: int = RECORD_EVERY
     mask = L.build_space(cfg).learned_mask()
     gains = np.asarray(result["best_gains"], np.float64)[None]
     scene = make_scene() if scene is None else scene
-    m = evaluate_in_chunks(scene, gains, task, spec, RolloutOptions(), mask, chunk_size=1)
+    # the run's physics step (a run logged before [evaluate] physics existed used mjx.step)
+    physics = cfg.get("evaluate", {}).get("physics", "mjx")
+    m = evaluate_in_chunks(scene, gains, task, spec, RolloutOptions(physics=physics), mask, chunk_size=1)
     tr = {k: np.asarray(v)[0] for k, v in m.trace.items()}
     path = os.path.join(run_dir, BEST_TRACE)
     tmp = path + ".tmp.npz"

@@ -314,8 +314,11 @@ def _evaluate(cfg, args, gains, task, spec, figure, out) -> int:
     from . import learn as L
     from .plots import plot_drawn_shapes, surface_label
 
-    m = evaluate_in_chunks(make_scene(), gains[None], task, spec, chunk_size=cfg["evaluate"]["chunk_size"],
-                           max_batch=cfg["evaluate"]["max_batch"])
+    from ..sim.rollout import RolloutOptions
+
+    m = evaluate_in_chunks(make_scene(), gains[None], task, spec,
+                           RolloutOptions(physics=cfg["evaluate"]["physics"]),
+                           chunk_size=cfg["evaluate"]["chunk_size"], max_batch=cfg["evaluate"]["max_batch"])
     rec = L.observation_records(jax.tree_util.tree_map(np.asarray, observation(m, (1,))), 1)[0]
     L.atomic_write(os.path.join(out, "config.toml"), cfgm.to_toml(cfg))
     result = dict(gains=gains.tolist(), task=L.task_record(cfg, task), **rec, device=L.device_info())

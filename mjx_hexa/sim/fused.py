@@ -24,7 +24,7 @@ for exactly that, with no loop and no data-dependent control flow:
 Every constant is read from the compiled MuJoCo model (mass matrix, actuator moments, geom
 frames, `body_invweight0`, solref/solimp), so the step follows the MJCF. Scenes outside what this
 covers (no wall contact, an elliptic cone, a second contact) are refused with an error. MuJoCo
-stays the reference: tests/sim/test_fused.py checks the accelerations against MJX's on random
+stays the reference: tests/sim/test_fast_paths.py checks the accelerations against MJX's on random
 states and the episodes against MJX's (tip within 1e-4 m over 2,250 control steps, the same
 failure reasons)."""
 
@@ -86,10 +86,34 @@ class FusedState:
         return dataclasses.replace(self, **changes)
 
 
+# Disable flags whose stage the fused step always runs (contact, constraint, gravity, actuation,
+# ctrl clamping): a model with one of them set is refused. refsafe is honoured.
+_REQUIRED_STAGES = ("contact", "constraint", "gravity", "actuation", "clampctrl")
+# The solver iteration count from which the step is MJX's to 1e-12 (MJX converges there; fewer,
+# e.g. DIFFERENTIABLE_ITERATIONS, is another, unconverged contact).
+MIN_SOLVER_ITERATIONS = 4
+
+
 def _check_model(mj: mujoco.MjModel) -> None:
     problems = []
     if mj.njnt != 1 or mj.jnt_type[0] != mujoco.mjtJoint.mjJNT_FREE:
         problems.append("one free joint")
+    if (np.any(mj.dof_armature != 0) or np.any(mj.dof_frictionloss != 0) or np.any(mj.jnt_stiffness != 0)
+            or np.any(mj.body_gravcomp != 0)):
+        problems.append("no armature, friction loss, joint stiffness or gravity compensation")
+    if mj.neq or mj.ntendon:
+        problems.append("no equality constraints or tendons")
+    if np.any(mj.actuator_forcelimited) or np.any(mj.actuator_trnid[:, 1] != -1):
+        problems.append("actuators without force limits or reference sites")
+    if mj.opt.density != 0 or mj.opt.viscosity != 0 or np.any(mj.opt.wind != 0):
+        problems.append("no fluid forces")
+    if mj.opt.enableflags & mujoco.mjtEnableBit.mjENBL_OVERRIDE:
+        problems.append("no contact override")
+    off = [f for f in _REQUIRED_STAGES if mj.opt.disableflags & getattr(mujoco.mjtDisableBit, "mjDSBL_" + f.upper())]
+    if off:
+        problems.append(f"these stages enabled: {off}")
+    if np.any(mj.geom_contype != 0) and np.any(mj.geom_conaffinity != 0):
+        problems.append("no contacts but the explicit pair (all contype or all conaffinity 0)")
     if mj.npair != 1 or mj.pair_dim[0] != 3:
         problems.append("one explicit contact pair with condim 3")
     if mj.opt.cone != mujoco.mjtCone.mjCONE_PYRAMIDAL:
@@ -107,6 +131,9 @@ def _check_model(mj: mujoco.MjModel) -> None:
         types = {int(mj.geom_type[mj.pair_geom1[0]]), int(mj.geom_type[mj.pair_geom2[0]])}
         if types != {int(mujoco.mjtGeom.mjGEOM_SPHERE), int(mujoco.mjtGeom.mjGEOM_PLANE)}:
             problems.append("a sphere/plane pair")
+        elif any(mj.geom_bodyid[g] != 0 for g in (mj.pair_geom1[0], mj.pair_geom2[0])
+                 if mj.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE):
+            problems.append("the plane on the world body")
         if mj.pair_margin[0] != 0 or mj.pair_gap[0] != 0:
             problems.append("zero contact margin and gap")
     if problems:
@@ -119,6 +146,11 @@ def _fused_constants(params: HexaParams) -> dict:
     if not params.wall_contact:
         raise ValueError("HexaParams.wall_contact: physics='fused' needs the tip/wall contact "
                          "(True); a scene of free flight runs with physics='mjx'")
+    if params.solver_iterations < MIN_SOLVER_ITERATIONS:
+        raise ValueError(
+            f"HexaParams.solver_iterations: physics='fused' is the converged contact solution, which "
+            f"MJX reaches from {MIN_SOLVER_ITERATIONS} iterations; allowed >= {MIN_SOLVER_ITERATIONS}, "
+            f"got {params.solver_iterations} (fewer iterations are another physics: use physics='mjx')")
     mj = build_model(params)
     _check_model(mj)
     d = mujoco.MjData(mj)
@@ -180,10 +212,25 @@ def _actuator_moment(mj, d, i) -> np.ndarray:
 
 
 def fused_model(params: HexaParams, dtype=jnp.float32) -> FusedModel:
-    """The step's constants for the airframe `params` in `dtype` (built once per params)."""
+    """The step's constants for the airframe `params` in `dtype` (built once per params), read
+    from `build_model(params)`; see `scene_model` for a scene."""
     c = dict(_fused_constants(params))
     refsafe = c.pop("refsafe")
     return FusedModel(**{k: jnp.asarray(v, dtype) for k, v in c.items()}, refsafe=refsafe)
+
+
+def scene_model(scene) -> FusedModel:
+    """`fused_model` of a scene (`make_scene`), refused when the scene's MJX model carries other
+    options than its params' MJCF (e.g. `step_options.with_step_options` flags), which the fused
+    step would not see."""
+    mj = build_model(scene.params)
+    opt = scene.model.opt
+    if (int(opt.disableflags) != int(mj.opt.disableflags) or int(opt.enableflags) != int(mj.opt.enableflags)
+            or int(opt.cone) != int(mj.opt.cone)):
+        raise ValueError("scene.model: physics='fused' builds its constants from scene.params' MJCF; "
+                         "this scene's model has other options (disable/enable flags or cone): use "
+                         "physics='mjx' for it")
+    return fused_model(scene.params, scene.dtype)
 
 
 def initial_state(qpos, act, dtype) -> FusedState:
@@ -195,6 +242,10 @@ def initial_state(qpos, act, dtype) -> FusedState:
 
 def _cross(a, b):
     return jnp.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _sum_sq(v):
+    return jnp.sum(v * v)
 
 
 def _mv(m, v):  # small matrix-vector product as multiply-add (fuses; no dot kernel per product)
@@ -266,7 +317,7 @@ def accelerations(fm: FusedModel, state: FusedState, mu):
     """(qacc (6,), edge forces (4,)) of `state` under sliding friction `mu` (MJX's forward
     dynamics with the constraint solved to convergence)."""
     q, w = state.qpos, state.qvel[3:]
-    rot = quat_to_mat(q[3:7])
+    rot = quat_to_mat(q[3:7] / jnp.sqrt(_sum_sq(q[3:7])))  # MJX's kinematics normalise it too
     m, c, inertia = fm.mass, fm.com, fm.inertia
     # Actuation (current act, clamped ctrl is used only by the motor update) and gravity.
     wrench = _mv(fm.wrench, state.act)

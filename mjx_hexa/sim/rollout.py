@@ -89,7 +89,7 @@ class RolloutOptions:
     weights: rewards.RewardWeights = rewards.RewardWeights()
     parameterisation: str = "source"
     # "mjx": `mjx.step`, the reference. "fused": `fused.step`, the same physics written out for this
-    # scene's one body and one contact (no solver loop; docs/latency.md, tests/sim/test_fused.py).
+    # scene's one body and one contact (no solver loop; docs/latency.md, tests/sim/test_fast_paths.py).
     physics: str = "mjx"
 
     def __post_init__(self):
@@ -166,7 +166,7 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
                             settle_s=spec.settle_s, ramp_s=spec.ramp_s, hold_s=spec.hold_s)
 
     if options.physics == "fused":
-        fused_model = fused.fused_model(p, dtype)
+        fused_model = fused.scene_model(scene)
         d0 = fused.initial_state(start_qpos(scene, cmd, spec), scene.hover_thrust, dtype)
 
         def physics_step(dd):

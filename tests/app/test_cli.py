@@ -97,3 +97,17 @@ def test_learn_section_is_boconfig():
     with pytest.raises(cfgm.ConfigError, match=r"learn\.failure_value: unknown key"):
         cfgm.validate({"learn": {"failure_value": -1.0}})  # the reward defines the failure score
 
+
+
+def test_evaluate_physics_reaches_the_objective_and_bad_values_are_refused():
+    """[evaluate] physics is the learn objective's step ("mjx" by default); other values are
+    refused naming the key and the allowed ones."""
+    from mjx_hexa.app import learn
+
+    for value, expected in ((None, "mjx"), ("fused", "fused")):
+        cfg = cfgm.load(None, [] if value is None else [f'evaluate.physics="{value}"'])
+        task = learn.build_task(cfg)
+        obj = learn.build_objective(cfg, learn.build_space(cfg), learn.build_spec(cfg, task))
+        assert obj.options.physics == expected
+    with pytest.raises(cfgm.ConfigError, match=r"evaluate\.physics.*fused"):
+        cfgm.load(None, ['evaluate.physics="warp"'])

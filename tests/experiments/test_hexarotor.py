@@ -489,3 +489,15 @@ def test_gradient_methods_must_name_one_and_a_gradient_start_without_safe_method
         cfgm.load_config("experiments/hexarotor/small.toml", {"gradient_methods": []})
     with pytest.warns(UserWarning, match="safe_gradient_start: set, but no safe method runs"):
         cfgm.load_config("experiments/hexarotor/small.toml", {"safe_gradient_start": 2})
+
+
+def test_study_physics_reaches_every_method_and_bad_values_are_refused(tmp_path):
+    """The study's `physics` is the step of its methods' objectives; an unknown one is refused."""
+    cfg = cfgm.load_config("experiments/hexarotor/small.toml", dict(physics="fused", safe_spaces=("4d",)))
+    spec = runm.episode_spec(cfg)
+    methods = runm.protocol_methods(cfg, spec)
+    assert methods and {m.objective.options.physics for m in methods} == {"fused"}
+    p = tmp_path / "s.toml"
+    p.write_text('physics = "warp"\n')
+    with pytest.raises(ValueError, match="physics"):
+        cfgm.load_config(str(p))

@@ -155,3 +155,18 @@ def test_bad_bounds_and_points_raise_naming_the_field():
         gj.initial_design(jax.random.PRNGKey(0), "lhs", 5, BOUNDS, np.array([[9.0, 0.5, 2.0]]))
     with pytest.raises(ValueError, match="design"):
         gj.initial_design(jax.random.PRNGKey(0), "grid", 5, BOUNDS)
+
+
+def test_acquisition_batch_form_equals_its_pointwise_form_in_every_chunking():
+    """make_acquisition's `batch` (one matrix product over the rows) gives the per-point values;
+    evaluate_batch uses it whole or in chunks (a last chunk padded), and a function without it is
+    vmapped as before."""
+    params, X, y, mask = _fitted_model(n=12, d=3)
+    post = gj.gp.posterior(params, X, y, mask)
+    P = jax.random.uniform(jax.random.PRNGKey(3), (1001, 3), jnp.float64)
+    for name in ("pi", "ei", "ucb", "logei"):
+        acq = gj.acquisition.make_acquisition(name, post, jnp.max(y), 0.01)
+        pointwise = gj.optimize.evaluate_batch(lambda x, a=acq: a(x), P)  # no batch attribute
+        for chunk in (None, 1001, 100, 7):
+            np.testing.assert_allclose(np.asarray(gj.optimize.evaluate_batch(acq, P, chunk)),
+                                       np.asarray(pointwise), rtol=1e-10, atol=1e-12, err_msg=f"{name} {chunk}")

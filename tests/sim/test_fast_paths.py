@@ -160,7 +160,7 @@ def test_episode_command_has_no_loop():
 
 # --- The fused step (mjx_hexa/sim/fused.py): the same physics, written out for this scene ---------
 
-def _random_states(rng, fm, n):
+def _random_states(rng, fm, n, wall_x=1.0, radius=0.01):
     """n states near the wall (tip from 2 mm inside to 4 mm outside it), tilted up to ~0.2 rad,
     moving, with random motor states, and one of the four surfaces' friction."""
     import mujoco as mj
@@ -171,15 +171,31 @@ def _random_states(rng, fm, n):
         quat /= np.linalg.norm(quat)
         rot = np.zeros(9)
         mj.mju_quat2Mat(rot, quat)
-        centre_x = 1.0 - 0.01 + rng.uniform(-0.002, 0.004)  # wall at x = 1, tip radius 0.01
+        centre_x = wall_x - radius + rng.uniform(-0.002, 0.004)
         pos = np.array([centre_x, rng.uniform(-0.5, 0.5), rng.uniform(0.5, 1.5)]) - rot.reshape(3, 3) @ np.asarray(fm.tip)
         yield (np.concatenate([pos, quat]), rng.normal(size=6) * np.array([.2, .2, .2, .5, .5, .5]),
                rng.uniform(0, 8, size=6), float(rng.choice(list(mh.FRICTION_PRESETS.values()))))
 
 
-def test_fused_accelerations_equal_mjx_forward():
-    """In float64 the fused step's accelerations and pyramid edge forces are MJX's (converged
-    solver), in and out of contact, on every surface."""
+# Airframes and settings the fused step must follow from the MJCF: the default, the Euler motor
+# filter with another wall, timestep and tool, no tool mass, a stiff contact that refsafe clamps,
+# and a rotor layout of one's own (docs/own_airframe.md).
+_FUSED_PARAMS = [
+    mh.HexaParams(),
+    mh.HexaParams(motor_dyntype="filter", wall_x_m=1.7, timestep_s=0.001, tool_length_m=0.5),
+    mh.HexaParams(tool_mass_kg=0.0, airframe_mass_kg=1.84),
+    mh.HexaParams(contact_solref=(0.002, 0.5)),
+    mh.HexaParams(rotor_positions_m=tuple((0.3 * np.cos(a), 0.3 * np.sin(a), 0.02 * (-1) ** i)
+                                          for i, a in enumerate(np.radians([270, 90, 30, 210, 330, 150])))),
+]
+
+
+def test_fused_step_equals_mjx_on_other_airframes_and_settings():
+    """In float64, on 8 random states of each setting of _FUSED_PARAMS: the accelerations and the
+    4 pyramid edge forces equal `mjx.forward`'s, and one whole step (motor update, semi-implicit
+    Euler, quaternion) equals `mjx.step`'s, to 1e-9; both regimes, in and out of contact, occur."""
+    import dataclasses
+
     import jax
     import jax.numpy as jnp
     from mujoco import mjx
@@ -187,22 +203,33 @@ def test_fused_accelerations_equal_mjx_forward():
     from mjx_hexa.sim import fused
     from mjx_hexa.sim.model import with_friction
 
+    forward, step = jax.jit(mjx.forward), jax.jit(mjx.step)
+    acc, fstep = jax.jit(fused.accelerations), jax.jit(fused.step)
+    touching = 0
     with jax.enable_x64(True):
-        scene = mh.make_scene(mh.HexaParams(), jnp.float64)
-        fm = fused.fused_model(scene.params, jnp.float64)
-        forward = jax.jit(lambda m, d: mjx.forward(m, d))
-        acc = jax.jit(fused.accelerations)
-        touching = 0
-        for qpos, qvel, act, mu in _random_states(np.random.default_rng(0), fm, 16):
-            d = forward(with_friction(scene.model, jnp.float64(mu)),
-                        scene.data0.replace(qpos=jnp.asarray(qpos), qvel=jnp.asarray(qvel),
-                                            act=jnp.asarray(act), ctrl=jnp.asarray(act)))
-            state = fused.initial_state(qpos, act, jnp.float64).replace(qvel=jnp.asarray(qvel))
-            qacc, force = acc(fm, state, mu)
-            np.testing.assert_allclose(np.asarray(qacc), np.asarray(d.qacc), atol=1e-9, rtol=1e-9)
-            np.testing.assert_allclose(np.asarray(force), np.asarray(d._impl.efc_force), atol=1e-9, rtol=1e-9)
-            touching += int(np.sum(np.asarray(force)) > 0)
-    assert 4 <= touching <= 14  # both regimes were checked
+        for k, params in enumerate(_FUSED_PARAMS):
+            scene = mh.make_scene(params, jnp.float64)
+            fm = fused.scene_model(scene)
+            rng = np.random.default_rng(k)
+            for qpos, qvel, act, mu in _random_states(rng, fm, 8, wall_x=params.wall_x_m,
+                                                       radius=params.tool_tip_radius_m):
+                ctrl = rng.uniform(0, params.thrust_max_n, 6)
+                model = with_friction(scene.model, jnp.float64(mu))
+                d = scene.data0.replace(qpos=jnp.asarray(qpos), qvel=jnp.asarray(qvel),
+                                        act=jnp.asarray(act), ctrl=jnp.asarray(ctrl))
+                state = dataclasses.replace(fused.initial_state(qpos, act, jnp.float64),
+                                            qvel=jnp.asarray(qvel), ctrl=jnp.asarray(ctrl))
+                ref = forward(model, d)
+                qacc, force = acc(fm, state, mu)
+                np.testing.assert_allclose(np.asarray(qacc), np.asarray(ref.qacc), atol=1e-9, rtol=1e-9)
+                np.testing.assert_allclose(np.asarray(force), np.asarray(ref._impl.efc_force), atol=1e-9, rtol=1e-9)
+                nxt, mine = step(model, d), fstep(fm, state, mu)
+                for name in ("qpos", "qvel", "act"):
+                    np.testing.assert_allclose(np.asarray(getattr(mine, name)), np.asarray(getattr(nxt, name)),
+                                               atol=1e-9, rtol=1e-9, err_msg=f"{name}, params {k}")
+                touching += int(np.sum(np.asarray(force)) > 0)
+    n = 8 * len(_FUSED_PARAMS)
+    assert 0.2 * n <= touching <= 0.9 * n  # both regimes were checked
 
 
 @pytest.fixture(scope="session")
@@ -213,8 +240,8 @@ def fused_run(cpu_scene, check_setup):
 
 def test_fused_episodes_equal_mjx_in_float64(check_setup):
     """The check set's 8 episodes (2,250 control steps, 3 failure reasons) in float64: the tip of
-    the fused step stays within 1e-4 m of mjx.step's (measured: 3e-11 m), with the same failure
-    reasons and times."""
+    the fused step stays within 1e-8 m of mjx.step's (issue 14 asks 1e-4 m; measured 3e-11 m),
+    with the same failure reasons and times."""
     import jax
     import jax.numpy as jnp
 
@@ -226,7 +253,7 @@ def test_fused_episodes_equal_mjx_in_float64(check_setup):
     runs = [jax.tree_util.tree_map(np.asarray, r) for r in runs]
     np.testing.assert_array_equal(runs[1].failure_reason, runs[0].failure_reason)
     np.testing.assert_allclose(runs[1].failure_time_s, runs[0].failure_time_s, atol=1e-9)
-    assert _max_tip_difference(runs[0], runs[1], mh.HexaParams().timestep_s) < TIP_TOLERANCE_M
+    assert _max_tip_difference(runs[0], runs[1], mh.HexaParams().timestep_s) < 1e-8
     np.testing.assert_allclose(runs[1].mean_contact_force_n, runs[0].mean_contact_force_n, rtol=1e-6, atol=1e-9)
 
 
@@ -249,3 +276,13 @@ def test_fused_refuses_what_it_does_not_model():
         fused.fused_model(mh.HexaParams(contact_cone="elliptic"))
     with pytest.raises(ValueError, match="RolloutOptions.physics"):
         mh.RolloutOptions(physics="warp")
+    with pytest.raises(ValueError, match="HexaParams.solver_iterations"):  # the bouncing 1-iteration contact
+        fused.fused_model(mh.HexaParams(solver_iterations=1))
+    scene = mh.make_scene()
+    assert fused.scene_model(scene).mass.shape == ()
+    with pytest.raises(ValueError, match="scene.model"):  # a flag the fused step would not see
+        fused.scene_model(with_step_options(scene, StepOptions(disable=("contact",))))
+    m = mh.build_model(mh.HexaParams())
+    m.dof_armature[:] = 0.01
+    with pytest.raises(ValueError, match="armature"):
+        fused._check_model(m)
