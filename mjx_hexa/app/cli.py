@@ -309,12 +309,11 @@ def _evaluate(cfg, args, gains, task, spec, figure, out) -> int:
 
     from ..learning.objective import observation
     from ..sim.evaluation import evaluate_in_chunks
+    from ..sim.rollout import RolloutOptions
     from ..sim.scene import make_scene
     from . import config as cfgm
     from . import learn as L
     from .plots import plot_drawn_shapes, surface_label
-
-    from ..sim.rollout import RolloutOptions
 
     m = evaluate_in_chunks(make_scene(), gains[None], task, spec,
                            RolloutOptions(physics=cfg["evaluate"]["physics"]),
