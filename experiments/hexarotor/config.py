@@ -99,6 +99,10 @@ class StudyConfig(study_config.StudyConfig):
     # docs/study_hexarotor.md: the 4-D box wants 0.05, 12d_stable the default 0.2), or one per
     # gain of the space, e.g. {"4d" = [0.05, 0.05, 0.05, 0.2]} (Kt_xx, Kt_yy, Kv_x, Kv_y)
     safe_lengthscale_by_space: dict = dataclasses.field(default_factory=dict)
+    # per-space overrides of safe_delta, e.g. {"4d" = 0.05} (the reference task's CPU evidence,
+    # docs/study_hexarotor.md "The 4-D safe learner's stall": 4-D gains E_t at 0.05 without
+    # failures, 12d_stable fails about once a run there and keeps 0.01)
+    safe_delta_by_space: dict = dataclasses.field(default_factory=dict)
     # the margin GP's hyperparameters (SafeSearchConfig.safety_hyperparameters): "fixed" (the
     # lengthscale above in every dimension) or "fit" (ML-II every round, one lengthscale per
     # dimension inside safe_lengthscale_bounds, starting from the lengthscale above). The upper
@@ -156,6 +160,24 @@ class StudyConfig(study_config.StudyConfig):
             warnings.warn(f"safe_lengthscale_by_space: no safe method uses {unused} (safe_spaces "
                           f"{list(self.safe_spaces)}, batch_safe_spaces {list(self.batch_safe_spaces)}); "
                           "those entries have no effect", UserWarning, stacklevel=2)
+        if not isinstance(self.safe_delta_by_space, dict):
+            fail("safe_delta_by_space", 'must be a table of search space -> delta, e.g. {"4d" = 0.05}, '
+                 f"got {self.safe_delta_by_space!r}")
+        deltas = {}
+        for space, value in self.safe_delta_by_space.items():
+            if space not in SPACES:
+                fail(f"safe_delta_by_space.{space}", f"unknown search space; allowed: {list(SPACES)}")
+            try:
+                deltas[space] = bo.check_type(f"safe_delta_by_space.{space}", value, "float", above=0, hi=0.5)
+            except FieldError as e:
+                fail(e.field, e.reason)
+            if deltas[space] >= 0.5:
+                fail(f"safe_delta_by_space.{space}", f"must be in (0, 1/2), got {value!r}")
+        object.__setattr__(self, "safe_delta_by_space", deltas)
+        unused = sorted(set(deltas) - set(self.safe_spaces) - set(self.batch_safe_spaces))
+        if unused:
+            warnings.warn(f"safe_delta_by_space: no safe method uses {unused}; those entries have no effect",
+                          UserWarning, stacklevel=2)
         lo_hi = self.safe_lengthscale_bounds
         if len(lo_hi) != 2 or lo_hi[0] > lo_hi[1]:
             fail("safe_lengthscale_bounds", f"must be [lower, upper] with 0 < lower <= upper <= 10, got {list(lo_hi)}")
@@ -177,11 +199,13 @@ class StudyConfig(study_config.StudyConfig):
                            batch_method="thompson" if q >= 64 else "kriging_believer", **settings)
 
     def safe_config(self, space: str | None = None) -> safe_search.SafeSearchConfig:
-        """The safe methods' settings: SafeSearchConfig with the study's delta and box, log coordinates,
+        """The safe methods' settings: SafeSearchConfig with the study's delta of `space`
+        (safe_delta_by_space, else safe_delta) and box, log coordinates,
         the margin GP's lengthscale of `space` (safe_lengthscale_by_space, else safe_lengthscale;
         with safe_hyperparameters "fit" the fit's start) and its fit settings."""
         lengthscale = self.safe_lengthscale_by_space.get(space, self.safe_lengthscale)
-        return safe_search.SafeSearchConfig(delta=self.safe_delta, box_frac=self.safe_box_frac,
+        delta = self.safe_delta_by_space.get(space, self.safe_delta)
+        return safe_search.SafeSearchConfig(delta=delta, box_frac=self.safe_box_frac,
                                             safety_lengthscale=lengthscale,
                                             safety_hyperparameters=self.safe_hyperparameters,
                                             safety_lengthscale_bounds=tuple(self.safe_lengthscale_bounds),

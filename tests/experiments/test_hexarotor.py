@@ -501,3 +501,23 @@ def test_study_physics_reaches_every_method_and_bad_values_are_refused(tmp_path)
     p.write_text('physics = "warp"\n')
     with pytest.raises(ValueError, match="physics"):
         cfgm.load_config(str(p))
+
+
+def test_safe_delta_by_space_sets_each_safe_methods_delta():
+    """One protocol can run 4-D at delta 0.05 and 12d_stable at 0.01 (docs/study_hexarotor.md, "The
+    4-D safe learner's stall"); spaces not named keep safe_delta; bad entries are refused."""
+    overrides = dict(parse_override(s, flat=True) for s in (
+        "safe_spaces=['4d', '12d_stable']", "safe_delta=0.01", "safe_delta_by_space={4d = 0.05}"))
+    cfg = cfgm.load_config("experiments/hexarotor/small.toml", overrides)
+    safe = [m for m in runm.protocol_methods(cfg, runm.episode_spec(cfg)) if m.kind == "safe"]
+    assert [(m.name, m.safe.delta) for m in safe] == [("4d:safe", 0.05), ("12d_stable:safe", 0.01)]
+    assert cfg.to_dict()["safe_delta_by_space"] == {"4d": 0.05}
+    with pytest.warns(UserWarning, match=r"safe_delta_by_space: no safe method uses \['12d'\]"):
+        cfgm.load_config("experiments/hexarotor/small.toml", {"safe_spaces": ["4d"],
+                                                              "safe_delta_by_space": {"12d": 0.05}})
+    for bad, match in (({"5d": 0.1}, r"safe_delta_by_space\.5d: unknown search space"),
+                       ({"4d": 0.0}, r"safe_delta_by_space\.4d: must be > 0"),
+                       ({"4d": 0.5}, r"safe_delta_by_space\.4d: must be in \(0, 1/2\)"),
+                       ([0.1], r"safe_delta_by_space: must be a table")):
+        with pytest.raises(ValueError, match=match):
+            cfgm.load_config("experiments/hexarotor/small.toml", {"safe_spaces": ["4d"], "safe_delta_by_space": bad})
