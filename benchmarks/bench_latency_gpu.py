@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import itertools
 import json
 import os
 import subprocess
@@ -122,9 +123,8 @@ def reference_episode(repeats, placement, physics=("mjx",)):
     task = mh.make_task("circle", "glass")
     spec = mh.spec_for(task)
     rows = []
-    for (path, fn), phys in [(pf, ph) for ph in physics for pf in (
-            ("evaluate", mh.evaluate),
-            ("evaluate_placed", functools.partial(evaluate_placed, placement=placement)))]:
+    paths = (("evaluate", mh.evaluate), ("evaluate_placed", functools.partial(evaluate_placed, placement=placement)))
+    for phys, (path, fn) in itertools.product(physics, paths):
         opts = mh.RolloutOptions(physics=phys)
         t0 = time.perf_counter()
         m = fn(scene, mh.DEFAULT_GAINS, task, spec, opts)

@@ -196,7 +196,7 @@ def closed_loop_step(scene, kphys, d, k, task, spec, physics="mjx"):
                                         spec.ramp_s, spec.hold_s)
     thrust, _ = control_law(scene, kphys, d.qpos, d.qvel, cmd_pos, cmd_vel)
     if physics == "fused":
-        return fused.step(fused.fused_model(p, scene.dtype), d.replace(ctrl=thrust), task.friction)
+        return fused.step(fused.scene_model(scene), d.replace(ctrl=thrust), task.friction)
     return mjx.step(scene.model, d.replace(ctrl=thrust))
 
 

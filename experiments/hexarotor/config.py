@@ -138,46 +138,24 @@ class StudyConfig(study_config.StudyConfig):
             fail("batch_rounds", f"must have one entry per batch_q, got {self.batch_rounds}")
         if len(self.cmaes_popsize) != len(self.cmaes_rounds):
             fail("cmaes_rounds", f"must have one entry per cmaes_popsize, got {self.cmaes_rounds}")
-        if not isinstance(self.safe_lengthscale_by_space, dict):
-            fail("safe_lengthscale_by_space", "must be a table of search space -> lengthscale (or a list of "
-                 f'one per gain), e.g. {{"4d" = 0.05}}, got {self.safe_lengthscale_by_space!r}')
-        checked = {}
         limits = self.__dataclass_fields__["safe_lengthscale"].metadata  # the same range as safe_lengthscale
-        for space, value in self.safe_lengthscale_by_space.items():
-            if space not in SPACES:
-                fail(f"safe_lengthscale_by_space.{space}", f"unknown search space; allowed: {list(SPACES)}")
-            name, dims = f"safe_lengthscale_by_space.{space}", SEARCH_SPACES[space].dim
-            try:
-                checked[space] = bo.check_type(name, value, "float | tuple[float, ...]", **limits)
-            except FieldError as e:
-                fail(e.field, e.reason)
-            if isinstance(checked[space], tuple) and len(checked[space]) != dims:
+
+        def lengthscale(name, space, value):
+            v = bo.check_type(name, value, "float | tuple[float, ...]", **limits)
+            dims = SEARCH_SPACES[space].dim
+            if isinstance(v, tuple) and len(v) != dims:
                 gains = ", ".join(SEARCH_SPACES[space].names)
                 fail(name, f"must be one lengthscale or {dims}, one per gain ({gains}), got {list(value)}")
-        object.__setattr__(self, "safe_lengthscale_by_space", checked)
-        unused = sorted(set(checked) - set(self.safe_spaces) - set(self.batch_safe_spaces))
-        if unused:
-            warnings.warn(f"safe_lengthscale_by_space: no safe method uses {unused} (safe_spaces "
-                          f"{list(self.safe_spaces)}, batch_safe_spaces {list(self.batch_safe_spaces)}); "
-                          "those entries have no effect", UserWarning, stacklevel=2)
-        if not isinstance(self.safe_delta_by_space, dict):
-            fail("safe_delta_by_space", 'must be a table of search space -> delta, e.g. {"4d" = 0.05}, '
-                 f"got {self.safe_delta_by_space!r}")
-        deltas = {}
-        for space, value in self.safe_delta_by_space.items():
-            if space not in SPACES:
-                fail(f"safe_delta_by_space.{space}", f"unknown search space; allowed: {list(SPACES)}")
-            try:
-                deltas[space] = bo.check_type(f"safe_delta_by_space.{space}", value, "float", above=0, hi=0.5)
-            except FieldError as e:
-                fail(e.field, e.reason)
-            if deltas[space] >= 0.5:
-                fail(f"safe_delta_by_space.{space}", f"must be in (0, 1/2), got {value!r}")
-        object.__setattr__(self, "safe_delta_by_space", deltas)
-        unused = sorted(set(deltas) - set(self.safe_spaces) - set(self.batch_safe_spaces))
-        if unused:
-            warnings.warn(f"safe_delta_by_space: no safe method uses {unused}; those entries have no effect",
-                          UserWarning, stacklevel=2)
+            return v
+
+        def delta(name, space, value):
+            v = bo.check_type(name, value, "float", above=0)
+            if v >= 0.5:
+                fail(name, f"must be in (0, 1/2), got {value!r}")
+            return v
+
+        self._check_by_space("safe_lengthscale_by_space", "lengthscale (or a list of one per gain)", lengthscale)
+        self._check_by_space("safe_delta_by_space", "delta", delta)
         lo_hi = self.safe_lengthscale_bounds
         if len(lo_hi) != 2 or lo_hi[0] > lo_hi[1]:
             fail("safe_lengthscale_bounds", f"must be [lower, upper] with 0 < lower <= upper <= 10, got {list(lo_hi)}")
@@ -185,6 +163,27 @@ class StudyConfig(study_config.StudyConfig):
             self.safe_config()
         except ValueError as e:
             fail("safe_delta/safe_box_frac/safe_lengthscale", str(e))
+
+    def _check_by_space(self, field: str, what: str, check_value):
+        """`field`, a table of search space -> value, each value checked by check_value(name, space,
+        value) (a FieldError names the entry); a warning for spaces no safe method uses."""
+        table = getattr(self, field)
+        if not isinstance(table, dict):
+            fail(field, f'must be a table of search space -> {what}, e.g. {{"4d" = 0.05}}, got {table!r}')
+        checked = {}
+        for space, value in table.items():
+            if space not in SPACES:
+                fail(f"{field}.{space}", f"unknown search space; allowed: {list(SPACES)}")
+            try:
+                checked[space] = check_value(f"{field}.{space}", space, value)
+            except FieldError as e:
+                fail(e.field, e.reason)
+        object.__setattr__(self, field, checked)
+        unused = sorted(set(checked) - set(self.safe_spaces) - set(self.batch_safe_spaces))
+        if unused:
+            warnings.warn(f"{field}: no safe method uses {unused} (safe_spaces {list(self.safe_spaces)}, "
+                          f"batch_safe_spaces {list(self.batch_safe_spaces)}); those entries have no effect",
+                          UserWarning, stacklevel=3)
 
     @property
     def n_init(self) -> int:

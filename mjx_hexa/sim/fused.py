@@ -23,9 +23,10 @@ for exactly that, with no loop and no data-dependent control flow:
 
 Every constant is read from the compiled MuJoCo model (mass matrix, actuator moments, geom
 frames, `body_invweight0`, solref/solimp), so the step follows the MJCF. Scenes outside what this
-covers (no wall contact, an elliptic cone, a second contact) are refused with an error. MuJoCo
-stays the reference: tests/sim/test_fast_paths.py checks the accelerations against MJX's on random
-states and the episodes against MJX's (tip within 1e-4 m over 2,250 control steps, the same
+covers (`_check_model`: no wall contact, an elliptic cone, another contact, armature, ...) are
+refused with an error. MuJoCo stays the reference: tests/sim/test_fast_paths.py checks, in
+float64, the accelerations and one step against MJX's on random states of five airframes and
+settings, and the episodes against MJX's (tip within 1e-8 m over 2,250 control steps, the same
 failure reasons)."""
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ import mujoco
 import numpy as np
 from mujoco.mjx._src.math import quat_integrate, quat_to_mat
 
-from .model import MIN_FRICTION, HexaParams, build_model
+from .allocation import allocation_matrix
+from .model import HexaParams, build_model, simulated_friction
 
 NUM_EDGES = 4  # condim 3, pyramidal: J_n +- mu J_t1, J_n +- mu J_t2
 
@@ -89,8 +91,9 @@ class FusedState:
 # Disable flags whose stage the fused step always runs (contact, constraint, gravity, actuation,
 # ctrl clamping): a model with one of them set is refused. refsafe is honoured.
 _REQUIRED_STAGES = ("contact", "constraint", "gravity", "actuation", "clampctrl")
-# The solver iteration count from which the step is MJX's to 1e-12 (MJX converges there; fewer,
-# e.g. DIFFERENTIABLE_ITERATIONS, is another, unconverged contact).
+# The solver iteration count from which the step is MJX's: MJX converges there (4 and 20
+# iterations give the same episodes, benchmarks/fused_check.py); fewer, e.g.
+# DIFFERENTIABLE_ITERATIONS, is another, unconverged contact.
 MIN_SOLVER_ITERATIONS = 4
 
 
@@ -164,9 +167,6 @@ def _fused_constants(params: HexaParams) -> dict:
     cx = -qm[:3, 3:] / mass
     com = np.array([cx[2, 1], cx[0, 2], cx[1, 0]])
     inertia = qm[3:, 3:] + mass * cx @ cx
-    wrench = np.zeros((6, 6))
-    for i in range(6):  # actuator_moment row i: the generalized force of unit force i
-        wrench[:, i] = _actuator_moment(mj, d, i)
     g1, g2 = int(mj.pair_geom1[0]), int(mj.pair_geom2[0])
     sphere, plane = (g1, g2) if mj.geom_type[g1] == mujoco.mjtGeom.mjGEOM_SPHERE else (g2, g1)
     normal = d.geom_xmat[plane].reshape(3, 3)[:, 2]
@@ -175,14 +175,15 @@ def _fused_constants(params: HexaParams) -> dict:
     exact = mj.actuator_dyntype == mujoco.mjtDyn.mjDYN_FILTEREXACT
     blend = np.where(exact, 1.0 - np.exp(-mj.opt.timestep / np.maximum(tau, mujoco.mjMINVAL)),
                      mj.opt.timestep / np.maximum(tau, mujoco.mjMINVAL))
-    big = np.inf
-    act_range = np.where(mj.actuator_actlimited[:, None].astype(bool), mj.actuator_actrange, [-big, big])
-    ctrl_range = np.where(mj.actuator_ctrllimited[:, None].astype(bool), mj.actuator_ctrlrange, [-big, big])
-    # actuator force = gain * act: fold the gain into the wrench.
-    wrench = wrench * mj.actuator_gainprm[:, 0][None, :]
+    act_range = np.where(mj.actuator_actlimited[:, None].astype(bool), mj.actuator_actrange, [-np.inf, np.inf])
+    ctrl_range = np.where(mj.actuator_ctrllimited[:, None].astype(bool), mj.actuator_ctrlrange, [-np.inf, np.inf])
+    # The generalized force of unit actuator force i, at the identity pose: column i of the
+    # allocation (body force; body torque about the origin), times the gain (force = gain * act).
+    root = mj.jnt_bodyid[0]
+    wrench = allocation_matrix(mj, mj.body(root).name) * mj.actuator_gainprm[:, 0][None, :]
     return dict(
         mass=mass, com=com, inertia=inertia, inertia_inv=np.linalg.inv(inertia), wrench=wrench,
-        tip=d.geom_xpos[sphere] - d.xpos[1], tip_radius=mj.geom_size[sphere, 0],
+        tip=d.geom_xpos[sphere] - d.xpos[root], tip_radius=mj.geom_size[sphere, 0],
         wall_pos=d.geom_xpos[plane].copy(), frame=frame,
         invweight=mj.body_invweight0[mj.geom_bodyid[sphere], 0] + mj.body_invweight0[mj.geom_bodyid[plane], 0],
         solref=mj.pair_solref[0].copy(), solimp=mj.pair_solimp[0].copy(),
@@ -199,16 +200,6 @@ def _contact_frame(normal: np.ndarray) -> np.ndarray:
     b = b - a * (a @ b)
     b = b / np.linalg.norm(b)
     return np.stack([a, b, np.cross(a, b)])
-
-
-def _actuator_moment(mj, d, i) -> np.ndarray:
-    """Generalized force (nv,) of unit force of site actuator i (MuJoCo's site transmission)."""
-    sid = mj.actuator_trnid[i, 0]
-    jacp, jacr = np.zeros((3, mj.nv)), np.zeros((3, mj.nv))
-    mujoco.mj_jacSite(mj, d, jacp, jacr, sid)
-    r_site = d.site_xmat[sid].reshape(3, 3)
-    gear = mj.actuator_gear[i]
-    return jacp.T @ (r_site @ gear[:3]) + jacr.T @ (r_site @ gear[3:])
 
 
 def fused_model(params: HexaParams, dtype=jnp.float32) -> FusedModel:
@@ -244,11 +235,7 @@ def _cross(a, b):
     return jnp.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
-def _sum_sq(v):
-    return jnp.sum(v * v)
-
-
-def _mv(m, v):  # small matrix-vector product as multiply-add (fuses; no dot kernel per product)
+def _mv(m, v):  # small matrix-vector product as a multiply and a sum (the GPU-measured form)
     return jnp.sum(m * v[None, :], axis=-1)
 
 
@@ -317,7 +304,7 @@ def accelerations(fm: FusedModel, state: FusedState, mu):
     """(qacc (6,), edge forces (4,)) of `state` under sliding friction `mu` (MJX's forward
     dynamics with the constraint solved to convergence)."""
     q, w = state.qpos, state.qvel[3:]
-    rot = quat_to_mat(q[3:7] / jnp.sqrt(_sum_sq(q[3:7])))  # MJX's kinematics normalise it too
+    rot = quat_to_mat(q[3:7] / jnp.linalg.norm(q[3:7]))  # MJX's kinematics normalise it too
     m, c, inertia = fm.mass, fm.com, fm.inertia
     # Actuation (current act, clamped ctrl is used only by the motor update) and gravity.
     wrench = _mv(fm.wrench, state.act)
@@ -329,7 +316,7 @@ def accelerations(fm: FusedModel, state: FusedState, mu):
     a0 = jnp.concatenate([vdot, wdot])
 
     # The contact (MJX: collision_primitive.plane_sphere, constraint._efc_contact_pyramidal).
-    mu = jnp.maximum(mu, MIN_FRICTION)
+    mu = simulated_friction(mu)
     centre = q[:3] + _mv(rot, fm.tip)
     normal = fm.frame[0]
     dist = jnp.sum((centre - fm.wall_pos) * normal) - fm.tip_radius
@@ -375,4 +362,5 @@ def step(fm: FusedModel, state: FusedState, mu) -> FusedState:
                       contact_force=jnp.sum(force))
 
 
-__all__ = ["FusedModel", "FusedState", "accelerations", "fused_model", "initial_state", "step"]
+__all__ = ["MIN_SOLVER_ITERATIONS", "FusedModel", "FusedState", "accelerations", "fused_model", "initial_state",
+           "scene_model", "step"]

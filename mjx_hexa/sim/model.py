@@ -341,13 +341,18 @@ def put_model(mj_model: mujoco.MjModel, dtype=jnp.float32) -> mjx.Model:
     return to_dtype(mjx.put_model(mj_model), dtype)
 
 
+def simulated_friction(mu):
+    """The sliding friction a step simulates for `mu`: MuJoCo's pyramidal cone degenerates as
+    mu -> 0 (edge forces blow up), so mu is floored at MIN_FRICTION (`with_friction`, the fused step)."""
+    return jnp.maximum(mu, MIN_FRICTION)
+
+
 def with_friction(model: mjx.Model, mu: jax.Array) -> mjx.Model:
     """Replace the tip/wall sliding friction by `mu` (a traced scalar): data, never recompiles.
 
     Follows the Playground pattern of swapping `mjx.Model` fields, here under vmap over episodes.
     """
-    # MuJoCo's pyramidal cone degenerates as mu -> 0 (edge forces blow up), so mu is floored.
-    mu = jnp.maximum(mu, MIN_FRICTION)
+    mu = simulated_friction(mu)
     pf = model.pair_friction
     pf = pf.at[..., 0].set(mu).at[..., 1].set(mu)
     return model.replace(pair_friction=pf)

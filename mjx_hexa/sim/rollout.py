@@ -159,7 +159,6 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
     learned_mask = jnp.asarray(learned_mask, dtype)
     kt, kr, kw, kv = to_physical(gains, scene.controller_mass_kg, scene.controller_inertia_kgm2,
                                  options.parameterisation)
-    model = with_friction(scene.model, task.friction)
     tool_offset = jnp.array([p.tool_length_m, 0.0, 0.0], dtype)
     dt_ctrl = p.timestep_s * spec.control_decimation
     cmd = functools.partial(command, task=task, paths=options.paths, wall_x_m=p.wall_x_m,
@@ -172,6 +171,7 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         def physics_step(dd):
             return fused.step(fused_model, dd, task.friction)
     else:
+        model = with_friction(scene.model, task.friction)
         d0 = scene.data0.replace(qpos=start_qpos(scene, cmd, spec), qvel=jnp.zeros(6, dtype),
                                  act=scene.hover_thrust, ctrl=scene.hover_thrust)
 
