@@ -26,7 +26,8 @@ def evaluate_batch(acq_fn, X, chunk_size=None):
 
     An acq_fn with a `batch` attribute (X (m, d) -> (m,); `acquisition.make_acquisition`'s has
     one) is called on whole chunks: the posterior of m points is then one matrix product, not a
-    vmap of m small ones (5x faster at 100,000 points on a 2-core CPU, equal to 1e-13)."""
+    vmap of m small ones (14x faster at 100,000 points on a 2-core CPU, equal to 4e-14:
+    benchmarks/bench_acquisition.py)."""
     batch = getattr(acq_fn, "batch", None)
     n = X.shape[0]
     if batch is None:

@@ -240,7 +240,7 @@ def fused_run(cpu_scene, check_setup):
 
 def test_fused_episodes_equal_mjx_in_float64(check_setup):
     """The check set's 8 episodes (2,250 control steps, 3 failure reasons) in float64: the tip of
-    the fused step stays within 1e-8 m of mjx.step's (issue 14 asks 1e-4 m; measured 3e-11 m),
+    the fused step stays within 1e-8 m of mjx.step's (issue 14 asks 1e-4 m; measured 2.3e-11 m, benchmarks/fused_check.py),
     with the same failure reasons and times."""
     import jax
     import jax.numpy as jnp
