@@ -6,6 +6,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
+from .small import any_, mv
+
 
 def allocation_matrix(mj_model: mujoco.MjModel, body: str = "hexa") -> np.ndarray:
     """Allocation A (6, 6): column i is the body-frame wrench [force; torque] of unit thrust i.
@@ -38,6 +40,6 @@ def allocate(a_inv: jnp.ndarray, wrench: jnp.ndarray, thrust_max: float):
     Returns:
       thrust: (6,) clipped thrusts (N); saturated: bool, True when any rotor was clipped.
     """
-    u = a_inv @ wrench
+    u = mv(a_inv, wrench)  # elementwise (`small`): one kernel fewer on the GPU than `@`
     clipped = jnp.clip(u, 0.0, thrust_max)
-    return clipped, jnp.any(u != clipped)
+    return clipped, any_(u != clipped)

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .small import cross, mm, mtv, mv, total
+
 
 def skew(v):
     """(3,) -> (3, 3) with skew(a) @ b = a x b."""
@@ -23,7 +25,8 @@ def asym(m):
 
 def co_stiffness(k_diag):
     """G = 1/2 tr(K) I - K for a diagonal stiffness K given by its diagonal (3,)."""
-    return 0.5 * jnp.sum(k_diag) * jnp.eye(3, dtype=k_diag.dtype) - jnp.diag(k_diag)
+    eye = jnp.eye(3, dtype=k_diag.dtype)
+    return eye * (0.5 * total(k_diag)) - eye * k_diag[None, :]
 
 
 def spring_wrench(rot, pos, kt, kr):
@@ -36,8 +39,10 @@ def spring_wrench(rot, pos, kt, kr):
     """
     gt, gr = co_stiffness(kt), co_stiffness(kr)
     pt = skew(pos)
-    torque = -vee(2.0 * asym(gr @ rot) + asym(gt @ rot.T @ pt @ pt @ rot))
-    force = -vee(rot.T @ asym(gt @ pt) @ rot + asym(gt @ rot.T @ pt @ rot))
+    # The products as elementwise sums (`small`): XLA's GPU backend gives every `@` its own kernel.
+    gt_rt_pt = mm(mm(gt, rot.T), pt)
+    torque = -vee(2.0 * asym(mm(gr, rot)) + asym(mm(mm(gt_rt_pt, pt), rot)))
+    force = -vee(mm(mm(rot.T, asym(mm(gt, pt))), rot) + asym(mm(gt_rt_pt, rot)))
     return torque, force
 
 
@@ -63,14 +68,14 @@ def impedance_wrench(body_rot, body_pos, body_angvel, body_linvel, cmd_rot, cmd_
     Returns:
       force (3,), torque (3,) about the body origin, in the body frame.
     """
-    ee_pos = body_pos + body_rot @ tool_offset
-    rel_rot = cmd_rot.T @ body_rot
-    rel_pos = cmd_rot.T @ (ee_pos - cmd_pos)
+    ee_pos = body_pos + mv(body_rot, tool_offset)
+    rel_rot = mm(cmd_rot.T, body_rot)
+    rel_pos = mtv(cmd_rot, ee_pos - cmd_pos)
     m_e, f_e = spring_wrench(rel_rot, rel_pos, kt, kr)
     # Ad(H_EB)^T: E and B share orientation; move the force's point of action from E to B.
-    torque_spring = m_e + jnp.cross(tool_offset, f_e)
+    torque_spring = m_e + cross(tool_offset, f_e)
     # Damper on the body twist relative to the command twist mapped into the body frame.
-    torque_damp = -kw * (body_angvel - body_rot.T @ cmd_angvel)
-    force_damp = -kv * (body_linvel - body_rot.T @ cmd_linvel)
-    force_gravity = body_rot.T @ jnp.array([0.0, 0.0, mass_kg * gravity_mps2], body_rot.dtype)
+    torque_damp = -kw * (body_angvel - mtv(body_rot, cmd_angvel))
+    force_damp = -kv * (body_linvel - mtv(body_rot, cmd_linvel))
+    force_gravity = mtv(body_rot, jnp.array([0.0, 0.0, mass_kg * gravity_mps2], body_rot.dtype))
     return force_gravity + f_e + force_damp, torque_spring + torque_damp

@@ -11,6 +11,8 @@ import math
 
 import jax.numpy as jnp
 
+from .small import any_, norm
+
 OK = 0
 NONFINITE = 1
 DIVERGED = 2
@@ -37,10 +39,10 @@ def failure_reason(spec, params, qpos, qvel, rot, tip, cmd_pos, lost_contact, sa
       lost_contact, saturated_long: bool, the run-length checks kept by the episode (out of contact
         for max_no_contact_s while tracing; a rotor clipped for max_saturation_s).
     """
-    nonfinite = ~(jnp.all(jnp.isfinite(qpos)) & jnp.all(jnp.isfinite(qvel)))
-    diverged = ((jnp.linalg.norm(tip - cmd_pos) > spec.max_position_error_m)
-                | (jnp.linalg.norm(qvel[:3]) > spec.max_speed_mps)
-                | (jnp.linalg.norm(qvel[3:]) > spec.max_angular_speed_radps))
+    nonfinite = any_(~jnp.isfinite(qpos)) | any_(~jnp.isfinite(qvel))
+    diverged = ((norm(tip - cmd_pos) > spec.max_position_error_m)
+                | (norm(qvel[:3]) > spec.max_speed_mps)
+                | (norm(qvel[3:]) > spec.max_angular_speed_radps))
     crash = ((rot[2, 2] < math.cos(spec.max_tilt_rad))
              | (tip[0] - params.wall_x_m > spec.max_penetration_m)
              | (qpos[0] > params.wall_x_m - params.arm_length_m))
@@ -90,9 +92,9 @@ def step_margins(spec, params, qpos, qvel, rot, tip, cmd_pos, runs) -> dict:
     cos_tilt = math.cos(spec.max_tilt_rad)
     body_limit = params.wall_x_m - params.arm_length_m
     return dict(
-        position_error=(spec.max_position_error_m - jnp.linalg.norm(tip - cmd_pos)) / spec.max_position_error_m,
-        speed=(spec.max_speed_mps - jnp.linalg.norm(qvel[:3])) / spec.max_speed_mps,
-        angular_speed=(spec.max_angular_speed_radps - jnp.linalg.norm(qvel[3:])) / spec.max_angular_speed_radps,
+        position_error=(spec.max_position_error_m - norm(tip - cmd_pos)) / spec.max_position_error_m,
+        speed=(spec.max_speed_mps - norm(qvel[:3])) / spec.max_speed_mps,
+        angular_speed=(spec.max_angular_speed_radps - norm(qvel[3:])) / spec.max_angular_speed_radps,
         tilt=(rot[2, 2] - cos_tilt) / (1.0 - cos_tilt),
         penetration=(spec.max_penetration_m - (tip[0] - params.wall_x_m)) / spec.max_penetration_m,
         body_to_wall=(body_limit - qpos[0]) / params.arm_length_m,

@@ -38,8 +38,8 @@ import jax
 import jax.numpy as jnp
 import mujoco
 import numpy as np
-from mujoco.mjx._src.math import quat_integrate, quat_to_mat
 
+from . import small
 from .allocation import allocation_matrix
 from .model import HexaParams, build_model, simulated_friction
 
@@ -231,18 +231,6 @@ def initial_state(qpos, act, dtype) -> FusedState:
                       contact_force=jnp.zeros((), dtype))
 
 
-def _cross(a, b):
-    return jnp.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
-
-
-def _mv(m, v):  # small matrix-vector product as a multiply and a sum (the GPU-measured form)
-    return jnp.sum(m * v[None, :], axis=-1)
-
-
-def _mtv(m, v):
-    return jnp.sum(m * v[:, None], axis=0)
-
-
 def _impedance(fm: FusedModel, pos):
     """MJX's `_kbi` for the contact rows: stiffness k, damping b, impedance imp at violation pos."""
     timeconst, dampratio = fm.solref[0], fm.solref[1]
@@ -295,35 +283,35 @@ def _lcp4(g, b):
     eye = jnp.eye(NUM_EDGES, dtype=g.dtype)
     gs = jnp.where(both, g[None], eye[None])
     f = jnp.maximum(_solve_spd4(gs, jnp.where(s, -b[None], 0.0)), 0.0)  # (16, 4), feasible
-    gf = jnp.sum(g[None] * f[:, None, :], axis=-1)
-    cost = 0.5 * jnp.sum(f * gf, axis=-1) + jnp.sum(f * b[None], axis=-1)
-    return f[jnp.argmin(cost)]
+    gf = small.dot(g[None], f[:, None, :])
+    cost = 0.5 * small.dot(f, gf) + small.dot(f, b[None])
+    return small.argmin_row(cost, f)
 
 
 def accelerations(fm: FusedModel, state: FusedState, mu):
     """(qacc (6,), edge forces (4,)) of `state` under sliding friction `mu` (MJX's forward
     dynamics with the constraint solved to convergence)."""
     q, w = state.qpos, state.qvel[3:]
-    rot = quat_to_mat(q[3:7] / jnp.linalg.norm(q[3:7]))  # MJX's kinematics normalise it too
+    rot = small.quat_to_mat(q[3:7] / small.norm(q[3:7]))  # MJX's kinematics normalise it too
     m, c, inertia = fm.mass, fm.com, fm.inertia
     # Actuation (current act, clamped ctrl is used only by the motor update) and gravity.
-    wrench = _mv(fm.wrench, state.act)
+    wrench = small.mv(fm.wrench, state.act)
     f_body, tau_origin = wrench[:3], wrench[3:]
-    f_world = _mv(rot, f_body) + m * fm.gravity
-    tau_com = tau_origin - _cross(c, f_body)  # gravity has no moment about the centre of mass
-    wdot = _mv(fm.inertia_inv, tau_com - _cross(w, _mv(inertia, w)))
-    vdot = f_world / m - _mv(rot, _cross(wdot, c) + _cross(w, _cross(w, c)))
+    f_world = small.mv(rot, f_body) + m * fm.gravity
+    tau_com = tau_origin - small.cross(c, f_body)  # gravity has no moment about the centre of mass
+    wdot = small.mv(fm.inertia_inv, tau_com - small.cross(w, small.mv(inertia, w)))
+    vdot = f_world / m - small.mv(rot, small.cross(wdot, c) + small.cross(w, small.cross(w, c)))
     a0 = jnp.concatenate([vdot, wdot])
 
     # The contact (MJX: collision_primitive.plane_sphere, constraint._efc_contact_pyramidal).
     mu = simulated_friction(mu)
-    centre = q[:3] + _mv(rot, fm.tip)
+    centre = q[:3] + small.mv(rot, fm.tip)
     normal = fm.frame[0]
-    dist = jnp.sum((centre - fm.wall_pos) * normal) - fm.tip_radius
+    dist = small.dot(centre - fm.wall_pos, normal) - fm.tip_radius
     point = centre - normal * (fm.tip_radius + 0.5 * dist)
     arm = point - q[:3]
     # Row of a world direction e at the contact point: [e, R^T (arm x e)].
-    rows = jnp.stack([jnp.concatenate([e, _mtv(rot, _cross(arm, e))]) for e in fm.frame])  # (3, 6)
+    rows = jnp.stack([jnp.concatenate([e, small.mtv(rot, small.cross(arm, e))]) for e in fm.frame])  # (3, 6)
     sign = jnp.array([1.0, -1.0, 1.0, -1.0], q.dtype)
     tangent = jnp.stack([rows[1], rows[1], rows[2], rows[2]])
     active = (dist < 0).astype(q.dtype)
@@ -331,21 +319,21 @@ def accelerations(fm: FusedModel, state: FusedState, mu):
     # M^-1 J^T: with K = R [c]x, M^-1 [jv; jw] = [jv / m + K u; u], u = I_c^-1 (K^T jv + jw).
     def minv(row):
         jv, jw = row[:3], row[3:]
-        ktjv = _cross(_mtv(rot, jv), c)  # K^T jv = (R^T jv) x c
-        u = _mv(fm.inertia_inv, ktjv + jw)
-        return jnp.concatenate([jv / m + _mv(rot, _cross(c, u)), u])  # K u = R (c x u)
+        ktjv = small.cross(small.mtv(rot, jv), c)  # K^T jv = (R^T jv) x c
+        u = small.mv(fm.inertia_inv, ktjv + jw)
+        return jnp.concatenate([jv / m + small.mv(rot, small.cross(c, u)), u])  # K u = R (c x u)
 
     y = jnp.stack([minv(jac[i]) for i in range(NUM_EDGES)])  # (4, 6)
-    a_mat = jnp.sum(jac[:, None, :] * y[None, :, :], axis=-1)
+    a_mat = small.dot(jac[:, None, :], y[None, :, :])
     k, b, imp = _impedance(fm, dist)
     invweight = fm.invweight * (1 + mu * mu) * 2 * mu * mu / fm.impratio
     r = jnp.maximum(invweight * (1 - imp) / imp, mujoco.mjMINVAL)
-    vel = jnp.sum(jac * state.qvel[None], axis=-1)
+    vel = small.dot(jac, state.qvel[None])
     aref = -b * vel - k * imp * dist * active
-    jac_a0 = jnp.sum(jac * a0[None], axis=-1)
+    jac_a0 = small.dot(jac, a0[None])
     g = a_mat + r * jnp.eye(NUM_EDGES, dtype=q.dtype)
     force = _lcp4(g, jac_a0 - aref)
-    qacc = a0 + jnp.sum(force[:, None] * y, axis=0)
+    qacc = a0 + small.mtv(y, force)
     return qacc, force
 
 
@@ -357,9 +345,9 @@ def step(fm: FusedModel, state: FusedState, mu) -> FusedState:
     act = jnp.clip(state.act + (ctrl - state.act) * fm.act_blend, fm.act_range[:, 0], fm.act_range[:, 1])
     qvel = state.qvel + dt * qacc
     pos = state.qpos[:3] + dt * qvel[:3]
-    quat = quat_integrate(state.qpos[3:7], qvel[3:], dt)
+    quat = small.quat_integrate(state.qpos[3:7], qvel[3:], dt)
     return FusedState(qpos=jnp.concatenate([pos, quat]), qvel=qvel, act=act, ctrl=state.ctrl,
-                      contact_force=jnp.sum(force))
+                      contact_force=small.total(force))
 
 
 __all__ = ["MIN_SOLVER_ITERATIONS", "FusedModel", "FusedState", "accelerations", "fused_model", "initial_state",

@@ -16,13 +16,13 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 from mujoco import mjx
-from mujoco.mjx._src.math import quat_to_mat
 
 from . import failure, fused, rewards
 from .controller import vee
 from .gains import NUM_GAINS, to_physical
 from .model import with_friction
 from .scene import Scene, control_law
+from .small import mv, quat_to_mat
 from .task import EpisodeSpec, Task
 from .trajectories import DEFAULT_PATHS, Path, command
 
@@ -205,7 +205,7 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         d_new, _ = jax.lax.scan(physics, d.replace(ctrl=thrust), None, length=spec.control_decimation)
 
         # Errors of the state at time t against the command at t (scored only while tracing).
-        tip = body_pos + body_rot @ tool_offset
+        tip = body_pos + mv(body_rot, tool_offset)
         e_pos = surface - tip
         e_rot = vee(0.5 * (body_rot - body_rot.T))  # R_C = I
         # The solver's normal force, optionally low-passed (spec.force_filter_s; 0 = raw). At the
@@ -217,7 +217,7 @@ def _rollout(scene, gains, task, spec, options, learned_mask):
         # Failure checks on the new state.
         q, v = d_new.qpos, d_new.qvel
         rot_new = quat_to_mat(q[3:7])
-        tip_new = q[:3] + rot_new @ tool_offset
+        tip_new = q[:3] + mv(rot_new, tool_offset)
         in_contact = (tip_new[0] >= p.wall_x_m - spec.contact_margin_m) | (f_raw > 0.0)
         (no_contact_run, sat_run), lost, sat_long = failure.run_lengths(
             spec, p, (acc["no_contact_run"], acc["sat_run"]), tracing, in_contact, saturated)

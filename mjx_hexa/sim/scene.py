@@ -9,11 +9,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
-from mujoco.mjx._src.math import quat_to_mat
 
 from .allocation import allocate, allocation_matrix
 from .controller import impedance_wrench
 from .model import HexaParams, build_model, put_model, to_dtype
+from .small import mtv, quat_to_mat
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,7 +100,7 @@ def control_law(scene: Scene, physical_gains, qpos, qvel, cmd_pos, cmd_vel):
     dtype = qpos.dtype
     kt, kr, kw, kv = physical_gains
     body_rot = quat_to_mat(qpos[3:7])
-    linvel_b = body_rot.T @ qvel[:3]  # free joint: world linear, body angular velocity
+    linvel_b = mtv(body_rot, qvel[:3])  # free joint: world linear, body angular velocity
     force, torque = impedance_wrench(body_rot, qpos[:3], qvel[3:6], linvel_b, jnp.eye(3, dtype=dtype),
                                      cmd_pos, jnp.zeros(3, dtype), cmd_vel, kt, kr, kw, kv,
                                      jnp.array([p.tool_length_m, 0.0, 0.0], dtype), scene.controller_mass_kg,

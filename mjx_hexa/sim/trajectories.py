@@ -13,6 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .small import select
 from .task import PHASES, EpisodeSpec, Task
 
 # A path: (t_s, task, wall_x_m) -> (surface position (3,), velocity (3,)); and its duration (task) -> s.
@@ -46,15 +47,16 @@ def square_path(t, task: Task, wall_x_m: float):
     r, v = task.radius_m, task.speed_mps
     s = jnp.clip(v * t, 0.0, 8.0 * r)  # arc length travelled
     y0, z0 = task.center_y_m, task.center_z_m
-    # compare_all: 4 comparisons, not the default method's loop (a while loop in every step)
-    seg = jnp.searchsorted(jnp.stack([r, 3 * r, 5 * r, 7 * r]), s, side="right",
-                           method="compare_all")
-    ys = jnp.stack([y0 + r, y0 + 2 * r - s, y0 - r, y0 - 6 * r + s, y0 + r])
-    zs = jnp.stack([z0 + s, z0 + r, z0 + 4 * r - s, z0 - r, z0 - 8 * r + s])
-    vys = jnp.stack([0.0 * v, -v, 0.0 * v, v, 0.0 * v])
-    vzs = jnp.stack([v, 0.0 * v, -v, 0.0 * v, v])
-    pos = jnp.stack([jnp.full_like(t, wall_x_m), ys[seg], zs[seg]])
-    vel = jnp.stack([jnp.zeros_like(t), vys[seg], vzs[seg]])
+    # The piece: the number of corners at arc lengths r, 3r, 5r, 7r passed (searchsorted, side
+    # "right"), and the piece's values picked by selects (`small`: no while loop, reduction or
+    # gather in the step's program)
+    seg = sum((s >= c).astype(jnp.int32) for c in (r, 3 * r, 5 * r, 7 * r))
+    ys = [y0 + r, y0 + 2 * r - s, y0 - r, y0 - 6 * r + s, y0 + r]
+    zs = [z0 + s, z0 + r, z0 + 4 * r - s, z0 - r, z0 - 8 * r + s]
+    vys = [0.0 * v, -v, 0.0 * v, v, 0.0 * v]
+    vzs = [v, 0.0 * v, -v, 0.0 * v, v]
+    pos = jnp.stack([jnp.full_like(t, wall_x_m), select(seg, ys), select(seg, zs)])
+    vel = jnp.stack([jnp.zeros_like(t), select(seg, vys), select(seg, vzs)])
     return pos, vel
 
 
@@ -104,7 +106,7 @@ def _switch_paths(shape_id, paths, fn):
     outs = [fn(p) for p in paths]
     if len(outs) == 1:
         return outs[0]
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs)[shape_id], *outs)
+    return select(shape_id, outs)
 
 
 def longest_path_s(tasks: Task, paths=None) -> float:

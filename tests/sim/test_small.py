@@ -1,0 +1,162 @@
+"""The small algebra's two forms (`mjx_hexa/sim/small.py`): the elementwise one the GPU runs equals
+the jnp one the CPU runs, function by function and through the fused step; the GPU's lowering of an
+episode holds no dot, gather or scatter."""
+
+import collections
+import importlib
+import re
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import mjx_hexa as mh
+from mjx_hexa.sim import small
+
+
+def _both(fn, *args):
+    """fn traced and run under each forced form (fresh jits, so nothing is reused across forms)."""
+    out = []
+    for forms in small.FORMS:
+        with small.forced_forms(forms):
+            out.append(jax.jit(fn)(*args))
+    return out
+
+
+@pytest.mark.parametrize("name, shapes", [
+    ("total", [(5, 4)]), ("dot", [(4, 1, 6), (1, 4, 6)]), ("mv", [(6, 6), (6,)]), ("mv", [(3, 3), (7, 3)]),
+    ("mtv", [(4, 6), (4,)]), ("mm", [(3, 3), (3, 3)]), ("mm", [(2, 4, 3), (2, 3, 5)]),
+])
+def test_elementwise_forms_equal_the_jnp_forms(name, shapes):
+    rng = np.random.default_rng(0)
+    with jax.enable_x64(True):
+        args = [jnp.asarray(rng.normal(size=s)) for s in shapes]
+        ew, ref = _both(getattr(small, name), *args)
+        np.testing.assert_allclose(np.asarray(ew), np.asarray(ref), rtol=1e-13, atol=1e-13)
+        numpy_ref = {"total": lambda x: x.sum(-1), "dot": lambda a, b: (a * b).sum(-1),
+                     "mv": lambda m, v: (m * v[..., None, :]).sum(-1), "mtv": lambda m, v: m.T @ v,
+                     "mm": lambda a, b: a @ b}[name]
+        np.testing.assert_allclose(np.asarray(ew), numpy_ref(*[np.asarray(a) for a in args]), rtol=1e-12,
+                                   atol=1e-12)
+
+
+def test_norm_is_mjx_norm_with_zero_gradient_at_zero():
+    from mujoco.mjx._src import math as mjx_math
+
+    with jax.enable_x64(True):
+        for x in (jnp.array([3.0, -4.0, 12.0]), jnp.zeros(3), jnp.array([1e-9, -1e-9, 0.0]),
+                  jnp.array([1e-9, 2e-8, 0.0])):
+            ew, ref = _both(small.norm, x)
+            assert float(ew) == pytest.approx(float(mjx_math.norm(x)), rel=1e-15, abs=0)
+            assert float(ref) == pytest.approx(float(mjx_math.norm(x)), rel=1e-15, abs=0)
+        for forms in small.FORMS:
+            with small.forced_forms(forms):
+                g = jax.jit(jax.grad(small.norm))(jnp.zeros(3))
+            np.testing.assert_array_equal(np.asarray(g), 0.0)
+
+
+def test_any_select_and_argmin_row_keep_jnp_semantics():
+    x = jnp.array([[False, False, True], [False, False, False]])
+    ew, ref = _both(small.any_, x)
+    np.testing.assert_array_equal(np.asarray(ew), [True, False])
+    np.testing.assert_array_equal(np.asarray(ref), [True, False])
+    options = [(jnp.float32(10.0 * i), jnp.full(2, i, jnp.int32)) for i in range(5)]
+    for index, want in ((0, 0), (3, 3), (4, 4), (7, 4), (-2, 0)):  # out of range: clamped
+        for got in _both(lambda i: small.select(i, options), jnp.int32(index)):
+            assert float(got[0]) == 10.0 * want and np.asarray(got[1]).tolist() == [want, want]
+    cost = jnp.array([3.0, 1.0, 2.0, 1.0])  # a tie: the first least row, as argmin
+    rows = jnp.arange(8.0).reshape(4, 2)
+    for got in _both(small.argmin_row, cost, rows):
+        np.testing.assert_array_equal(np.asarray(got), [2.0, 3.0])
+
+
+def test_quat_integrate_equals_mjx():
+    from mujoco.mjx._src import math as mjx_math
+
+    rng = np.random.default_rng(1)
+    with jax.enable_x64(True):
+        for w in (rng.normal(size=3), np.zeros(3), np.array([1e-9, 0.0, -1e-9])):
+            q = rng.normal(size=4)
+            q = jnp.asarray(q / np.linalg.norm(q))
+            ref = mjx_math.quat_integrate(q, jnp.asarray(w), 0.002)
+            for got in _both(small.quat_integrate, q, jnp.asarray(w), 0.002):
+                np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-14, atol=1e-15)
+
+
+def test_quat_to_mat_equals_mjx_also_for_an_unnormalised_quaternion():
+    from mujoco.mjx._src import math as mjx_math
+
+    rng = np.random.default_rng(2)
+    with jax.enable_x64(True):
+        for q in (rng.normal(size=4), np.array([1.0, 0, 0, 0]), 1.7 * rng.normal(size=4)):
+            ref = mjx_math.quat_to_mat(jnp.asarray(q))
+            for got in _both(small.quat_to_mat, jnp.asarray(q)):
+                np.testing.assert_allclose(np.asarray(got), np.asarray(ref), rtol=1e-14, atol=1e-14)
+    with small.forced_forms("elementwise"):  # a float32 quaternion stays float32 in a float64 program
+        with jax.enable_x64(True):
+            assert jax.jit(small.quat_to_mat)(jnp.ones(4, jnp.float32)).dtype == jnp.float32
+
+
+def test_forced_forms_rejects_unknown_form():
+    with pytest.raises(ValueError, match="forms: must be one of"):
+        with small.forced_forms("dots"):
+            pass
+
+
+def test_the_gpu_lowering_of_a_fused_episode_has_no_dot_gather_or_scatter():
+    """What the GPU compiles: the episode lowered for "cuda" (on this CPU, no GPU needed) has the
+    elementwise forms, with no dot, gather or scatter, each its own GPU kernel; the CPU's lowering
+    keeps the jnp forms (its dots)."""
+    rollout = importlib.import_module("mjx_hexa.sim.rollout")
+    scene = mh.make_scene()
+    task = jax.tree_util.tree_map(jnp.asarray, mh.make_task("square", "glass"))
+    spec = mh.EpisodeSpec(trace_s=1.0, partial_trace=True)
+    ones = jnp.ones(12, jnp.float32)
+    traced = rollout._episode.trace(scene, ones, task, ones, spec, mh.RolloutOptions(physics="fused"))
+    ops = {p: collections.Counter(re.findall(r"stablehlo\.(\w+)", traced.lower(lowering_platforms=(p,)).as_text()))
+           for p in ("cpu", "cuda")}
+    assert ops["cuda"]["dot_general"] == ops["cuda"]["gather"] == ops["cuda"]["scatter"] == 0
+    assert ops["cpu"]["dot_general"] > 0
+
+
+def test_fused_step_in_the_elementwise_form_equals_mjx():
+    """The GPU's form of the fused step, forced on this CPU in float64: one step from random states
+    near the wall equals `mjx.step` to 1e-9 (the jnp form is checked on five airframes in
+    test_fast_paths)."""
+    import dataclasses
+
+    import mujoco
+    from mujoco import mjx
+
+    from mjx_hexa.sim import fused
+    from mjx_hexa.sim.model import with_friction
+
+    rng = np.random.default_rng(3)
+    touching = 0
+    with jax.enable_x64(True), small.forced_forms("elementwise"):
+        scene = mh.make_scene(mh.HexaParams(), jnp.float64)
+        fm = fused.scene_model(scene)
+        step, fstep = jax.jit(mjx.step), jax.jit(fused.step)
+        for _ in range(10):
+            quat = rng.normal(size=4) * np.array([1, 0.1, 0.1, 0.1])
+            quat[0] = abs(quat[0]) + 1
+            quat /= np.linalg.norm(quat)
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, quat)
+            rot = rot.reshape(3, 3)
+            tip_x = 1.0 - scene.params.tool_tip_radius_m + rng.uniform(-0.002, 0.004)
+            pos = np.array([tip_x, rng.uniform(-0.5, 0.5), rng.uniform(0.5, 1.5)]) - rot @ np.asarray(fm.tip)
+            qpos, qvel = np.concatenate([pos, quat]), rng.normal(size=6) * np.array([.2, .2, .2, .5, .5, .5])
+            act, ctrl = rng.uniform(0, 8, 6), rng.uniform(0, scene.params.thrust_max_n, 6)
+            mu = float(rng.choice(list(mh.FRICTION_PRESETS.values())))
+            d = scene.data0.replace(qpos=jnp.asarray(qpos), qvel=jnp.asarray(qvel), act=jnp.asarray(act),
+                                    ctrl=jnp.asarray(ctrl))
+            state = dataclasses.replace(fused.initial_state(qpos, act, jnp.float64), qvel=jnp.asarray(qvel),
+                                        ctrl=jnp.asarray(ctrl))
+            ref, mine = step(with_friction(scene.model, jnp.float64(mu)), d), fstep(fm, state, mu)
+            for name in ("qpos", "qvel", "act"):
+                np.testing.assert_allclose(np.asarray(getattr(mine, name)), np.asarray(getattr(ref, name)),
+                                           atol=1e-9, rtol=1e-9, err_msg=name)
+            touching += int(float(mine.contact_force) > 0)
+    assert 2 <= touching <= 9  # in and out of contact
