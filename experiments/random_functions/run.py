@@ -209,7 +209,7 @@ def main(argv=None):
     ap.add_argument("--compile-only", action="store_true",
                     help="only compile each cell and print its compile time (writes nothing)")
     args = ap.parse_args(argv)
-    compile_cache.enable()
+    compile_cache.enable(gpu_fusion_autotuner=False)  # the d = 12 cells' GPU compile (compile_cache)
     cfg = cfgm.load(args.config, num_functions=args.num_functions)
     only = tuple(int(x) for x in args.only_dims.split(",")) if args.only_dims else None
     out = Path(args.out) if args.out else DEFAULT_ROOT / cfg.name

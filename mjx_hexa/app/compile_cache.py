@@ -15,6 +15,13 @@ removed this one, so it is added only for jaxlib versions in `CPU_FLAG_JAXLIB` (
 another jaxlib (the GPU hosts' 0.11.2 among them, untested) the entry points compile with XLA's
 default.
 
+`GPU_FLAG` turns off the GPU backend's fusion autotuner, for the entry points that ask for it
+(`enable(gpu_fusion_autotuner=False)`: the random-function study). With it on, the d = 12 cells of
+that study did not finish compiling in 100 s on an H100 (jaxlib 0.11.2; XLA's slow-compile alarm in
+a `loop_reduce_fusion`); with it off they compile in 5.4-8.3 s
+(`docs/results/random_functions_gpu/d12/`). On the CPU it changes nothing. It too is added only
+for the jaxlib versions in `GPU_FLAG_JAXLIB`, where XLA knows it.
+
 Library code never calls this: importing or calling the API changes no process state.
 """
 
@@ -27,6 +34,9 @@ ENV = "JAX_COMPILATION_CACHE_DIR"
 CPU_FLAG = "--xla_cpu_use_fusion_emitters=false"
 # From the release whose emitters the issue above reports to the newest one tested (jaxlib 0.10.2).
 CPU_FLAG_JAXLIB = ((0, 9, 1), (0, 10, 2))
+GPU_FLAG = "--xla_gpu_experimental_enable_fusion_autotuner=false"
+# Known to this CPU's jaxlib 0.10.2 (a no-op there) and used on the GPU hosts' 0.11.2.
+GPU_FLAG_JAXLIB = ((0, 10, 2), (0, 11, 2))
 
 
 def default_dir() -> str:
@@ -39,28 +49,39 @@ def _version(text: str) -> tuple[int, ...]:
     return tuple(int(p) for p in re.findall(r"\d+", text)[:3])
 
 
-def add_cpu_flag(jaxlib_version: str | None = None) -> bool:
-    """Add `CPU_FLAG` to XLA_FLAGS unless a flag there names the same option or the installed
-    jaxlib (or `jaxlib_version`) is outside `CPU_FLAG_JAXLIB`; returns whether it was added."""
+def _add_flag(flag: str, versions, jaxlib_version: str | None) -> bool:
     if jaxlib_version is None:
         from jaxlib import version
 
         jaxlib_version = version.__version__
-    lo, hi = CPU_FLAG_JAXLIB
+    lo, hi = versions
     if not lo <= _version(jaxlib_version) <= hi:
         return False
     flags = os.environ.get("XLA_FLAGS", "")
-    option = CPU_FLAG.split("=")[0].lstrip("-")
+    option = flag.split("=")[0].lstrip("-")
     if any(word.split("=")[0].lstrip("-") == option for word in flags.split()):
         return False
-    os.environ["XLA_FLAGS"] = f"{flags} {CPU_FLAG}".strip()
+    os.environ["XLA_FLAGS"] = f"{flags} {flag}".strip()
     return True
 
 
-def enable() -> str | None:
-    """Turn the persistent cache on for this process and `add_cpu_flag`; returns the cache folder
-    (None: turned off)."""
+def add_cpu_flag(jaxlib_version: str | None = None) -> bool:
+    """Add `CPU_FLAG` to XLA_FLAGS unless a flag there names the same option or the installed
+    jaxlib (or `jaxlib_version`) is outside `CPU_FLAG_JAXLIB`; returns whether it was added."""
+    return _add_flag(CPU_FLAG, CPU_FLAG_JAXLIB, jaxlib_version)
+
+
+def add_gpu_flag(jaxlib_version: str | None = None) -> bool:
+    """`add_cpu_flag` for `GPU_FLAG` and `GPU_FLAG_JAXLIB`."""
+    return _add_flag(GPU_FLAG, GPU_FLAG_JAXLIB, jaxlib_version)
+
+
+def enable(gpu_fusion_autotuner: bool = True) -> str | None:
+    """Turn the persistent cache on for this process and `add_cpu_flag` (and `add_gpu_flag` if
+    not gpu_fusion_autotuner); returns the cache folder (None: turned off)."""
     add_cpu_flag()
+    if not gpu_fusion_autotuner:
+        add_gpu_flag()
     path = os.environ.get(ENV)
     if path == "":
         return None

@@ -52,6 +52,19 @@ def test_the_cpu_flag_is_added_once_and_a_users_setting_wins(monkeypatch, tmp_pa
     assert os.environ["XLA_FLAGS"] == compile_cache.CPU_FLAG
 
 
+def test_the_gpu_flag_only_where_asked_and_for_a_known_jaxlib(monkeypatch, tmp_path):
+    monkeypatch.setenv(compile_cache.ENV, str(tmp_path))
+    monkeypatch.setenv("XLA_FLAGS", "")
+    compile_cache.enable()
+    assert compile_cache.GPU_FLAG not in os.environ["XLA_FLAGS"]
+    compile_cache.enable(gpu_fusion_autotuner=False)
+    compile_cache.enable(gpu_fusion_autotuner=False)
+    assert os.environ["XLA_FLAGS"].split().count(compile_cache.GPU_FLAG) == 1
+    monkeypatch.delenv("XLA_FLAGS")
+    assert not compile_cache.add_gpu_flag("0.12.0") and "XLA_FLAGS" not in os.environ
+    assert compile_cache.add_gpu_flag("0.11.2")
+
+
 def test_the_cpu_flag_is_left_out_for_an_untested_jaxlib(monkeypatch):
     """XLA aborts on a flag it does not know: outside CPU_FLAG_JAXLIB nothing is added."""
     monkeypatch.delenv("XLA_FLAGS", raising=False)
@@ -70,7 +83,7 @@ import sys
 from jax._src import xla_bridge
 from mjx_hexa.app import compile_cache
 
-def spy():
+def spy(**kwargs):
     print("initialised" if xla_bridge.backends_are_initialized() else "fresh", flush=True)
     raise SystemExit(0)
 
