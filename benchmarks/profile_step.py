@@ -20,6 +20,9 @@ Physics at HexaParams defaults (4 Newton iterations, filterexact motors). Varian
   fused              RolloutOptions(physics="fused"): mjx_hexa/sim/fused.py, the step written out
                      for this scene (no solver loop; float64 check against MJX in the tests)
   fused_unroll4/16   fused with the time scan unrolled by 4, 16
+  fused_elementwise  fused, with mjx_hexa/sim/small.py's elementwise forms on every backend (the
+                     GPU's; by default a CPU program gets the jnp forms)
+  fused_jnp          fused, with small.py's jnp forms on every backend (the CPU's)
 The time a step takes is the wall time of the scanned program divided by the steps; the baseline
 (default) is measured in the same run.
 """
@@ -45,7 +48,7 @@ sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import mjx_hexa as mh  # noqa: E402
 from mjx_hexa.learning.runlog import device_info  # noqa: E402  (also bench_small_batch's)
-from mjx_hexa.sim import fused  # noqa: E402
+from mjx_hexa.sim import fused, small  # noqa: E402
 from mjx_hexa.sim.rollout import RolloutOptions  # noqa: E402
 from mjx_hexa.sim.step_options import PHYSICS_NEUTRAL_FLAGS, StepOptions, with_step_options  # noqa: E402
 
@@ -62,6 +65,7 @@ class Variant:
     loop_in_command: bool = False  # the square path's searchsorted as a loop (main at 7470714)
     physics_preserving: str = "yes"  # "yes" (by construction), "check" (test it), "no"
     physics: str = "mjx"  # RolloutOptions.physics: "mjx" (mjx.step) or "fused" (sim/fused.py)
+    forms: str | None = None  # small.forced_forms: None (per backend), "elementwise" or "jnp"
 
 
 VARIANTS = {v.name: v for v in [
@@ -80,6 +84,8 @@ VARIANTS = {v.name: v for v in [
     Variant("fused", physics="fused", physics_preserving="check"),
     Variant("fused_unroll4", physics="fused", unroll=4, physics_preserving="check"),
     Variant("fused_unroll16", physics="fused", unroll=16, physics_preserving="check"),
+    Variant("fused_elementwise", physics="fused", forms="elementwise", physics_preserving="check"),
+    Variant("fused_jnp", physics="fused", forms="jnp", physics_preserving="check"),
     Variant("flags_select", StepOptions(disable=PHYSICS_NEUTRAL_FLAGS), select_solver=True,
             physics_preserving="check"),
 ]}
@@ -175,6 +181,8 @@ def trace_context(variant: Variant, scene):
         stack.enter_context(masked_solver(scene.params.solver_iterations))
     if variant.loop_in_command:
         stack.enter_context(loop_in_command())
+    if variant.forms is not None:
+        stack.enter_context(small.forced_forms(variant.forms))
     return stack
 
 
@@ -476,7 +484,8 @@ def main(argv=None):
                           select_solver=VARIANTS[n].select_solver,
                           wall_contact=VARIANTS[n].wall_contact,
                           loop_in_command=VARIANTS[n].loop_in_command,
-                          physics_preserving=VARIANTS[n].physics_preserving) for n in names},
+                          physics_preserving=VARIANTS[n].physics_preserving,
+                          physics=VARIANTS[n].physics, forms=VARIANTS[n].forms) for n in names},
         rows=rows,
         check=dict(what="tip position over 2,250 control steps of the fast silver circle for 8 gain "
                         "vectors (check_gains), each variant against default, up to the first "

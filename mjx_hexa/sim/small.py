@@ -103,8 +103,8 @@ def _ew_argmin_row(cost, rows):
     """rows[argmin(cost)] for cost (n,) and rows (n, m): the first row of least cost, found by a
     chain of selects."""
     best_c, best = cost[0], rows[0]
-    for i in range(1, cost.shape[0]):
-        better = cost[i] < best_c
+    for i in range(1, cost.shape[0]):  # the first NaN wins, as in jnp.argmin
+        better = (cost[i] < best_c) | (jnp.isnan(cost[i]) & ~jnp.isnan(best_c))
         best = jnp.where(better, rows[i], best)
         best_c = jnp.where(better, cost[i], best_c)
     return best
@@ -195,15 +195,19 @@ _FORCED: list[str | None] = [None]
 @contextlib.contextmanager
 def forced_forms(forms: str):
     """Within the block, trace every function here in one form on every backend ("elementwise" or
-    "jnp"), e.g. to test the GPU's form on the CPU. It applies to what is traced inside the block:
-    jit a fresh function there."""
+    "jnp"), e.g. to test the GPU's form on the CPU. The form is not part of JAX's trace-cache key,
+    so the block clears JAX's in-memory caches on entry and exit: nothing traced in one form is
+    reused in another (the persistent compilation cache keys on the program, so it needs no
+    clearing). For tests and benchmarks, not for library code."""
     if forms not in FORMS:
         raise ValueError(f"forms: must be one of {FORMS}, got {forms!r}")
     before, _FORCED[0] = _FORCED[0], forms
+    jax.clear_caches()
     try:
         yield
     finally:
         _FORCED[0] = before
+        jax.clear_caches()
 
 
 def _pick(jnp_form, elementwise_form, *args):

@@ -16,12 +16,24 @@ from mjx_hexa.sim import small
 
 
 def _both(fn, *args):
-    """fn traced and run under each forced form (fresh jits, so nothing is reused across forms)."""
+    """fn traced and run under each forced form (forced_forms clears JAX's caches, so the second
+    form is traced anew)."""
     out = []
     for forms in small.FORMS:
         with small.forced_forms(forms):
-            out.append(jax.jit(fn)(*args))
+            out.append(jax.jit(lambda *a: fn(*a))(*args))
     return out
+
+
+def test_forced_forms_are_not_reused_across_forms():
+    """The form is read at trace time: a function traced in one form must not be served from the
+    trace cache in the other (the jnp sum lowers to a reduce, the elementwise one to adds)."""
+    x = jnp.ones((2, 3))
+    texts = {}
+    for forms in small.FORMS:
+        with small.forced_forms(forms):
+            texts[forms] = jax.jit(small.total).lower(x).as_text()
+    assert "reduce" in texts["jnp"] and "reduce" not in texts["elementwise"]
 
 
 @pytest.mark.parametrize("name, shapes", [
@@ -65,10 +77,21 @@ def test_any_select_and_argmin_row_keep_jnp_semantics():
     for index, want in ((0, 0), (3, 3), (4, 4), (7, 4), (-2, 0)):  # out of range: clamped
         for got in _both(lambda i: small.select(i, options), jnp.int32(index)):
             assert float(got[0]) == 10.0 * want and np.asarray(got[1]).tolist() == [want, want]
-    cost = jnp.array([3.0, 1.0, 2.0, 1.0])  # a tie: the first least row, as argmin
     rows = jnp.arange(8.0).reshape(4, 2)
-    for got in _both(small.argmin_row, cost, rows):
-        np.testing.assert_array_equal(np.asarray(got), [2.0, 3.0])
+    # a tie: the first least row; a NaN: the first NaN, as jnp.argmin
+    for cost, want in (([3.0, 1.0, 2.0, 1.0], 1), ([1.0, np.nan, 0.5, np.nan], 1), ([np.nan, 0.0, 1.0, 2.0], 0)):
+        for got in _both(small.argmin_row, jnp.array(cost), rows):
+            np.testing.assert_array_equal(np.asarray(got), np.asarray(rows[want]))
+
+
+def test_batched_norm_tests_each_row_for_zero_and_cross_is_the_cross_product():
+    with jax.enable_x64(True):
+        x = jnp.array([[0.0, 0.0, 0.0], [3.0, 4.0, 0.0], [1e-9, 0.0, 0.0]])
+        for got in _both(small.norm, x):
+            np.testing.assert_allclose(np.asarray(got), [0.0, 5.0, 0.0], rtol=1e-15)
+        a, b = np.random.default_rng(4).normal(size=(2, 5, 3))
+        np.testing.assert_allclose(np.asarray(small.cross(jnp.asarray(a), jnp.asarray(b))), np.cross(a, b),
+                                   rtol=1e-13, atol=1e-14)
 
 
 def test_quat_integrate_equals_mjx():
