@@ -46,9 +46,13 @@ def failure_reason(spec, params, qpos, qvel, rot, tip, cmd_pos, lost_contact, sa
     crash = ((rot[2, 2] < math.cos(spec.max_tilt_rad))
              | (tip[0] - params.wall_x_m > spec.max_penetration_m)
              | (qpos[0] > params.wall_x_m - params.arm_length_m))
-    return jnp.select([nonfinite, diverged, crash, lost_contact, saturated_long],
-                      [NONFINITE, DIVERGED, CRASH_OR_FLIP, LOST_CONTACT, SATURATION],
-                      OK).astype(jnp.int32)
+    # The first check that holds (jnp.select's rule), as a chain of selects: jnp.select finds it
+    # with an argmax, a reduction that is a kernel of its own in every GPU step.
+    reason = jnp.int32(OK)
+    for check, code in reversed(((nonfinite, NONFINITE), (diverged, DIVERGED), (crash, CRASH_OR_FLIP),
+                                 (lost_contact, LOST_CONTACT), (saturated_long, SATURATION))):
+        reason = jnp.where(check, jnp.int32(code), reason)
+    return reason
 
 
 def run_limits(spec, params) -> tuple[int, int]:

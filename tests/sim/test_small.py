@@ -183,3 +183,18 @@ def test_fused_step_in_the_elementwise_form_equals_mjx():
                                            atol=1e-9, rtol=1e-9, err_msg=name)
             touching += int(float(mine.contact_force) > 0)
     assert 2 <= touching <= 9  # in and out of contact
+
+
+def test_the_gpu_lowering_of_the_failure_checks_has_no_reduction():
+    """failure_reason runs in every step: its norms, finiteness test and first-true-check pick are
+    selects and sums of slices on the GPU (jnp.select would find the check with an argmax)."""
+    from mjx_hexa.sim import failure
+
+    spec, params = mh.EpisodeSpec(trace_s=1.0, partial_trace=True), mh.HexaParams()
+    fn = jax.jit(lambda q, v, rot, tip, cmd, lost, sat: failure.failure_reason(spec, params, q, v, rot, tip, cmd,
+                                                                                lost, sat))
+    args = (jnp.ones(7), jnp.ones(6), jnp.eye(3), jnp.ones(3), jnp.zeros(3), jnp.bool_(False), jnp.bool_(True))
+    text = fn.trace(*args).lower(lowering_platforms=("cuda",)).as_text()
+    assert "stablehlo.reduce" not in text and "argmax" not in text
+    assert int(fn(*args)) == failure.DIVERGED  # |tip - cmd| = 1.7 m: diverged comes before saturation
+    assert int(fn(jnp.full(7, jnp.nan), *args[1:])) == failure.NONFINITE
