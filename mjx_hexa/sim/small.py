@@ -1,16 +1,18 @@
-"""Tiny dense algebra (3-, 4- and 6-vectors, 3x3 to 6x6 matrices) written as elementwise arithmetic.
+"""Tiny dense algebra (3-, 4- and 6-vectors, 3x3 to 6x6 matrices) in a GPU form and a CPU form.
 
 XLA's GPU backend gives every `dot`, every reduction and every gather its own kernel, and a kernel
-costs about 1 us of launch latency at any size: a control step built from `@`, `jnp.sum` and
-`x[argmin]` over arrays of 3 to 16 entries is a chain of some 40 kernels (`docs/latency.md`). The
-same products written as sums of slices multiplied elementwise are loop fusions that XLA merges
-into few kernels. The functions here are those forms, with the semantics of the jnp calls they
-replace (leading dimensions broadcast; sums run over the small axis in index order). Used by the
-controller, the allocation, the command paths and the fused physics step.
+costs about 1 us of launch latency at any size: the fused control step built from `@`, `jnp.sum`
+and `x[argmin]` over arrays of 3 to 16 entries was a chain of 36 kernels on an H100
+(`docs/latency.md` "Elementwise small algebra"). The same products written as sums of slices
+multiplied elementwise, and selects instead of gathers, are loop fusions that XLA merges into few
+kernels (26 for the whole step). The elementwise forms here keep the semantics of the jnp calls
+they replace (leading dimensions broadcast; sums run over the small axis in index order). Used by
+the controller, the allocation, the command paths, the failure checks, the episode's metrics and
+the fused physics step.
 
-On the CPU backend the same elementwise forms are slower (more, smaller loops: the fused step's
-CPU step takes 2-3x longer, `docs/latency.md` "Elementwise small algebra"), so every function here
-is `lax.platform_dependent`: the jnp form where the program is lowered for the CPU, the elementwise
+On the CPU backend the elementwise forms are slower (the fused step takes 6.6 against 3.7 us a
+step on a 2-core CPU, `docs/bench/profile_step_cpu_small.json`), so every function here is
+`lax.platform_dependent`: the jnp form where the program is lowered for the CPU, the elementwise
 form elsewhere. Both forms are tested on the CPU (`forced_forms`).
 """
 
