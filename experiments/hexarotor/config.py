@@ -65,6 +65,10 @@ class StudyConfig(study_config.StudyConfig):
     gradient_pairs: int = setting(2, lo=1)
     gradient_sigma: float = setting(0.1, above=0)
     gradient_lr: float = setting(0.08, above=0)
+    # runs per cell of the gradient phase (seeds 0..k-1 of the protocol's: the same keys, and the
+    # hybrid polishes each seed's own BO result); the exact method is deterministic, so it is flown
+    # once per cell and its path shared by the cell's seeds
+    gradient_seeds: int = setting(1, lo=1)
     # which of the gradient phase's methods run (the hybrid needs a protocol or a q = 1 batch result)
     gradient_methods: tuple[str, ...] = setting(GRADIENT_METHODS, choices=GRADIENT_METHODS)
     # The safe learner in the protocol (driver Method kind "safe", gp_jax.safe_search, log
@@ -129,6 +133,9 @@ class StudyConfig(study_config.StudyConfig):
         if not self.gradient_methods:
             fail("gradient_methods", f"must name at least one of {list(GRADIENT_METHODS)} (switch the phase off "
                  "with gradient = false or leave it out of --phases)")
+        if self.gradient_seeds > self.seeds:
+            fail("gradient_seeds", f"must be in [1, seeds = {self.seeds}] (the hybrid starts from those seeds' BO "
+                 f"results), got {self.gradient_seeds}")
         if self.safe_gradient_start > self.n_init:
             fail("safe_gradient_start", f"must be in [0, n_init = {self.n_init}], got {self.safe_gradient_start}")
         if self.safe_gradient_start > 0 and not (self.safe_spaces or self.batch_safe_spaces):

@@ -474,6 +474,17 @@ def gradient_incumbent_ratio(res_method):
     return np.repeat(ratio, res_method["episodes_per_step"], axis=1)
 
 
+def per_cell(values, res_grad):
+    """Mean over each cell's runs of a (runs, ...) array of a gradient result: (cells, ...). A result
+    of one run per cell (written before gradient_seeds, without cell_idx) is returned as is."""
+    values = np.asarray(values, float)
+    cell_idx = res_grad.get("cell_idx")
+    if cell_idx is None:
+        return values
+    cell_idx = np.asarray(cell_idx)
+    return np.stack([np.nanmean(values[cell_idx == c], axis=0) for c in range(len(res_grad["cells"]))])
+
+
 def gradient_plot(res_grad, res_prot, npz_prot, figdir):
     """Left: the best reward so far against episodes (gradient ascent, the hybrid, and the
     protocol's BO where given). Middle: E_t of each method's last iterate per cell, next to the BO
@@ -483,7 +494,7 @@ def gradient_plot(res_grad, res_prot, npz_prot, figdir):
     plt = _plt()
     methods = [m for m in ("smoothed", "exact") if m in res_grad]
     ratios = {m: gradient_incumbent_ratio(res_grad[m]) for m in methods}
-    ratios = {m: r for m, r in ratios.items() if r is not None}
+    ratios = {m: per_cell(r, res_grad) for m, r in ratios.items() if r is not None}  # a line a task
     panels = 3 if ratios else 2
     fig, axes = plt.subplots(1, panels, figsize=(6 * panels, 4.4))
     ax, ax_et = axes[0], axes[1]
@@ -516,7 +527,10 @@ def gradient_plot(res_grad, res_prot, npz_prot, figdir):
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     cells = [f"{sh}\n{surf}" for sh, surf in res_grad["cells"]]
-    bars = {f"{name}, last iterate": 100 * np.asarray(v["tracking_error_m"]) for name, v in res_grad["final"].items()}
+    seeds = len(set(res_grad.get("seed_idx", [0])))
+    runs = "" if seeds == 1 else f" (mean of {seeds} seeds)"
+    bars = {f"{name}, last iterate{runs}": 100 * per_cell(v["tracking_error_m"], res_grad)
+            for name, v in res_grad["final"].items()}
     if rows is not None:
         best = np.asarray(res_prot["best"][res_prot["methods"][0]]["tracking_error_m"])
         bars[f"BO {res_prot['methods'][0]}, seed 0"] = 100 * np.array([best[r[0]] for r in rows])

@@ -429,20 +429,21 @@ def phase_robust(cfg, scene, spec, out):
                 best_mean_reward=b["reward"].tolist(), evaluations=evals)
 
 
-def _bo_starts(cfg, cells, out):
-    """Best 4-D BO point (seed 0) per cell, from the protocol or from the batch phase's q = 1 runs."""
+def _bo_starts(cfg, cells, cell_idx, seed_idx, out):
+    """Best 4-D BO point of each run (cell cells[cell_idx[r]], seed seed_idx[r]), from the protocol
+    or from the batch phase's q = 1 runs (both laid out cells x cfg.seeds)."""
     path = os.path.join(out, "protocol.json")
     protocol = json.load(open(path)) if os.path.exists(path) else None
     if protocol and protocol["methods"][0].startswith("4d"):
         pcells = [tuple(c) for c in protocol["cells"]]
         best = protocol["best"][protocol["methods"][0]]
-        idx = [pcells.index(tuple(c)) * cfg.seeds for c in cells]
+        idx = [pcells.index(tuple(cells[c])) * cfg.seeds + s for c, s in zip(cell_idx, seed_idx)]
         return [best["x"][i] for i in idx], [best["reward"][i] for i in idx]
     path = os.path.join(out, "batch.json")
     batch = json.load(open(path)) if os.path.exists(path) else None
     seq = [v for v in batch["variants"] if v["q"] == 1] if batch else []
     if seq and [tuple(c) for c in batch["cells"]] == [tuple(c) for c in cells]:
-        idx = [i * cfg.seeds for i in range(len(cells))]
+        idx = [c * cfg.seeds + s for c, s in zip(cell_idx, seed_idx)]
         return [seq[0]["best_x"][i] for i in idx], [seq[0]["best_reward"][i] for i in idx]
     return None, None
 
@@ -477,23 +478,32 @@ def phase_gradient(cfg, scene, spec, out):
     space = search_space("4d")
     lo, hi = space.bounds
     objective = GainObjective(space, spec, mh.RolloutOptions(physics=cfg.physics))
-    _, _, task_b, keys = runs_for(cfg, cells, tasks, 1)  # one run per cell, seed 0
-    x_defaults = jnp.broadcast_to(jnp.asarray(space.project(DEFAULT_GAINS), F64), (len(cells), space.dim))
-    res = dict(cells=cells, steps=cfg.gradient_steps, pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma)
+    # runs = cells x cfg.gradient_seeds (the protocol's first seeds: the same keys)
+    cell_idx, seed_idx, task_b, keys = runs_for(cfg, cells, tasks, cfg.gradient_seeds)
+    x_defaults = jnp.broadcast_to(jnp.asarray(space.project(DEFAULT_GAINS), F64), (len(cell_idx), space.dim))
+    _, first, inverse = np.unique(np.asarray(cell_idx), return_index=True, return_inverse=True)
+    res = dict(cells=cells, cell_idx=np.asarray(cell_idx).tolist(), seed_idx=np.asarray(seed_idx).tolist(),
+               steps=cfg.gradient_steps, pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma)
 
-    def timed(estimate, sc, x0):
-        """cfg.gradient_steps Adam steps (`ascent.ascent`) from each x0 on its task: one program, the
-        scene an argument, not a constant. Returns (log of the last iterate, per cell and step at the
-        iterate the step starts from: its reward, E_t and failure flag, and the wall time)."""
+    def timed(estimate, sc, x0, rows=None):
+        """cfg.gradient_steps Adam steps (`ascent.ascent`) from each x0 on its run's task: one
+        program, the scene an argument, not a constant. rows: fly only these runs and give every
+        run the path of rows[inverse] (the deterministic exact method: once per cell). Returns (log
+        of the last iterate, per run and step at the iterate the step starts from: its reward, E_t
+        and failure flag, and the wall time)."""
         t0 = time.perf_counter()
         run = jax.jit(functools.partial(
             ascent.ascent, objective, steps=cfg.gradient_steps, lr=cfg.gradient_lr, estimate=estimate,
             pairs=cfg.gradient_pairs, sigma=cfg.gradient_sigma,
             episode_dtype=jnp.float32 if estimate == "smoothed" else None))
-        path = run(sc, x0, task_b, keys)
+        pick = (lambda a: a) if rows is None else (lambda a: a[rows])
+        path = run(sc, pick(x0), jax.tree_util.tree_map(pick, task_b), pick(keys))
         o = jax.tree_util.tree_map(np.asarray, path.obs)
-        return jnp.log(path.last), dict(rewards=o.y.tolist(), tracking_error_m=o.aux["tracking_error_m"].tolist(),
-                                        failed=o.failed.tolist(), wall_s=time.perf_counter() - t0)
+        last = np.asarray(jnp.log(path.last))
+        if rows is not None:
+            o, last = jax.tree_util.tree_map(lambda a: a[inverse], o), last[inverse]
+        return jnp.asarray(last), dict(rewards=o.y.tolist(), tracking_error_m=o.aux["tracking_error_m"].tolist(),
+                                       failed=o.failed.tolist(), wall_s=time.perf_counter() - t0)
 
     done = os.path.join(out, "rounds", "gradient")
     # which methods run is not part of a method's result: a later run with other gradient_methods
@@ -506,11 +516,11 @@ def phase_gradient(cfg, scene, spec, out):
         res["smoothed"] = dict(episodes_per_step=2 * cfg.gradient_pairs + 1, **r)
     if "exact" in cfg.gradient_methods:
         last["exact"], r = method_once(done, "exact", meta,
-                                       lambda: timed("exact", rebuilt_in(scene, jnp.float64), x_defaults))
+                                       lambda: timed("exact", rebuilt_in(scene, jnp.float64), x_defaults, first))
         res["exact"] = dict(episodes_per_step=1, **r)
-    # Hybrid: polish BO's best (first seed of the protocol's main method on the same cells, or of the
-    # batch phase's sequential q = 1 variant when the protocol did not run).
-    x0, r0 = _bo_starts(cfg, cells, out) if "hybrid" in cfg.gradient_methods else (None, None)
+    # Hybrid: polish BO's best (each run's seed of the protocol's main method on the same cells, or of
+    # the batch phase's sequential q = 1 variant when the protocol did not run).
+    x0, r0 = _bo_starts(cfg, cells, cell_idx, seed_idx, out) if "hybrid" in cfg.gradient_methods else (None, None)
     if "hybrid" in cfg.gradient_methods and x0 is None:
         log("  hybrid: skipped (no protocol.json of a 4-D method, nor a q = 1 batch result, in the study folder)")
     if x0 is not None:
@@ -521,7 +531,8 @@ def phase_gradient(cfg, scene, spec, out):
     res["final"] = {}  # the reward and E_t of each method's last iterate
     for name, z in last.items():
         g = np.asarray(space.expand(jnp.clip(jnp.exp(z), lo, hi)))
-        mm = evaluate_gains(scene, spec, g, mh.stack_tasks(tasks), learned_mask=space.learned_mask(), physics=cfg.physics)
+        mm = evaluate_gains(scene, spec, g, mh.stack_tasks([tasks[i] for i in cell_idx]),
+                            learned_mask=space.learned_mask(), physics=cfg.physics)
         res["final"][name] = dict(reward=mm.reward.tolist(), tracking_error_m=mm.tracking_error_m.tolist())
     return res
 

@@ -463,6 +463,31 @@ def test_gradient_phase_cut_short_resumes_after_its_last_method(tmp_path, monkey
 
 
 @pytest.mark.slow
+def test_gradient_phase_at_two_seeds_shares_the_exact_path_and_keeps_seed_0(tmp_path):
+    """gradient_seeds = 2: each cell gets the protocol's seeds 0 and 1 (their keys); the exact
+    method is deterministic, so both runs carry the one path flown for the cell; seed 0's run is
+    the one-seed phase's run; and the final re-simulation covers every run."""
+    args = ["--config", "experiments/hexarotor/small.toml", "--phases", "gradient", "--set", "shapes=['circle']",
+            "--set", "batch_surfaces=['glass']", "--set", "gradient_steps=2", "--set", "gradient_pairs=1",
+            "--set", "gradient_methods=['smoothed', 'exact']", "--set", "seeds=2"]
+    assert runm.main(args + ["--out", str(tmp_path / "one")]) == 0
+    assert runm.main(args + ["--out", str(tmp_path / "two"), "--set", "gradient_seeds=2"]) == 0
+    a, b = (json.load(open(tmp_path / d / "gradient.json")) for d in ("one", "two"))
+    assert a["cell_idx"] == [0] and b["cell_idx"] == [0, 0] and b["seed_idx"] == [0, 1]
+    assert b["exact"]["rewards"][0] == b["exact"]["rewards"][1]
+    np.testing.assert_allclose(b["exact"]["rewards"][0], a["exact"]["rewards"][0], rtol=1e-9)
+    # the same default gains start both seeds' smoothed ascents; their perturbations differ
+    assert b["smoothed"]["rewards"][0][0] == pytest.approx(a["smoothed"]["rewards"][0][0], rel=1e-5)
+    assert b["smoothed"]["rewards"][1][1] != pytest.approx(b["smoothed"]["rewards"][0][1], rel=1e-6)
+    assert np.shape(b["final"]["smoothed"]["tracking_error_m"]) == (2,)
+
+
+def test_gradient_seeds_cannot_exceed_the_protocols_seeds():
+    with pytest.raises(ValueError, match=r"gradient_seeds.*\[1, seeds = 2\]"):
+        cfgm.load_config("experiments/hexarotor/small.toml", {"seeds": 2, "gradient_seeds": 3})
+
+
+@pytest.mark.slow
 def test_a_replay_of_rounds_from_another_backend_needs_unchecked_replay(tmp_path, monkeypatch, capsys):
     """Rounds whose candidates differ in the last bits (as on another GPU model) stop a checked
     replay with exit 2 and a hint; --unchecked-replay tells them as they are and finishes."""
