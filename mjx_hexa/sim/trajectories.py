@@ -51,12 +51,12 @@ def square_path(t, task: Task, wall_x_m: float):
     # "right"), and the piece's values picked by selects (`small`: no while loop, reduction or
     # gather in the step's program)
     seg = sum((s >= c).astype(jnp.int32) for c in (r, 3 * r, 5 * r, 7 * r))
-    ys = [y0 + r, y0 + 2 * r - s, y0 - r, y0 - 6 * r + s, y0 + r]
-    zs = [z0 + s, z0 + r, z0 + 4 * r - s, z0 - r, z0 - 8 * r + s]
-    vys = [0.0 * v, -v, 0.0 * v, v, 0.0 * v]
-    vzs = [v, 0.0 * v, -v, 0.0 * v, v]
-    pos = jnp.stack([jnp.full_like(t, wall_x_m), select(seg, ys), select(seg, zs)])
-    vel = jnp.stack([jnp.zeros_like(t), select(seg, vys), select(seg, vzs)])
+    pieces = [(y0 + r, z0 + s, 0.0 * v, v), (y0 + 2 * r - s, z0 + r, -v, 0.0 * v),
+              (y0 - r, z0 + 4 * r - s, 0.0 * v, -v), (y0 - 6 * r + s, z0 - r, v, 0.0 * v),
+              (y0 + r, z0 - 8 * r + s, 0.0 * v, v)]  # (y, z, v_y, v_z) of each piece
+    y, z, vy, vz = select(seg, pieces)
+    pos = jnp.stack([jnp.full_like(t, wall_x_m), y, z])
+    vel = jnp.stack([jnp.zeros_like(t), vy, vz])
     return pos, vel
 
 

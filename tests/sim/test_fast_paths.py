@@ -232,6 +232,39 @@ def test_fused_step_equals_mjx_on_other_airframes_and_settings():
     assert 0.2 * n <= touching <= 0.9 * n  # both regimes were checked
 
 
+def test_fused_step_in_the_gpus_elementwise_form_equals_mjx():
+    """The GPU's form of the fused step (`small.forced_forms("elementwise")`, on this CPU) in
+    float64: one step from 10 random states near the wall equals `mjx.step` to 1e-9, in and out
+    of contact (the CPU's form is the test above)."""
+    import dataclasses
+
+    import jax
+    import jax.numpy as jnp
+    from mujoco import mjx
+
+    from mjx_hexa.sim import fused, small
+    from mjx_hexa.sim.model import with_friction
+
+    touching = 0
+    with jax.enable_x64(True), small.forced_forms("elementwise"):
+        scene = mh.make_scene(mh.HexaParams(), jnp.float64)
+        fm = fused.scene_model(scene)
+        step, fstep = jax.jit(mjx.step), jax.jit(fused.step)
+        rng = np.random.default_rng(3)
+        for qpos, qvel, act, mu in _random_states(rng, fm, 10, radius=scene.params.tool_tip_radius_m):
+            ctrl = rng.uniform(0, scene.params.thrust_max_n, 6)
+            d = scene.data0.replace(qpos=jnp.asarray(qpos), qvel=jnp.asarray(qvel), act=jnp.asarray(act),
+                                    ctrl=jnp.asarray(ctrl))
+            state = dataclasses.replace(fused.initial_state(qpos, act, jnp.float64), qvel=jnp.asarray(qvel),
+                                        ctrl=jnp.asarray(ctrl))
+            ref, mine = step(with_friction(scene.model, jnp.float64(mu)), d), fstep(fm, state, mu)
+            for name in ("qpos", "qvel", "act"):
+                np.testing.assert_allclose(np.asarray(getattr(mine, name)), np.asarray(getattr(ref, name)),
+                                           atol=1e-9, rtol=1e-9, err_msg=name)
+            touching += int(float(mine.contact_force) > 0)
+    assert 2 <= touching <= 9  # in and out of contact
+
+
 @pytest.fixture(scope="session")
 def fused_run(cpu_scene, check_setup):
     gains, task, spec = check_setup

@@ -1,6 +1,6 @@
 """The small algebra's two forms (`mjx_hexa/sim/small.py`): the elementwise one the GPU runs equals
-the jnp one the CPU runs, function by function and through the fused step; the GPU's lowering of an
-episode holds no dot, gather or scatter."""
+the jnp one the CPU runs, function by function (through the fused step: test_fast_paths); the
+GPU's lowering of an episode holds no dot, gather or scatter."""
 
 import collections
 import importlib
@@ -141,48 +141,6 @@ def test_the_gpu_lowering_of_a_fused_episode_has_no_dot_gather_or_scatter():
            for p in ("cpu", "cuda")}
     assert ops["cuda"]["dot_general"] == ops["cuda"]["gather"] == ops["cuda"]["scatter"] == 0
     assert ops["cpu"]["dot_general"] > 0
-
-
-def test_fused_step_in_the_elementwise_form_equals_mjx():
-    """The GPU's form of the fused step, forced on this CPU in float64: one step from random states
-    near the wall equals `mjx.step` to 1e-9 (the jnp form is checked on five airframes in
-    test_fast_paths)."""
-    import dataclasses
-
-    import mujoco
-    from mujoco import mjx
-
-    from mjx_hexa.sim import fused
-    from mjx_hexa.sim.model import with_friction
-
-    rng = np.random.default_rng(3)
-    touching = 0
-    with jax.enable_x64(True), small.forced_forms("elementwise"):
-        scene = mh.make_scene(mh.HexaParams(), jnp.float64)
-        fm = fused.scene_model(scene)
-        step, fstep = jax.jit(mjx.step), jax.jit(fused.step)
-        for _ in range(10):
-            quat = rng.normal(size=4) * np.array([1, 0.1, 0.1, 0.1])
-            quat[0] = abs(quat[0]) + 1
-            quat /= np.linalg.norm(quat)
-            rot = np.zeros(9)
-            mujoco.mju_quat2Mat(rot, quat)
-            rot = rot.reshape(3, 3)
-            tip_x = 1.0 - scene.params.tool_tip_radius_m + rng.uniform(-0.002, 0.004)
-            pos = np.array([tip_x, rng.uniform(-0.5, 0.5), rng.uniform(0.5, 1.5)]) - rot @ np.asarray(fm.tip)
-            qpos, qvel = np.concatenate([pos, quat]), rng.normal(size=6) * np.array([.2, .2, .2, .5, .5, .5])
-            act, ctrl = rng.uniform(0, 8, 6), rng.uniform(0, scene.params.thrust_max_n, 6)
-            mu = float(rng.choice(list(mh.FRICTION_PRESETS.values())))
-            d = scene.data0.replace(qpos=jnp.asarray(qpos), qvel=jnp.asarray(qvel), act=jnp.asarray(act),
-                                    ctrl=jnp.asarray(ctrl))
-            state = dataclasses.replace(fused.initial_state(qpos, act, jnp.float64), qvel=jnp.asarray(qvel),
-                                        ctrl=jnp.asarray(ctrl))
-            ref, mine = step(with_friction(scene.model, jnp.float64(mu)), d), fstep(fm, state, mu)
-            for name in ("qpos", "qvel", "act"):
-                np.testing.assert_allclose(np.asarray(getattr(mine, name)), np.asarray(getattr(ref, name)),
-                                           atol=1e-9, rtol=1e-9, err_msg=name)
-            touching += int(float(mine.contact_force) > 0)
-    assert 2 <= touching <= 9  # in and out of contact
 
 
 def test_the_gpu_lowering_of_the_failure_checks_has_no_reduction():
