@@ -230,7 +230,8 @@ def learn_runs(cfg, scene, methods, cells, tasks, out, tag):
 
     designs = gradient_starts(cfg, scene, methods, run_tasks, keys, store.folder, cell_idx)
     result = driver.run(methods, scene, run_tasks, keys, on_round=on_round, replay=replay,
-                        checkpoint=checkpoint, check_replay=_RESUME["check_replay"], designs=designs)
+                        checkpoint=checkpoint, check_replay=_RESUME["check_replay"], designs=designs,
+                        programs=compile_cache.program_store())
     if replay:  # run_s: every round's own time, those of the earlier process(es) included
         here, result.run_s = result.run_s, float(np.nansum(store.seconds()))
         log(f"  resumed after {len(replay)} rounds; run time {result.run_s:.1f} s over all rounds "

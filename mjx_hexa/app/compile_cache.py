@@ -22,7 +22,13 @@ a `loop_reduce_fusion`); with it off they compile in 5.4-8.3 s
 (`docs/results/random_functions_gpu/d12/`). On the CPU it changes nothing. It too is added only
 for the jaxlib versions in `GPU_FLAG_JAXLIB`, where XLA knows it.
 
-Library code never calls this: importing or calling the API changes no process state.
+`program_store()` is the folder of traced round programs (mjx_hexa.learning.program_store) that
+the entry points hand to the learning driver: `programs/` inside the compilation cache's folder, so
+that one setting turns both on or off. With both warm, a learn's start skips tracing and compiling
+(docs/latency.md, "Warm-cache start").
+
+Library code never calls `enable`: importing or calling the API changes no process state, and
+`program_store()` is None in a process whose entry point did not enable the cache.
 """
 
 from __future__ import annotations
@@ -76,6 +82,9 @@ def add_gpu_flag(jaxlib_version: str | None = None) -> bool:
     return _add_flag(GPU_FLAG, GPU_FLAG_JAXLIB, jaxlib_version)
 
 
+_ENABLED: list[str | None] = [None]  # the folder `enable` turned on in this process
+
+
 def enable(gpu_fusion_autotuner: bool = True) -> str | None:
     """Turn the persistent cache on for this process and `add_cpu_flag` (and `add_gpu_flag` if
     not gpu_fusion_autotuner); returns the cache folder (None: turned off)."""
@@ -84,10 +93,25 @@ def enable(gpu_fusion_autotuner: bool = True) -> str | None:
         add_gpu_flag()
     path = os.environ.get(ENV)
     if path == "":
+        _ENABLED[0] = None
         return None
-    if path is None:
-        import jax
+    import jax
 
+    if path is None:
         path = default_dir()
         jax.config.update("jax_compilation_cache_dir", path)
+    # JAX keeps only programs that took >= 1 s to compile by default; a learn's start also
+    # compiles small ones (the initial states' program, 0.3-1 s), each again in every process.
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    _ENABLED[0] = path
     return path
+
+
+def program_store():
+    """The ProgramStore under the folder `enable` turned on (`programs/` in it), or None when this
+    process did not enable the cache or turned it off."""
+    if _ENABLED[0] is None:
+        return None
+    from mjx_hexa.learning.program_store import ProgramStore
+
+    return ProgramStore(os.path.join(_ENABLED[0], "programs"))

@@ -34,8 +34,8 @@ from ..sim.rollout import RolloutOptions
 from ..sim.scene import make_scene, rebuilt_in
 from ..sim.task import SHAPES, EpisodeSpec, Task, broadcast_task, make_task
 from ..sim.trajectories import TRACE_TOLERANCE, spec_for
+from . import compile_cache, interrupts, outdir, progress
 from . import config as cfgm
-from . import interrupts, outdir, progress
 
 LOG_NAME = "log.jsonl"
 # The episode figures an evaluation record holds (its "failure_reason" is logged by name).
@@ -342,7 +342,8 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
             device = Placement(cfg["evaluate"]["cpu_max_batch"]).device_for(max(config.n_init, config.q))
             designs = _gradient_start(cfg, method, scene, tasks, keys, echo, logged)
             result = driver.run([method], scene, tasks, keys, on_round=on_round, device=device,
-                                replay=_replay(logged, config), check_replay=check_replay, designs=designs)
+                                replay=_replay(logged, config), check_replay=check_replay, designs=designs,
+                                programs=compile_cache.program_store())
         except driver.ReplayMismatch as err:  # a logged point this run would not have asked
             raise runlog.CorruptLogError(f"{log_path}: {err}") from None
         finally:

@@ -24,6 +24,7 @@ import contextlib
 import dataclasses
 import functools
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -35,7 +36,9 @@ import gp_jax
 from gp_jax import bo, safe_search
 from gp_jax import design as designm
 
+from . import program_store
 from .objective import Observation, evaluate_jointly
+from .program_store import ProgramStore
 
 F64 = jnp.float64
 KINDS = ("bo", "random", "safe")
@@ -202,6 +205,19 @@ def _tell(m, s, x, o):
         s, x, o.y, o.failed, o.aux[MARGIN_FIELD])
 
 
+def _initial_states(methods, keys):
+    """Every method's initial states, vmapped over runs: one jitted program (run op by op, the
+    initial design's small ops cost seconds of dispatch and compiling at a learn's start)."""
+    return _traced_once(_init_jit, _init_batch, methods, keys)
+
+
+def _init_batch(methods, keys):
+    return tuple(jax.vmap(functools.partial(_init, m))(keys) for m in methods)
+
+
+_init_jit = jax.jit(_init_batch, static_argnums=0)
+
+
 def _init(m, key):
     """The initial state of one run of method m (bo.init; safe_search.init_safe for kind 'safe')."""
     bounds = jnp.asarray(m.objective.bounds, F64)
@@ -225,7 +241,7 @@ def _bo_round(methods, data, states, logged, use_logged):
 def run(methods: Sequence[Method], scene, tasks, keys, *,
         on_round: Callable[[Round], None] | None = None, replay: Sequence = (),
         check_replay: bool = True, checkpoint: Checkpoint | None = None, device=None,
-        designs: Sequence | None = None) -> Run:
+        designs: Sequence | None = None, programs: ProgramStore | None = None) -> Run:
     """All methods on all runs in lock-step rounds (see the module docstring).
 
     Args:
@@ -251,6 +267,10 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
         each run's initial design (data, e.g. an `ascent` path from the default gains), in place of
         the method's own (its initial_points and drawn design); the rest of the design stays. A
         resume must pass the same designs (a replay checks round 0 against the log).
+      programs: a `ProgramStore` (its folder): the two round programs are loaded from it when a
+        process has stored them for these methods, shapes, code and platform, instead of being
+        traced, and stored there after their trace otherwise (a warm start: `program_store`).
+        None traces them, as do methods the store cannot key (`program_store.Unstorable`).
     """
     methods = tuple(methods)
     if len({(m.config.num_rounds, m.config.q) for m in methods}) != 1:
@@ -260,17 +280,17 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
     if len(replay) > n + 1:
         raise ValueError(f"replay: {len(replay)} rounds given, the run has {n + 1}")
     with gp_jax.float64(), (contextlib.nullcontext() if device is None else jax.default_device(device)):
+        t0 = time.perf_counter()
         if device is not None:
             scene, tasks, keys = jax.device_put((scene, tasks, jnp.asarray(keys)), device)
         data = (scene, tasks)
-        states = tuple(jax.vmap(functools.partial(_init, m))(jnp.asarray(keys)) for m in methods)
+        states = _initial_states(methods, jnp.asarray(keys))
         states = _with_designs(methods, states, designs, int(np.shape(keys)[0]))
-        t0 = time.perf_counter()
-        lowered, templates, like = _lower(methods, data, states)
+        compilers, templates, like = _prepare(methods, data, states, programs, device)
         restored = ()
         if checkpoint is not None:  # checked before the compile: a refused checkpoint costs no compile
             states, restored = _restore(methods, checkpoint, replay, templates, like)
-        programs = tuple(p.compile() for p in lowered)
+        compiled = tuple(c() for c in compilers)
         compile_s, t_run = time.perf_counter() - t0, time.perf_counter()
         history = []
         for i, (xs, obs, first) in enumerate(restored):
@@ -283,7 +303,7 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
             replayed = i < len(replay)
             logged = (_logged(methods, replay[i], templates[min(i, 1)], first, i) if replayed else
                       jax.tree_util.tree_map(lambda t: jnp.zeros(t.shape, t.dtype), templates[min(i, 1)]))
-            states, xs, obs = programs[min(i, 1)](data, states, logged, replayed)
+            states, xs, obs = compiled[min(i, 1)](data, states, logged, replayed)
             xs, obs = jax.tree_util.tree_map(np.asarray, (xs, obs))
             if replayed:
                 if check_replay:
@@ -320,6 +340,105 @@ def _with_designs(methods, states, designs, runs):
                              f"[{lo.tolist()}, {hi.tolist()}]")
         out.append(dataclasses.replace(s, X=s.X.at[:, : dz.shape[1]].set(dz)))
     return tuple(out)
+
+
+def _prepare(methods, data, states, store, device):
+    """(compile thunks of the two round programs, templates, like) as `_lower` gives them, through
+    the program store where one is given and the methods can be keyed (`run`'s programs)."""
+    if store is not None:
+        platform = _platform(device)
+        try:
+            key = store.key("rounds", methods, (data, states), platform)
+        except program_store.Unstorable:
+            key = None
+        if key is not None:
+            entry = store.load(key)
+            if entry is None:
+                entry = _export(methods, data, states, platform)
+                if entry is not None:
+                    store.save(key, entry)
+            if entry is not None:
+                return _from_entry(entry, data, states), entry["templates"], entry["like"]
+    lowered, templates, like = _lower(methods, data, states)
+    return tuple(p.compile for p in lowered), templates, like
+
+
+def _platform(device) -> str:
+    """The platform the round programs run on: `device`'s, else the default device's."""
+    if device is None:
+        device = getattr(jax.config, "jax_default_device", None) or jax.devices()[0]
+    if isinstance(device, str):
+        device = jax.devices(device)[0]
+    return "cpu" if device.platform == "cpu" else jax.export.default_export_platform()
+
+
+def _export(methods, data, states, platform):
+    """The two round programs traced once each and exported (flat leaves in, flat leaves out), with
+    what `_lower` returns beside them; None (and a warning) when JAX cannot export them."""
+    shape = lambda f, *a: jax.eval_shape(functools.partial(f, methods), *a)  # noqa: E731
+    flag = jax.ShapeDtypeStruct((), bool)
+    try:
+        xs0 = jax.eval_shape(lambda s: tuple(s_.X[:, : m.config.n_init] for m, s_ in zip(methods, s)), states)
+        told0 = (xs0, shape(_simulate, data, xs0))
+        first, out0 = _export_flat(functools.partial(_initial_round, methods), (data, states, told0, flag), platform)
+        states1 = out0[0]
+        xs1, _ = shape(_ask, states1)
+        told1 = (xs1, shape(_simulate, data, xs1))
+        later, out1 = _export_flat(functools.partial(_bo_round, methods), (data, states1, told1, flag), platform)
+        blobs = (first.serialize(), later.serialize())  # needs flatbuffers (a dependency)
+    except Exception as err:  # noqa: BLE001  (e.g. a custom call JAX does not export: trace as before)
+        warnings.warn(f"program store: the round programs could not be exported ({type(err).__name__}: "
+                      f"{err}); they are traced in every process", stacklevel=3)
+        return None
+    return dict(programs=blobs, outputs=(out0, out1), templates=(told0, told1), like=states1)
+
+
+def _export_flat(fn, args, platform):
+    """jax.export of fn over args' leaves (the trees stay in this process: the exported program
+    takes and returns flat lists), and fn's outputs as ShapeDtypeStructs."""
+    tree = jax.tree_util.tree_structure(args)
+    seen = []
+
+    def flat(*leaves):
+        out = fn(*jax.tree_util.tree_unflatten(tree, leaves))
+        seen.append(jax.tree_util.tree_map(_as_shape, out))
+        return jax.tree_util.tree_leaves(out)
+
+    leaves = [_as_shape(leaf) for leaf in jax.tree_util.tree_leaves(args)]
+    exported = jax.export.export(jax.jit(flat), platforms=(platform,))(*leaves)
+    return exported, seen[0]
+
+
+def _as_shape(x):
+    return jax.ShapeDtypeStruct(np.shape(x), x.dtype if hasattr(x, "dtype") else jnp.result_type(x))
+
+
+def _from_entry(entry, data, states):
+    """Compile thunks of a stored entry's two programs; each compiled program takes and returns
+    the trees that the traced ones do."""
+    told0, told1 = entry["templates"]
+    args = ((data, states, told0, jax.ShapeDtypeStruct((), bool)),
+            (data, entry["like"], told1, jax.ShapeDtypeStruct((), bool)))
+
+    def compiler(blob, out, a):
+        def compile_():
+            exported = jax.export.deserialize(blob)
+            leaves = [_as_shape(leaf) for leaf in jax.tree_util.tree_leaves(a)]
+            return _FlatProgram(jax.jit(exported.call).lower(*leaves).compile(), jax.tree_util.tree_structure(out))
+        return compile_
+
+    return tuple(compiler(b, o, a) for b, o, a in zip(entry["programs"], entry["outputs"], args))
+
+
+@dataclasses.dataclass(frozen=True)
+class _FlatProgram:
+    """A compiled exported round program called with and returning trees."""
+
+    compiled: Any
+    out_tree: Any
+
+    def __call__(self, *args):
+        return jax.tree_util.tree_unflatten(self.out_tree, self.compiled(*jax.tree_util.tree_leaves(args)))
 
 
 def _lower(methods, data, states):

@@ -212,6 +212,11 @@ def forced_forms(forms: str):
         jax.clear_caches()
 
 
+def forced() -> str | None:
+    """The form `forced_forms` imposes now (None: each backend's own)."""
+    return _FORCED[0]
+
+
 def _pick(jnp_form, elementwise_form, *args):
     forced = _FORCED[0]
     if forced is not None:

@@ -17,6 +17,29 @@ def restore_cache_dir():
     jax.config.update("jax_compilation_cache_dir", before)
 
 
+@pytest.fixture(autouse=True)
+def restore_enabled():
+    """`enable` records its folder for `program_store` and sets JAX's minimum compile time of a
+    cached program: each test here starts as a process whose entry point has not enabled it."""
+    enabled, min_s = compile_cache._ENABLED[0], jax.config.jax_persistent_cache_min_compile_time_secs
+    compile_cache._ENABLED[0] = None
+    yield
+    compile_cache._ENABLED[0] = enabled
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_s)
+
+
+def test_the_program_store_lives_in_the_cache_folder_and_only_once_enabled(monkeypatch, tmp_path,
+                                                                           restore_cache_dir):
+    assert compile_cache.program_store() is None  # library use: no entry point enabled anything
+    monkeypatch.setenv(compile_cache.ENV, str(tmp_path))
+    compile_cache.enable()
+    assert compile_cache.program_store().folder == str(tmp_path / "programs")
+    assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.0  # small programs are kept too
+    monkeypatch.setenv(compile_cache.ENV, "")
+    compile_cache.enable()
+    assert compile_cache.program_store() is None  # "" turns both off
+
+
 def test_unset_means_the_user_cache_folder(monkeypatch, tmp_path, restore_cache_dir):
     monkeypatch.delenv(compile_cache.ENV, raising=False)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path))

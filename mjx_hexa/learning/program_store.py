@@ -1,0 +1,211 @@
+"""The driver's round programs kept on disk as traced StableHLO (`jax.export`), so that a second
+process with the same methods, shapes and code skips tracing them.
+
+Why: with the persistent compilation cache warm (mjx_hexa.app.compile_cache), what is left of a
+learn's start is tracing its two round programs (the episode, the GP fit and the acquisition):
+4.4 s of a reference learn's 4.4 s of "compiling" on the 2-core CPU, 6.4-6.9 s on an H100
+(docs/latency.md, "Warm-cache start"). A stored program is deserialized in milliseconds and its
+executable then comes from the compilation cache.
+
+A program is stored under the SHA-256 of a canonical encoding of everything that determines its
+trace:
+- the methods: their dataclass fields, recursively; numbers, strings, tuples, dicts, enums,
+  NumPy arrays (by content), partials, and module-level functions by name. Only dataclasses and
+  functions defined in this project's packages (mjx_hexa, gp_jax) are encoded, because only their
+  code is in the key; a method holding anything else (a user's own objective class, a lambda, a
+  closure) is `Unstorable` and its programs are traced as before;
+- the arguments' tree structure (every node's type and static data, e.g. MJX's model constants)
+  and their leaves' shapes and dtypes;
+- the source of every .py file of mjx_hexa and gp_jax, the versions of jax, jaxlib, mujoco,
+  mujoco-mjx and Python, the platform lowered for, JAX's x64 and matmul-precision settings, and
+  `mjx_hexa.sim.small`'s forced form.
+A change to any of these gives another key, so a stored program is never reused for another
+trace. Files are written atomically (a temporary file, then a rename), so concurrent writers of
+one key leave one whole file. A file that cannot be read (truncated, another format) is reported
+as a miss and overwritten. The folder is a cache: deleting it costs one trace a program.
+
+The files are pickles (the exported bytes and the ShapeDtypeStruct trees of what a round is told
+and returns): load them only from a folder you trust, as JAX's own compilation cache.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import functools
+import hashlib
+import os
+import pickle
+import sys
+import tempfile
+import types
+
+import jax
+import numpy as np
+
+FORMAT = 1  # bump when the stored entry's layout changes
+_PACKAGES = ("mjx_hexa", "gp_jax")
+
+
+class Unstorable(TypeError):
+    """A method or argument whose value cannot be encoded into a program key."""
+
+
+def _in(module: str | None, own: tuple) -> bool:
+    module = module or ""
+    return any(module == m or module.startswith(m + ".") for m in own)
+
+
+def _encode(obj, out: list, own: tuple = _PACKAGES) -> None:
+    """Append a canonical, process-independent encoding of obj to out (raises Unstorable). own:
+    the modules (or packages) whose dataclasses and functions may be encoded."""
+    enc = lambda v: _encode(v, out, own)  # noqa: E731
+    if obj is None or isinstance(obj, (bool, int, float, complex, str, bytes)):
+        out.append(f"{type(obj).__name__}:{obj!r}")
+    elif isinstance(obj, enum.Enum):
+        out.append(f"enum:{type(obj).__module__}.{type(obj).__qualname__}.{obj.name}")
+    elif isinstance(obj, np.generic):
+        out.append(f"np:{obj.dtype}:{obj.item()!r}")
+    elif isinstance(obj, np.dtype):
+        out.append(f"dtype:{obj}")
+    elif isinstance(obj, np.ndarray):
+        a = np.ascontiguousarray(obj)
+        out.append(f"array:{a.dtype}:{a.shape}:{hashlib.sha256(a.tobytes()).hexdigest()}")
+    elif isinstance(obj, jax.ShapeDtypeStruct):
+        out.append(f"aval:{obj.dtype}:{obj.shape}:{getattr(obj, 'weak_type', False)}")
+    elif isinstance(obj, jax.Array):  # a concrete array held by a method: by value
+        enc(np.asarray(obj))
+    elif isinstance(obj, (tuple, list)):
+        out.append(f"{type(obj).__name__}[{len(obj)}")
+        for v in obj:
+            enc(v)
+        out.append("]")
+    elif isinstance(obj, dict):
+        out.append(f"dict[{len(obj)}")
+        for k in sorted(obj, key=repr):
+            enc(k)
+            enc(obj[k])
+        out.append("]")
+    elif dataclasses.is_dataclass(obj) and not isinstance(obj, type) and _in(type(obj).__module__, own):
+        out.append(f"dc:{type(obj).__module__}.{type(obj).__qualname__}")
+        for f in dataclasses.fields(obj):
+            out.append(f.name)
+            enc(getattr(obj, f.name))
+    elif (isinstance(obj, types.FunctionType) and _in(obj.__module__, own) and "<" not in obj.__qualname__
+          and not obj.__closure__):  # a module-level function of this project: by name (its code is keyed)
+        out.append(f"fn:{obj.__module__}.{obj.__qualname__}")
+    elif isinstance(obj, functools.partial):
+        out.append("partial")
+        enc((obj.func, obj.args, obj.keywords))
+    elif type(obj).__name__ == "_NumPyArrayHashWrapper" and isinstance(getattr(obj, "array", None), np.ndarray):
+        enc(obj.array)  # MJX's hashable wrapper of a model constant in its tree's static data
+    else:
+        raise Unstorable(f"cannot key a program on a {type(obj).__module__}.{type(obj).__qualname__} "
+                         "(only plain values, NumPy arrays, and dataclasses and module-level functions "
+                         f"of {', '.join(own)})")
+
+
+def _encode_tree(treedef, out: list, own: tuple) -> None:
+    """The tree structure: each node's type, its static data and its children, depth first."""
+    node = treedef.node_data()
+    if node is None:  # a leaf
+        out.append("*")
+        return
+    kind, data = node
+    out.append(f"node:{kind.__module__}.{kind.__qualname__}")
+    _encode(data, out, own)
+    for child in treedef.children():
+        _encode_tree(child, out, own)
+
+
+@functools.cache
+def source_digest(modules: tuple = _PACKAGES) -> str:
+    """SHA-256 of the source of `modules` (every .py file of a package, path and contents) and of
+    the versions of jax, jaxlib, mujoco, mujoco-mjx and Python."""
+    import importlib
+    import importlib.metadata as md
+
+    h = hashlib.sha256()
+    for name in modules:
+        mod = importlib.import_module(name)
+        path = getattr(mod, "__file__", None)
+        if path is None:
+            raise Unstorable(f"module {name} has no source file to key programs on")
+        h.update(name.encode())
+        if os.path.basename(path) == "__init__.py":  # a package: all of it
+            root = os.path.dirname(path)
+            for folder, dirs, files in os.walk(root):
+                dirs.sort()
+                for fname in sorted(files):
+                    if fname.endswith(".py"):
+                        full = os.path.join(folder, fname)
+                        h.update(os.path.relpath(full, root).encode())
+                        with open(full, "rb") as f:
+                            h.update(f.read())
+        else:
+            with open(path, "rb") as f:
+                h.update(f.read())
+    for dist in ("jax", "jaxlib", "mujoco", "mujoco-mjx"):
+        try:
+            h.update(f"{dist}={md.version(dist)}".encode())
+        except md.PackageNotFoundError:
+            h.update(f"{dist}=absent".encode())
+    h.update(sys.version.encode())
+    return h.hexdigest()
+
+
+class ProgramStore:
+    """A folder of stored round programs. modules: further modules (or packages) whose
+    dataclasses and module-level functions a method may hold, e.g. the module of your own
+    objective class; their source is keyed as this project's is."""
+
+    def __init__(self, folder, modules: tuple[str, ...] = ()):
+        self.folder = os.fspath(folder)
+        self.modules = _PACKAGES + tuple(m for m in modules if m not in _PACKAGES)
+
+    def key(self, name: str, methods, args, platform: str) -> str:
+        """The key of the program `name` of `methods` on `args` (a pytree of arrays or
+        ShapeDtypeStructs) lowered for `platform`; raises Unstorable."""
+        from mjx_hexa.sim import small
+
+        leaves, treedef = jax.tree_util.tree_flatten(args)
+        parts = [f"format:{FORMAT}", f"name:{name}", f"platform:{platform}",
+                 f"source:{source_digest(self.modules)}", f"x64:{jax.config.jax_enable_x64}",
+                 f"matmul:{jax.config.jax_default_matmul_precision}", f"small:{small.forced()}"]
+        _encode(methods, parts, self.modules)
+        _encode_tree(treedef, parts, self.modules)
+        for leaf in leaves:
+            parts.append(f"leaf:{np.dtype(leaf.dtype)}:{tuple(np.shape(leaf))}:{getattr(leaf, 'weak_type', False)}")
+        return hashlib.sha256("\x1f".join(parts).encode()).hexdigest()
+
+    def _path(self, key: str) -> str:
+        return os.path.join(self.folder, f"{key}.pkl")
+
+    def load(self, key: str):
+        """The entry saved under key, or None (none saved, or unreadable)."""
+        try:
+            with open(self._path(key), "rb") as f:
+                entry = pickle.load(f)
+        except FileNotFoundError:
+            return None
+        except Exception:  # noqa: BLE001  (truncated or of another layout: a miss, overwritten later)
+            return None
+        if not isinstance(entry, dict) or entry.get("format") != FORMAT:
+            return None
+        return entry
+
+    def save(self, key: str, entry: dict) -> None:
+        """Write entry under key atomically (a temporary file, then a rename)."""
+        os.makedirs(self.folder, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=self.folder, prefix=".tmp-", suffix=".pkl")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                pickle.dump(dict(entry, format=FORMAT), f, protocol=pickle.HIGHEST_PROTOCOL)
+            os.replace(tmp, self._path(key))
+        except BaseException:
+            if os.path.exists(tmp):
+                os.remove(tmp)
+            raise
+
+    def __repr__(self):
+        return f"ProgramStore({self.folder!r})"

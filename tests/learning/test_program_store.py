@@ -1,0 +1,164 @@
+"""The store of traced round programs (mjx_hexa.learning.program_store): a second run loads them
+instead of tracing and gives the same run bit for bit; the key changes with everything the trace
+depends on and with nothing process-specific; what it cannot key is traced as before; an
+unreadable file is a miss."""
+
+import dataclasses
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import gp_jax
+import mjx_hexa as mh
+from gp_jax import bo
+from mjx_hexa.learning import Method, Observation, driver
+from mjx_hexa.learning.program_store import ProgramStore, Unstorable
+
+SMALL = dict(fit_restarts=1, fit_steps=5, num_raw_samples=32, num_restarts=2, num_steps=3,
+             num_samples_per_box=8, num_restarts_per_box=1)
+TASKS = jnp.asarray([[0.3, 0.6], [0.7, 0.2]])
+KEYS = jax.vmap(jax.random.PRNGKey)(jnp.arange(2))
+HERE = __name__  # this module: its dataclasses may be keyed when the store is told so
+
+
+@dataclasses.dataclass(frozen=True)
+class Bowl:
+    """y = -|x - c|^2 on [0, 1]^2, c the run's task; x_0 > 0.9 fails."""
+
+    scale: float = 1.0
+    failure_value: float = -100.0
+
+    @property
+    def bounds(self):
+        return np.stack([np.zeros(2), np.ones(2)])
+
+    def __call__(self, scene, x, tasks):
+        d2 = self.scale * jnp.sum((x - tasks[:, None, :]) ** 2, axis=-1)
+        failed = x[..., 0] > 0.9
+        return Observation(y=jnp.where(failed, self.failure_value, -d2), failed=failed, aux={})
+
+
+def _methods(**kw):
+    config = bo.BOConfig(dims=2, **{**dict(budget=8, n_init=4, q=2, optimizer="local"), **SMALL, **kw})
+    return [Method("bo", config, Bowl(), initial_points=((0.5, 0.5),))]
+
+
+def _leaves_equal(a, b):
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
+@pytest.fixture(scope="module")
+def traced():
+    """The run without a store (the driver's own trace)."""
+    return driver.run(_methods(), None, TASKS, KEYS)
+
+
+def test_a_second_run_loads_the_programs_and_is_the_same_run(tmp_path, traced, monkeypatch):
+    store = ProgramStore(tmp_path, modules=(HERE,))
+    first = driver.run(_methods(), None, TASKS, KEYS, programs=store)
+    files = os.listdir(tmp_path)
+    assert len(files) == 1 and files[0].endswith(".pkl")
+    # the next process (here: a fresh store object) must not trace the round programs at all
+    monkeypatch.setattr(driver, "_export", lambda *a: pytest.fail("traced although stored"))
+    monkeypatch.setattr(driver, "_lower", lambda *a: pytest.fail("traced although stored"))
+    second = driver.run(_methods(), None, TASKS, KEYS, programs=ProgramStore(tmp_path, modules=(HERE,)))
+    for run in (first, second):  # the stored programs are the traced ones: the same run, bit for bit
+        _leaves_equal(run.states, traced.states)
+        _leaves_equal(run.history, traced.history)
+
+
+def test_a_resume_through_stored_programs_is_a_replay(tmp_path, traced):
+    store = ProgramStore(tmp_path, modules=(HERE,))
+    rounds = []
+    driver.run(_methods(), None, TASKS, KEYS, programs=store, on_round=rounds.append)
+    replay = [((r.x[0], r.obs[0]),) for r in rounds[:2]]
+    ckpt = driver.Checkpoint(1, driver.state_leaves(rounds[0].states))
+    seen = []
+    resumed = driver.run(_methods(), None, TASKS, KEYS, programs=store, replay=replay, checkpoint=ckpt,
+                         on_round=seen.append)
+    assert [r.replayed for r in seen] == [True, True, False]
+    _leaves_equal(resumed.states, traced.states)
+
+
+def test_the_key_follows_what_the_trace_depends_on(tmp_path):
+    store = ProgramStore(tmp_path, modules=(HERE,))
+    with gp_jax.float64():
+        states = driver._initial_states(tuple(_methods()), KEYS)
+    key = lambda methods, tasks=TASKS, platform="cpu", st=states: store.key(  # noqa: E731
+        "rounds", tuple(methods), ((None, tasks), st), platform)
+    base = key(_methods())
+    assert key(_methods()) == base == ProgramStore(tmp_path / "other", modules=(HERE,)).key(
+        "rounds", tuple(_methods()), ((None, TASKS), states), "cpu")
+    assert key(_methods(fit_steps=6)) != base  # a BO setting
+    assert key([dataclasses.replace(m, objective=Bowl(scale=2.0)) for m in _methods()]) != base  # the objective
+    assert key(_methods(), tasks=np.zeros((2, 2), np.float64)) != base  # a dtype (TASKS: float32)
+    assert key(_methods(), tasks=jnp.zeros((3, 2))) != base  # a shape
+    assert key(_methods(), platform="cuda") != base
+
+
+def test_model_constants_are_keyed_by_value_and_not_by_address(tmp_path):
+    """MJX keeps model constants in its tree's static data; two scenes of one airframe give one
+    key (in this process and in another one), another airframe another key."""
+    store = ProgramStore(tmp_path)
+    methods = ("reference",)
+    a, b = mh.make_scene(), mh.make_scene()
+    other = mh.make_scene(mh.HexaParams(tool_length_m=0.6))
+    keys = [store.key("x", methods, s, "cpu") for s in (a, b, other)]
+    assert keys[0] == keys[1] != keys[2]
+    code = ("import gp_jax, mjx_hexa as mh; from mjx_hexa.learning.program_store import ProgramStore; "
+            "x64 = gp_jax.float64(); x64.__enter__(); "  # as this module's tests run (tests/learning/conftest.py)
+            f"print(ProgramStore({str(tmp_path)!r}).key('x', ('reference',), mh.make_scene(), 'cpu'))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env=dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path)))
+    assert out.stdout.split()[-1] == keys[0]
+
+
+def test_what_cannot_be_keyed_is_traced_and_not_stored(tmp_path, traced):
+    with pytest.raises(Unstorable, match="test_program_store.Bowl"):  # this module is not declared
+        ProgramStore(tmp_path).key("rounds", tuple(_methods()), (), "cpu")
+    with pytest.raises(Unstorable, match="function"):  # a lambda: its code is not in the key
+        ProgramStore(tmp_path, modules=(HERE,)).key("rounds", (lambda x: x,), (), "cpu")
+    run = driver.run(_methods(), None, TASKS, KEYS, programs=ProgramStore(tmp_path))
+    assert os.listdir(tmp_path) == []
+    _leaves_equal(run.states, traced.states)
+
+
+def test_an_unreadable_file_is_a_miss_and_is_replaced(tmp_path, traced):
+    store = ProgramStore(tmp_path, modules=(HERE,))
+    driver.run(_methods(), None, TASKS, KEYS, programs=store)
+    (path,) = tmp_path.glob("*.pkl")
+    path.write_bytes(b"not a pickle")
+    assert store.load(path.stem) is None
+    run = driver.run(_methods(), None, TASKS, KEYS, programs=store)
+    assert store.load(path.stem) is not None
+    _leaves_equal(run.states, traced.states)
+
+
+def test_a_simulator_learns_programs_key_and_export_for_the_gpu_on_this_cpu():
+    """The GPU path's CPU twin: a learn's methods (GainObjective: its paths are module-level
+    functions, the scene's model constants are static data) are keyed, and its two round programs
+    export for `cuda` (lowered on this CPU: every custom call they use is one JAX keeps stable)."""
+    import warnings
+
+    from mjx_hexa.app import config as cfgm
+    from mjx_hexa.app import learn as lm
+
+    cfg = cfgm.load("mjx_hexa/configs/tiny.toml", {"run.out": "unused"})
+    task = lm.build_task(cfg)
+    spec, space = lm.build_spec(cfg, task), lm.build_space(cfg)
+    methods = (Method("learn", lm.build_bo_config(cfg, space.dim), lm.build_objective(cfg, space, spec)),)
+    data = (mh.make_scene(), mh.broadcast_task(task, 1))
+    states = driver._initial_states(methods, jax.random.PRNGKey(0)[None])
+    store = ProgramStore("unused")
+    assert store.key("rounds", methods, (data, states), "cuda") != store.key("rounds", methods, (data, states), "cpu")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the driver warns and traces as before when it cannot export
+        entry = driver._export(methods, data, states, "cuda")
+    for blob in entry["programs"]:
+        assert jax.export.deserialize(blob).platforms == ("cuda",)
