@@ -24,8 +24,9 @@ for the jaxlib versions in `GPU_FLAG_JAXLIB`, where XLA knows it.
 
 `program_store()` is the folder of traced round programs (mjx_hexa.learning.program_store) that
 the entry points hand to the learning driver: `programs/` inside the compilation cache's folder, so
-that one setting turns both on or off. With both warm, a learn's start skips tracing and compiling
-(docs/latency.md, "Warm-cache start").
+that one setting turns both on or off (`MJX_HEXA_PROGRAM_STORE=0` turns the program store off
+alone). With both warm, a learn's start skips tracing and compiling (docs/latency.md, "The final
+code on the GPU, and the warm start").
 
 Library code never calls `enable`: importing or calling the API changes no process state, and
 `program_store()` is None in a process whose entry point did not enable the cache.
@@ -107,10 +108,14 @@ def enable(gpu_fusion_autotuner: bool = True) -> str | None:
     return path
 
 
+PROGRAMS_ENV = "MJX_HEXA_PROGRAM_STORE"  # "0": keep the compilation cache, trace every process
+
+
 def program_store():
     """The ProgramStore under the folder `enable` turned on (`programs/` in it), or None when this
-    process did not enable the cache or turned it off."""
-    if _ENABLED[0] is None:
+    process did not enable the cache or turned it off, or when MJX_HEXA_PROGRAM_STORE is "0" (the
+    executables stay cached; the round programs are traced in every process)."""
+    if _ENABLED[0] is None or os.environ.get(PROGRAMS_ENV) == "0":
         return None
     from mjx_hexa.learning.program_store import ProgramStore
 

@@ -1,10 +1,10 @@
 """The driver's round programs kept on disk as traced StableHLO (`jax.export`), so that a second
 process with the same methods, shapes and code skips tracing them.
 
-Why: with the persistent compilation cache warm (mjx_hexa.app.compile_cache), what is left of a
-learn's start is tracing its two round programs (the episode, the GP fit and the acquisition):
-4.4 s of a reference learn's 4.4 s of "compiling" on the 2-core CPU, 6.4-6.9 s on an H100
-(docs/latency.md, "Warm-cache start"). A stored program is deserialized in milliseconds and its
+Why: with the persistent compilation cache warm (mjx_hexa.app.compile_cache), what was left of a
+learn's start was mostly tracing its two round programs (the episode, the GP fit and the
+acquisition): 4.4 s on the 2-core CPU, 6.4-6.9 s on an H100 host (docs/latency.md, "The final
+code on the GPU, and the warm start"). A stored program is deserialized in milliseconds and its
 executable then comes from the compilation cache.
 
 A program is stored under the SHA-256 of a canonical encoding of everything that determines its
@@ -20,7 +20,7 @@ trace:
   mujoco-mjx and Python, the platform lowered for, JAX's x64 and matmul-precision settings, and
   `mjx_hexa.sim.small`'s forced form.
 A change to any of these gives another key, so a stored program is never reused for another
-trace. Files are written atomically (a temporary file, then a rename), so concurrent writers of
+trace. The folder keeps the `max_entries` (64) most recently used entries. Files are written atomically (a temporary file, then a rename), so concurrent writers of
 one key leave one whole file. A file that cannot be read (truncated, another format) is reported
 as a miss and overwritten. The folder is a cache: deleting it costs one trace a program.
 
@@ -159,9 +159,12 @@ class ProgramStore:
     dataclasses and module-level functions a method may hold, e.g. the module of your own
     objective class; their source is keyed as this project's is."""
 
-    def __init__(self, folder, modules: tuple[str, ...] = ()):
+    def __init__(self, folder, modules: tuple[str, ...] = (), max_entries: int = 64):
+        if max_entries < 1:
+            raise ValueError(f"max_entries: must be >= 1, got {max_entries}")
         self.folder = os.fspath(folder)
         self.modules = _PACKAGES + tuple(m for m in modules if m not in _PACKAGES)
+        self.max_entries = max_entries
 
     def key(self, name: str, methods, args, platform: str) -> str:
         """The key of the program `name` of `methods` on `args` (a pytree of arrays or
@@ -192,6 +195,10 @@ class ProgramStore:
             return None
         if not isinstance(entry, dict) or entry.get("format") != FORMAT:
             return None
+        try:
+            os.utime(self._path(key))  # used now: the last to be evicted
+        except OSError:
+            pass
         return entry
 
     def save(self, key: str, entry: dict) -> None:
@@ -206,6 +213,22 @@ class ProgramStore:
             if os.path.exists(tmp):
                 os.remove(tmp)
             raise
+        self._evict()
+
+    def _evict(self) -> None:
+        """Keep the max_entries most recently used entries (each code change makes new keys)."""
+        entries = []
+        for name in os.listdir(self.folder):
+            if name.endswith(".pkl") and not name.startswith("."):
+                try:
+                    entries.append((os.stat(os.path.join(self.folder, name)).st_mtime, name))
+                except OSError:  # removed by another process meanwhile
+                    pass
+        for _, name in sorted(entries)[: max(0, len(entries) - self.max_entries)]:
+            try:
+                os.remove(os.path.join(self.folder, name))
+            except OSError:
+                pass
 
     def __repr__(self):
         return f"ProgramStore({self.folder!r})"

@@ -35,6 +35,9 @@ def test_the_program_store_lives_in_the_cache_folder_and_only_once_enabled(monke
     compile_cache.enable()
     assert compile_cache.program_store().folder == str(tmp_path / "programs")
     assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.0  # small programs are kept too
+    monkeypatch.setenv(compile_cache.PROGRAMS_ENV, "0")
+    assert compile_cache.program_store() is None  # the store alone turned off
+    monkeypatch.delenv(compile_cache.PROGRAMS_ENV)
     monkeypatch.setenv(compile_cache.ENV, "")
     compile_cache.enable()
     assert compile_cache.program_store() is None  # "" turns both off

@@ -16,31 +16,15 @@ import pytest
 import gp_jax
 import mjx_hexa as mh
 from gp_jax import bo
-from mjx_hexa.learning import Method, Observation, driver
+from mjx_hexa.learning import Method, driver
 from mjx_hexa.learning.program_store import ProgramStore, Unstorable
+from tests.learning.test_driver import Bowl  # the driver tests' closed-form objective
 
 SMALL = dict(fit_restarts=1, fit_steps=5, num_raw_samples=32, num_restarts=2, num_steps=3,
              num_samples_per_box=8, num_restarts_per_box=1)
 TASKS = jnp.asarray([[0.3, 0.6], [0.7, 0.2]])
 KEYS = jax.vmap(jax.random.PRNGKey)(jnp.arange(2))
-HERE = __name__  # this module: its dataclasses may be keyed when the store is told so
-
-
-@dataclasses.dataclass(frozen=True)
-class Bowl:
-    """y = -|x - c|^2 on [0, 1]^2, c the run's task; x_0 > 0.9 fails."""
-
-    scale: float = 1.0
-    failure_value: float = -100.0
-
-    @property
-    def bounds(self):
-        return np.stack([np.zeros(2), np.ones(2)])
-
-    def __call__(self, scene, x, tasks):
-        d2 = self.scale * jnp.sum((x - tasks[:, None, :]) ** 2, axis=-1)
-        failed = x[..., 0] > 0.9
-        return Observation(y=jnp.where(failed, self.failure_value, -d2), failed=failed, aux={})
+HERE = Bowl.__module__  # the objective's module: its dataclasses may be keyed when the store is told so
 
 
 def _methods(**kw):
@@ -96,7 +80,7 @@ def test_the_key_follows_what_the_trace_depends_on(tmp_path):
     assert key(_methods()) == base == ProgramStore(tmp_path / "other", modules=(HERE,)).key(
         "rounds", tuple(_methods()), ((None, TASKS), states), "cpu")
     assert key(_methods(fit_steps=6)) != base  # a BO setting
-    assert key([dataclasses.replace(m, objective=Bowl(scale=2.0)) for m in _methods()]) != base  # the objective
+    assert key([dataclasses.replace(m, objective=Bowl(failure_value=-50.0)) for m in _methods()]) != base  # the objective
     assert key(_methods(), tasks=np.zeros((2, 2), np.float64)) != base  # a dtype (TASKS: float32)
     assert key(_methods(), tasks=jnp.zeros((3, 2))) != base  # a shape
     assert key(_methods(), platform="cuda") != base
@@ -120,7 +104,7 @@ def test_model_constants_are_keyed_by_value_and_not_by_address(tmp_path):
 
 
 def test_what_cannot_be_keyed_is_traced_and_not_stored(tmp_path, traced):
-    with pytest.raises(Unstorable, match="test_program_store.Bowl"):  # this module is not declared
+    with pytest.raises(Unstorable, match="test_driver.Bowl"):  # its module is not declared
         ProgramStore(tmp_path).key("rounds", tuple(_methods()), (), "cpu")
     with pytest.raises(Unstorable, match="function"):  # a lambda: its code is not in the key
         ProgramStore(tmp_path, modules=(HERE,)).key("rounds", (lambda x: x,), (), "cpu")
@@ -162,3 +146,15 @@ def test_a_simulator_learns_programs_key_and_export_for_the_gpu_on_this_cpu():
         entry = driver._export(methods, data, states, "cuda")
     for blob in entry["programs"]:
         assert jax.export.deserialize(blob).platforms == ("cuda",)
+
+
+def test_the_folder_keeps_the_most_recently_used_entries(tmp_path):
+    store = ProgramStore(tmp_path, max_entries=2)
+    for i, key in enumerate(("a", "b", "c")):
+        store.save(key, {"i": i})
+        os.utime(tmp_path / f"{key}.pkl", (i, i))  # a, b, c in the order of their use
+        if key == "b":
+            assert store.load("a")["i"] == 0  # a used again: now the most recent
+    assert sorted(p.stem for p in tmp_path.glob("*.pkl")) == ["a", "c"]
+    with pytest.raises(ValueError, match="max_entries"):
+        ProgramStore(tmp_path, max_entries=0)
