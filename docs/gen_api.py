@@ -20,6 +20,7 @@ MODULES = [
                                      "observation"]),
     ("mjx_hexa.learning.ascent", ["ascent", "start_design", "AscentPath", "check"]),
     ("mjx_hexa.learning.driver", ["run", "Method", "Round", "Run", "ReplayMismatch"]),
+    ("mjx_hexa.learning.program_store", ["ProgramStore", "Unstorable"]),
     ("mjx_hexa.learning.runlog", ["create", "read", "repair_truncated_tail", "repair_duplicates", "RunLog",
                                   "RoundLog", "CorruptLogError", "TruncatedLogError",
                                   "DuplicateEvaluationsError"]),
