@@ -106,6 +106,7 @@ class Run:
     rounds: int
     compile_s: float
     run_s: float
+    programs: str = "traced"  # the round programs: "traced", "stored" (traced, then stored), "loaded"
 
 
 class ReplayMismatch(ValueError):
@@ -286,7 +287,7 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
         data = (scene, tasks)
         states = _initial_states(methods, jnp.asarray(keys))
         states = _with_designs(methods, states, designs, int(np.shape(keys)[0]))
-        compilers, templates, like = _prepare(methods, data, states, programs, device)
+        compilers, templates, like, source = _prepare(methods, data, states, programs, device)
         restored = ()
         if checkpoint is not None:  # checked before the compile: a refused checkpoint costs no compile
             states, restored = _restore(methods, checkpoint, replay, templates, like)
@@ -315,7 +316,7 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
         run_s = time.perf_counter() - t_run
     hist = tuple(jax.tree_util.tree_map(lambda *a, b=m.config.budget: np.concatenate(a, 1)[:, :b],
                                         *[h[j] for h in history]) for j, m in enumerate(methods))
-    return Run(jax.tree_util.tree_map(np.asarray, states), hist, n, compile_s, run_s)
+    return Run(jax.tree_util.tree_map(np.asarray, states), hist, n, compile_s, run_s, source)
 
 
 def _with_designs(methods, states, designs, runs):
@@ -344,7 +345,8 @@ def _with_designs(methods, states, designs, runs):
 
 def _prepare(methods, data, states, store, device):
     """(compile thunks of the two round programs, templates, like) as `_lower` gives them, through
-    the program store where one is given and the methods can be keyed (`run`'s programs)."""
+    the program store where one is given and the methods can be keyed (`run`'s programs), and where
+    the programs came from (`Run.programs`)."""
     if store is not None:
         platform = _platform(device)
         try:
@@ -352,15 +354,15 @@ def _prepare(methods, data, states, store, device):
         except program_store.Unstorable:
             key = None
         if key is not None:
-            entry = store.load(key)
+            entry, source = store.load(key), "loaded"
             if entry is None:
-                entry = _export(methods, data, states, platform)
+                entry, source = _export(methods, data, states, platform), "stored"
                 if entry is not None:
                     store.save(key, entry)
             if entry is not None:
-                return _from_entry(entry, data, states), entry["templates"], entry["like"]
+                return _from_entry(entry, data, states), entry["templates"], entry["like"], source
     lowered, templates, like = _lower(methods, data, states)
-    return tuple(p.compile for p in lowered), templates, like
+    return tuple(p.compile for p in lowered), templates, like, "traced"
 
 
 def _platform(device) -> str:

@@ -52,6 +52,7 @@ def test_a_second_run_loads_the_programs_and_is_the_same_run(tmp_path, traced, m
     monkeypatch.setattr(driver, "_export", lambda *a: pytest.fail("traced although stored"))
     monkeypatch.setattr(driver, "_lower", lambda *a: pytest.fail("traced although stored"))
     second = driver.run(_methods(), None, TASKS, KEYS, programs=ProgramStore(tmp_path, modules=(HERE,)))
+    assert (traced.programs, first.programs, second.programs) == ("traced", "stored", "loaded")
     for run in (first, second):  # the stored programs are the traced ones: the same run, bit for bit
         _leaves_equal(run.states, traced.states)
         _leaves_equal(run.history, traced.history)
@@ -109,7 +110,7 @@ def test_what_cannot_be_keyed_is_traced_and_not_stored(tmp_path, traced):
     with pytest.raises(Unstorable, match="function"):  # a lambda: its code is not in the key
         ProgramStore(tmp_path, modules=(HERE,)).key("rounds", (lambda x: x,), (), "cpu")
     run = driver.run(_methods(), None, TASKS, KEYS, programs=ProgramStore(tmp_path))
-    assert os.listdir(tmp_path) == []
+    assert os.listdir(tmp_path) == [] and run.programs == "traced"
     _leaves_equal(run.states, traced.states)
 
 
