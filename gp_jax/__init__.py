@@ -7,8 +7,12 @@ error when called in 32-bit mode.
 """
 
 import contextlib
+import time
 
 import jax
+
+# When this package was imported (mjx_hexa.learning.program_store: source changed later is refused).
+IMPORTED_AT = time.time()
 
 
 @contextlib.contextmanager

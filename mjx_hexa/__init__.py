@@ -7,6 +7,11 @@ API (`mjx_hexa.sim`), loaded on first use so that `python -m mjx_hexa` can impor
 """
 
 import importlib
+import time
+
+# When this package was imported: a source file changed after it may not be the code this process
+# runs (mjx_hexa.learning.program_store refuses to key programs on such files).
+IMPORTED_AT = time.time()
 
 
 def __getattr__(name):

@@ -355,12 +355,19 @@ def _prepare(methods, data, states, store, device):
             key = None
         if key is not None:
             entry, source = store.load(key), "loaded"
-            if entry is None:
+            compilers = _from_entry(entry, data, states) if entry is not None else None
+            if compilers is None:  # none stored, or one that does not deserialize: trace and store
                 entry, source = _export(methods, data, states, platform), "stored"
                 if entry is not None:
-                    store.save(key, entry)
-            if entry is not None:
-                return _from_entry(entry, data, states), entry["templates"], entry["like"], source
+                    try:
+                        store.save(key, entry)
+                    except OSError as err:  # an unwritable folder costs the next process a trace, no more
+                        warnings.warn(f"program store: could not write to {store.folder} ({err}); the round "
+                                      "programs are traced in every process", stacklevel=3)
+                        source = "traced"
+                    compilers = _from_entry(entry, data, states)
+            if compilers is not None:
+                return compilers, entry["templates"], entry["like"], source
     lowered, templates, like = _lower(methods, data, states)
     return tuple(p.compile for p in lowered), templates, like, "traced"
 
@@ -411,25 +418,33 @@ def _export_flat(fn, args, platform):
     return exported, seen[0]
 
 
-def _as_shape(x):
-    return jax.ShapeDtypeStruct(np.shape(x), x.dtype if hasattr(x, "dtype") else jnp.result_type(x))
+def _as_shape(x, sharding=None):
+    """x's shape, dtype and weak type, on `sharding` (None: unplaced)."""
+    dtype = x.dtype if hasattr(x, "dtype") else jnp.result_type(x)
+    return jax.ShapeDtypeStruct(np.shape(x), dtype, weak_type=getattr(x, "weak_type", False), sharding=sharding)
 
 
 def _from_entry(entry, data, states):
-    """Compile thunks of a stored entry's two programs; each compiled program takes and returns
-    the trees that the traced ones do."""
+    """Compile thunks of a stored entry's two programs, each compiled for the devices of the
+    arrays it is given and taking and returning the trees that the traced ones do; None when
+    the entry does not deserialize (another JAX's format: a miss)."""
+    try:
+        exported = tuple(jax.export.deserialize(b) for b in entry["programs"])
+    except Exception:  # noqa: BLE001
+        return None
     told0, told1 = entry["templates"]
-    args = ((data, states, told0, jax.ShapeDtypeStruct((), bool)),
-            (data, entry["like"], told1, jax.ShapeDtypeStruct((), bool)))
+    flag = jax.ShapeDtypeStruct((), bool)
+    args = ((data, states, told0, flag), (data, entry["like"], told1, flag))
 
-    def compiler(blob, out, a):
-        def compile_():
-            exported = jax.export.deserialize(blob)
-            leaves = [_as_shape(leaf) for leaf in jax.tree_util.tree_leaves(a)]
-            return _FlatProgram(jax.jit(exported.call).lower(*leaves).compile(), jax.tree_util.tree_structure(out))
+    def compiler(program, out, a):
+        def compile_():  # on the device of the arrays given (as jit places the traced programs)
+            leaves = jax.tree_util.tree_leaves(a)
+            home = next((x.sharding for x in leaves if isinstance(x, jax.Array)), None)
+            shapes = [_as_shape(x, home) for x in leaves]
+            return _FlatProgram(jax.jit(program.call).lower(*shapes).compile(), jax.tree_util.tree_structure(out))
         return compile_
 
-    return tuple(compiler(b, o, a) for b, o, a in zip(entry["programs"], entry["outputs"], args))
+    return tuple(compiler(p, o, a) for p, o, a in zip(exported, entry["outputs"], args))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -527,10 +542,18 @@ def _logged(methods, entry, template, first, i):
     return jax.tree_util.tree_map(fit, (tuple(x for x, _ in entry), obs), template)
 
 
+# A replayed candidate may differ from the logged one by rounding (another XLA fusion of the same
+# arithmetic, e.g. the initial design jitted since 2026-12-25 where it ran op by op): the state is
+# told the logged value either way, so the replay stays the log's run; another seed or program
+# differs by far more.
+REPLAY_RTOL = 1e-12
+
+
 def _check_replayed_x(methods, xs, entry, i):
     for m, x, (lx, _) in zip(methods, xs, entry):
         lx = np.asarray(lx, np.float64)
-        bad = np.argwhere(np.any(x[:, : lx.shape[1]] != lx, axis=-1))
+        close = np.isclose(x[:, : lx.shape[1]], lx, rtol=REPLAY_RTOL, atol=REPLAY_RTOL)
+        bad = np.argwhere(np.any(~close, axis=-1))
         if len(bad):
             r, j = bad[0]
             raise ReplayMismatch(f"round {i}, {m.name}, run {r}: logged candidate {lx[r, j].tolist()} "

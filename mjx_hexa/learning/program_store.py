@@ -13,16 +13,23 @@ trace:
   NumPy arrays (by content), partials, and module-level functions by name. Only dataclasses and
   functions defined in this project's packages (mjx_hexa, gp_jax) are encoded, because only their
   code is in the key; a method holding anything else (a user's own objective class, a lambda, a
-  closure) is `Unstorable` and its programs are traced as before;
-- the arguments' tree structure (every node's type and static data, e.g. MJX's model constants)
-  and their leaves' shapes and dtypes;
-- the source of every .py file of mjx_hexa and gp_jax, the versions of jax, jaxlib, mujoco,
-  mujoco-mjx and Python, the platform lowered for, JAX's x64 and matmul-precision settings, and
+  closure) is `Unstorable` and its programs are traced as before, unless the store is told its
+  module (`ProgramStore(modules=...)`: name every module whose code the objective runs);
+- the arguments' tree structure (every node's type, arity and static data, e.g. MJX's model
+  constants by value) and their leaves' shapes, dtypes and weak types;
+- the source of every .py file of mjx_hexa, gp_jax and the named modules, and the versions of
+  jax, jaxlib (and its CUDA plugins), mujoco, mujoco-mjx, numpy, scipy, ml_dtypes, opt_einsum and
+  Python. A file changed after mjx_hexa and gp_jax were imported is refused (`Unstorable`): the
+  process may run other code than the file now holds;
+- the platform lowered for, JAX's trace settings (the tuple JAX's own trace cache keys on: x64,
+  matmul precision, the PRNG's implementation and partitioning, ...), and
   `mjx_hexa.sim.small`'s forced form.
 A change to any of these gives another key, so a stored program is never reused for another
-trace. The folder keeps the `max_entries` (64) most recently used entries. Files are written atomically (a temporary file, then a rename), so concurrent writers of
-one key leave one whole file. A file that cannot be read (truncated, another format) is reported
-as a miss and overwritten. The folder is a cache: deleting it costs one trace a program.
+trace (`tests/learning/test_program_store.py`). The folder keeps the `max_entries` (64) most
+recently used entries. Files are written atomically (a temporary file, then a rename), so
+concurrent writers of one key leave one whole file; the driver warns and goes on when the folder
+cannot be written. A file that cannot be read or deserialized (truncated, another format) is a
+miss and is overwritten. The folder is a cache: deleting it costs one trace a program.
 
 The files are pickles (the exported bytes and the ShapeDtypeStruct trees of what a round is told
 and returns): load them only from a folder you trust, as JAX's own compilation cache.
@@ -38,12 +45,14 @@ import os
 import pickle
 import sys
 import tempfile
+import time
 import types
 
 import jax
 import numpy as np
 
 FORMAT = 1  # bump when the stored entry's layout changes
+_FIELDS = {"programs", "outputs", "templates", "like"}  # what the driver stores in an entry
 _PACKAGES = ("mjx_hexa", "gp_jax")
 
 
@@ -112,46 +121,105 @@ def _encode_tree(treedef, out: list, own: tuple) -> None:
         out.append("*")
         return
     kind, data = node
-    out.append(f"node:{kind.__module__}.{kind.__qualname__}")
+    children = treedef.children()
+    out.append(f"node:{kind.__module__}.{kind.__qualname__}:{len(children)}")
     _encode(data, out, own)
-    for child in treedef.children():
+    for child in children:
         _encode_tree(child, out, own)
 
 
-@functools.cache
-def source_digest(modules: tuple = _PACKAGES) -> str:
-    """SHA-256 of the source of `modules` (every .py file of a package, path and contents) and of
-    the versions of jax, jaxlib, mujoco, mujoco-mjx and Python."""
-    import importlib
-    import importlib.metadata as md
+_DISTRIBUTIONS = ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy", "scipy", "ml_dtypes", "opt_einsum",
+                  "jax-cuda12-plugin", "jax-cuda12-pjrt", "jax-cuda13-plugin", "jax-cuda13-pjrt")
 
-    h = hashlib.sha256()
+
+def _source_files(modules: tuple) -> list[str]:
+    """The .py files of `modules` (all of a package's), sorted; Unstorable when one has no file."""
+    import importlib
+
+    files = []
     for name in modules:
-        mod = importlib.import_module(name)
+        try:
+            mod = importlib.import_module(name)
+        except ImportError as err:
+            raise Unstorable(f"module {name} cannot be imported to key programs on: {err}") from None
         path = getattr(mod, "__file__", None)
         if path is None:
             raise Unstorable(f"module {name} has no source file to key programs on")
-        h.update(name.encode())
         if os.path.basename(path) == "__init__.py":  # a package: all of it
-            root = os.path.dirname(path)
-            for folder, dirs, files in os.walk(root):
+            for folder, dirs, names in os.walk(os.path.dirname(path)):
                 dirs.sort()
-                for fname in sorted(files):
-                    if fname.endswith(".py"):
-                        full = os.path.join(folder, fname)
-                        h.update(os.path.relpath(full, root).encode())
-                        with open(full, "rb") as f:
-                            h.update(f.read())
+                files += [os.path.join(folder, f) for f in sorted(names) if f.endswith(".py")]
         else:
-            with open(path, "rb") as f:
-                h.update(f.read())
-    for dist in ("jax", "jaxlib", "mujoco", "mujoco-mjx"):
+            files.append(path)
+    return files
+
+
+def _imported_at() -> float:
+    """The earliest import time of this project's packages (their IMPORTED_AT)."""
+    return min(getattr(sys.modules.get(p), "IMPORTED_AT", float("inf")) for p in _PACKAGES)
+
+
+def source_digest(modules: tuple = _PACKAGES) -> str:
+    """SHA-256 of the source of `modules` (every .py file of a package, path and contents) and of
+    the versions of the libraries that trace or lower the programs (jax, jaxlib and its plugins,
+    mujoco, mujoco-mjx, numpy, scipy, ...) and of Python. Unstorable when a file changed after this
+    project's packages were imported: this process may run other code than the files hold."""
+    files = _source_files(modules)
+    since = _imported_at()
+    for path in files:
+        if os.stat(path).st_mtime > since:
+            raise Unstorable(f"{path} changed after mjx_hexa/gp_jax were imported: the code this process "
+                             "runs may not be the file's (restart the process to store its programs)")
+    return _digest(tuple(modules), tuple(files), tuple(os.stat(f).st_mtime_ns for f in files))
+
+
+@functools.cache
+def _digest(modules: tuple, files: tuple, mtimes: tuple) -> str:
+    import importlib.metadata as md
+
+    h = hashlib.sha256()
+    for path in files:
+        h.update(path.encode())
+        with open(path, "rb") as f:
+            h.update(f.read())
+    for dist in _DISTRIBUTIONS:
         try:
             h.update(f"{dist}={md.version(dist)}".encode())
         except md.PackageNotFoundError:
             h.update(f"{dist}=absent".encode())
     h.update(sys.version.encode())
     return h.hexdigest()
+
+
+def _trace_settings() -> tuple[str, ...]:
+    """JAX's settings that its own trace cache keys on (x64, matmul precision, the PRNG
+    implementation and partitioning, ...), as stable strings; Unstorable when one has none."""
+    try:
+        from jax._src import config as jax_config  # the tuple jit's trace cache keys on
+
+        values = jax_config.trace_context()
+    except (ImportError, AttributeError):  # another JAX: the settings known to change a trace
+        values = tuple(jax.config.read(n) for n in (
+            "jax_enable_x64", "jax_default_matmul_precision", "jax_threefry_partitionable",
+            "jax_default_prng_impl", "jax_random_seed_offset", "jax_use_high_dynamic_range_gumbel",
+            "jax_softmax_custom_jvp"))
+    return tuple(_stable_repr(v) for v in values)
+
+
+def _stable_repr(v) -> str:
+    """repr(v) without what varies between processes: sets sorted, objects without a value repr
+    (e.g. JAX's axis environment) by their slots or attributes; Unstorable when neither helps."""
+    if isinstance(v, (set, frozenset)):
+        return f"{type(v).__name__}({sorted(map(_stable_repr, v))})"
+    r = repr(v)
+    if " at 0x" not in r:
+        return r
+    slots = [n for n in getattr(type(v), "__slots__", ()) if n != "__weakref__"]
+    attrs = {n: getattr(v, n) for n in slots if hasattr(v, n)} if slots else dict(getattr(v, "__dict__", {}))
+    if not attrs:
+        raise Unstorable(f"a JAX setting of the trace context ({type(v).__qualname__}) has no stable value "
+                         "to key programs on")
+    return f"{type(v).__qualname__}({', '.join(f'{k}={_stable_repr(a)}' for k, a in sorted(attrs.items()))})"
 
 
 class ProgramStore:
@@ -174,11 +242,13 @@ class ProgramStore:
         leaves, treedef = jax.tree_util.tree_flatten(args)
         parts = [f"format:{FORMAT}", f"name:{name}", f"platform:{platform}",
                  f"source:{source_digest(self.modules)}", f"x64:{jax.config.jax_enable_x64}",
-                 f"matmul:{jax.config.jax_default_matmul_precision}", f"small:{small.forced()}"]
+                 f"matmul:{jax.config.jax_default_matmul_precision}", f"small:{small.forced()}",
+                 *_trace_settings()]
         _encode(methods, parts, self.modules)
         _encode_tree(treedef, parts, self.modules)
         for leaf in leaves:
-            parts.append(f"leaf:{np.dtype(leaf.dtype)}:{tuple(np.shape(leaf))}:{getattr(leaf, 'weak_type', False)}")
+            dtype = np.dtype(leaf.dtype) if hasattr(leaf, "dtype") else np.result_type(leaf)
+            parts.append(f"leaf:{dtype}:{tuple(np.shape(leaf))}:{getattr(leaf, 'weak_type', False)}")
         return hashlib.sha256("\x1f".join(parts).encode()).hexdigest()
 
     def _path(self, key: str) -> str:
@@ -193,7 +263,7 @@ class ProgramStore:
             return None
         except Exception:  # noqa: BLE001  (truncated or of another layout: a miss, overwritten later)
             return None
-        if not isinstance(entry, dict) or entry.get("format") != FORMAT:
+        if not isinstance(entry, dict) or entry.get("format") != FORMAT or not _FIELDS <= entry.keys():
             return None
         try:
             os.utime(self._path(key))  # used now: the last to be evicted
@@ -216,15 +286,21 @@ class ProgramStore:
         self._evict()
 
     def _evict(self) -> None:
-        """Keep the max_entries most recently used entries (each code change makes new keys)."""
-        entries = []
+        """Keep the max_entries most recently used entries (each code change makes new keys), and
+        remove the temporary files of writers killed more than an hour ago."""
+        entries, stale, hour_ago = [], [], time.time() - 3600.0
         for name in os.listdir(self.folder):
-            if name.endswith(".pkl") and not name.startswith("."):
-                try:
-                    entries.append((os.stat(os.path.join(self.folder, name)).st_mtime, name))
-                except OSError:  # removed by another process meanwhile
-                    pass
-        for _, name in sorted(entries)[: max(0, len(entries) - self.max_entries)]:
+            try:
+                mtime = os.stat(os.path.join(self.folder, name)).st_mtime
+            except OSError:  # removed by another process meanwhile
+                continue
+            if name.startswith(".tmp-"):
+                if mtime < hour_ago:
+                    stale.append(name)
+            elif name.endswith(".pkl"):
+                entries.append((mtime, name))
+        entries.sort()
+        for name in stale + [n for _, n in entries[: max(0, len(entries) - self.max_entries)]]:
             try:
                 os.remove(os.path.join(self.folder, name))
             except OSError:

@@ -100,6 +100,12 @@ def test_resume_is_a_replay_bit_for_bit(lockstep):
            for j, r in enumerate(rounds[:2])]
     with pytest.raises(ReplayMismatch, match="round 1, bo, run 0"):
         driver.run(methods, None, TASKS, KEYS, replay=bad)
+    # rounding (one ulp, e.g. another fusion of the same arithmetic) is the same candidate: accepted,
+    # and the state is told the logged value
+    ulp = [tuple((np.nextafter(r.x[i], 2.0) if j == 0 else r.x[i], r.obs[i]) for i in range(2))
+           for j, r in enumerate(rounds[:2])]
+    rounded = driver.run(methods, None, TASKS, KEYS, replay=ulp)
+    np.testing.assert_array_equal(rounded.states[0].X[:, :4], ulp[0][0][0])
     # (a log of another backend) unchecked, the logged candidates are what the state is told
     told = driver.run(methods, None, TASKS, KEYS, replay=bad, check_replay=False)
     np.testing.assert_array_equal(told.states[0].X[:, 4:6], bad[1][0][0])

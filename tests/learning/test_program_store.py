@@ -85,6 +85,82 @@ def test_the_key_follows_what_the_trace_depends_on(tmp_path):
     assert key(_methods(), tasks=np.zeros((2, 2), np.float64)) != base  # a dtype (TASKS: float32)
     assert key(_methods(), tasks=jnp.zeros((3, 2))) != base  # a shape
     assert key(_methods(), platform="cuda") != base
+    # the tree's shape, not only its leaves: ((a, a), a) is not ((a, a, a),)
+    a = TASKS[:1]
+    assert store.key("x", (), ((a, a), a), "cpu") != store.key("x", (), ((a, a, a),), "cpu")
+
+
+def test_the_key_follows_jaxs_trace_settings_and_the_forced_form(tmp_path, monkeypatch):
+    from mjx_hexa.sim import small
+
+    store = ProgramStore(tmp_path, modules=(HERE,))
+    key = lambda: store.key("rounds", tuple(_methods()), (TASKS,), "cpu")  # noqa: E731
+    base = key()
+    with jax.enable_x64(False):
+        assert key() != base
+    with jax.default_matmul_precision("highest"):
+        assert key() != base
+    before = jax.config.jax_threefry_partitionable  # the PRNG's trace, not the key's shape
+    try:
+        jax.config.update("jax_threefry_partitionable", not before)
+        assert key() != base
+    finally:
+        jax.config.update("jax_threefry_partitionable", before)
+    monkeypatch.setattr(small, "forced", lambda: "elementwise")
+    assert key() != base
+
+
+def test_source_changed_after_import_is_not_keyed(tmp_path, monkeypatch):
+    """A file edited after the packages were imported may not be the code this process runs."""
+    from mjx_hexa.learning import program_store
+
+    monkeypatch.setattr(program_store, "_imported_at", lambda: 0.0)
+    with pytest.raises(Unstorable, match="changed after"):
+        ProgramStore(tmp_path).key("x", (), (), "cpu")
+
+
+def test_an_unwritable_folder_warns_and_the_run_goes_on(tmp_path, traced):
+    (tmp_path / "afile").write_text("")
+    store = ProgramStore(tmp_path / "afile" / "programs", modules=(HERE,))
+    with pytest.warns(UserWarning, match="could not write"):
+        run = driver.run(_methods(), None, TASKS, KEYS, programs=store)
+    assert run.programs == "traced"
+    _leaves_equal(run.states, traced.states)
+
+
+DEVICES = """
+import jax, jax.numpy as jnp, numpy as np, sys
+from gp_jax import bo
+from mjx_hexa.learning import Method, driver
+from mjx_hexa.learning.program_store import ProgramStore
+from tests.learning.test_driver import Bowl
+assert jax.device_count() == 2, jax.devices()
+config = bo.BOConfig(dims=2, budget=6, n_init=4, q=2, optimizer="local", fit_restarts=1, fit_steps=5,
+                     num_raw_samples=32, num_restarts=2, num_steps=3, num_samples_per_box=8, num_restarts_per_box=1)
+methods = [Method("bo", config, Bowl(), initial_points=((0.5, 0.5),))]
+tasks = jax.device_put(jnp.asarray([[0.3, 0.6], [0.7, 0.2]]), jax.devices()[1])  # not the default device
+keys = jax.vmap(jax.random.PRNGKey)(jnp.arange(2))
+store = ProgramStore(sys.argv[1], modules=(Bowl.__module__,))
+runs = [driver.run(methods, None, tasks, keys, programs=p) for p in (None, store, store)]
+assert [r.programs for r in runs] == ["traced", "stored", "loaded"], [r.programs for r in runs]
+for r in runs[1:]:
+    for a, b in zip(jax.tree_util.tree_leaves(runs[0].states), jax.tree_util.tree_leaves(r.states), strict=True):
+        np.testing.assert_array_equal(a, b)
+print("DEVICES_OK")
+"""
+
+
+def test_stored_programs_run_where_their_inputs_are(tmp_path):
+    """Inputs on a device other than the default one (two forced CPU devices): the stored programs
+    compile for that device, as jit places the traced ones."""
+    flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    env = dict(os.environ, XLA_FLAGS=flags.strip(), JAX_PLATFORMS="cpu",
+               PYTHONPATH=os.pathsep.join([root, *sys.path]))
+    out = subprocess.run([sys.executable, "-c", DEVICES, str(tmp_path)], env=env, capture_output=True,
+                         text=True, timeout=600, cwd=root)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "DEVICES_OK" in out.stdout
 
 
 def test_model_constants_are_keyed_by_value_and_not_by_address(tmp_path):
@@ -120,6 +196,8 @@ def test_an_unreadable_file_is_a_miss_and_is_replaced(tmp_path, traced):
     (path,) = tmp_path.glob("*.pkl")
     path.write_bytes(b"not a pickle")
     assert store.load(path.stem) is None
+    store.save(path.stem, {"programs": (b"not StableHLO", b"")})  # readable, but not an entry
+    assert store.load(path.stem) is None
     run = driver.run(_methods(), None, TASKS, KEYS, programs=store)
     assert store.load(path.stem) is not None
     _leaves_equal(run.states, traced.states)
@@ -152,7 +230,7 @@ def test_a_simulator_learns_programs_key_and_export_for_the_gpu_on_this_cpu():
 def test_the_folder_keeps_the_most_recently_used_entries(tmp_path):
     store = ProgramStore(tmp_path, max_entries=2)
     for i, key in enumerate(("a", "b", "c")):
-        store.save(key, {"i": i})
+        store.save(key, dict(programs=(), outputs=(), templates=(), like=(), i=i))
         os.utime(tmp_path / f"{key}.pkl", (i, i))  # a, b, c in the order of their use
         if key == "b":
             assert store.load("a")["i"] == 0  # a used again: now the most recent
