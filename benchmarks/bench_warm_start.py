@@ -57,7 +57,7 @@ def main(argv=None):
             raise SystemExit(f"{mode}: mjx-hexa learn failed ({p.returncode}):\n{p.stderr[-3000:]}")
         with open(os.path.join(out, "result.json")) as f:
             res = json.load(f)
-        rows.append(dict(mode=mode, start=start, setting=setting, programs=res.get("programs"), compile_s=res["compile_s"], run_s=res["run_s"], learn_wall_s=res["wall_s"],
+        rows.append(dict(mode=mode, start=start, setting=setting, programs=res.get("programs"), compile_s=res["compile_s"], compile_parts=res.get("compile_parts"), run_s=res["run_s"], learn_wall_s=res["wall_s"],
                          process_wall_s=wall, best_gains=res["best_gains"], best_reward=res["best_reward"],
                          device=res["device"]))
         print(f"{mode:12s} compile_s {res['compile_s']:6.2f}  run_s {res['run_s']:6.2f}  process {wall:6.2f} s"

@@ -291,7 +291,8 @@ def phase_protocol(cfg, scene, spec, out):
     best = [best_of(state, hist) for state, hist in zip(result.states, result.history)]
     num_runs = len(methods) * len(cell_idx)
     summary = dict(cells=cells, methods=[m.name for m in methods], n_init=cfg.n_init,
-                   compile_s=result.compile_s, run_s=result.run_s, programs=result.programs, num_runs=num_runs,
+                   compile_s=result.compile_s, run_s=result.run_s, programs=result.programs,
+                   compile_parts=result.compile_parts, num_runs=num_runs,
                    run_s_per_learning_run=result.run_s / num_runs,
                    best={m.name: {k: v.tolist() for k, v in b.items()} for m, b in zip(methods, best)})
     # Re-evaluate the main method's best gains on its task, with traces.
@@ -352,7 +353,7 @@ def stored_run(cfg, methods, folder, runs):
                                   obs_round=np.broadcast_to(round_of, hist.y.shape)))
         history.append(hist)
     return driver.Run(tuple(states), tuple(history), int(round_of.max()), float("nan"),
-                      float(np.nansum(store.seconds())))
+                      float(np.nansum(store.seconds())), programs="none")
 
 
 def phase_batch(cfg, scene, spec, out, partial=False):

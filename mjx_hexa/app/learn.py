@@ -363,6 +363,7 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
             y=[float(v) for v in state.y], resumed_from=len(logged),
             best_tracking_error_m=records[ib]["metrics"]["tracking_error_m"],
             wall_s=time.perf_counter() - t0, compile_s=result.compile_s, run_s=result.run_s, programs=result.programs,
+            compile_parts=result.compile_parts,
             device=device_info(), **robot)
         atomic_write(os.path.join(out_dir, "result.json"), json.dumps(summary, indent=1))
         if on_progress is not None:

@@ -106,7 +106,12 @@ class Run:
     rounds: int
     compile_s: float
     run_s: float
-    programs: str = "traced"  # the round programs: "traced", "stored" (traced, then stored), "loaded"
+    # the round programs: "traced", "stored" (traced, then stored), "loaded"; "none" for a Run
+    # rebuilt from stored rounds (no program ran)
+    programs: str = "traced"
+    # compile_s in parts: initial_states_s (their program), programs_s (tracing, or loading them
+    # from the store), first_round_compile_s and later_rounds_compile_s (XLA, or the cache)
+    compile_parts: dict = dataclasses.field(default_factory=dict)
 
 
 class ReplayMismatch(ValueError):
@@ -285,13 +290,19 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
         if device is not None:
             scene, tasks, keys = jax.device_put((scene, tasks, jnp.asarray(keys)), device)
         data = (scene, tasks)
-        states = _initial_states(methods, jnp.asarray(keys))
+        states = jax.block_until_ready(_initial_states(methods, jnp.asarray(keys)))
         states = _with_designs(methods, states, designs, int(np.shape(keys)[0]))
+        parts = dict(initial_states_s=time.perf_counter() - t0)
         compilers, templates, like, source = _prepare(methods, data, states, programs, device)
+        parts["programs_s"] = time.perf_counter() - t0 - parts["initial_states_s"]
         restored = ()
         if checkpoint is not None:  # checked before the compile: a refused checkpoint costs no compile
             states, restored = _restore(methods, checkpoint, replay, templates, like)
-        compiled = tuple(c() for c in compilers)
+        compiled = []
+        for name, c in zip(("first_round_compile_s", "later_rounds_compile_s"), compilers):
+            t1 = time.perf_counter()
+            compiled.append(c())
+            parts[name] = time.perf_counter() - t1
         compile_s, t_run = time.perf_counter() - t0, time.perf_counter()
         history = []
         for i, (xs, obs, first) in enumerate(restored):
@@ -316,7 +327,7 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
         run_s = time.perf_counter() - t_run
     hist = tuple(jax.tree_util.tree_map(lambda *a, b=m.config.budget: np.concatenate(a, 1)[:, :b],
                                         *[h[j] for h in history]) for j, m in enumerate(methods))
-    return Run(jax.tree_util.tree_map(np.asarray, states), hist, n, compile_s, run_s, source)
+    return Run(jax.tree_util.tree_map(np.asarray, states), hist, n, compile_s, run_s, source, parts)
 
 
 def _with_designs(methods, states, designs, runs):
