@@ -304,8 +304,7 @@ def learn(cfg: dict, out_dir: str | None = None, resume: bool = False, repair_lo
                     raise runlog.CorruptLogError(
                         f"{log_path}: evaluation {r['index']}: its PRNG key does not match the replay "
                         "(a different seed or program wrote this log)")
-                if not rnd.replayed and not np.allclose(np.asarray(r["x"], np.float64), xs[j],
-                                                        rtol=driver.REPLAY_RTOL, atol=driver.REPLAY_RTOL):
+                if not rnd.replayed and not np.all(driver.same_candidates(xs[j], np.asarray(r["x"], np.float64))):
                     raise runlog.CorruptLogError(
                         f"{log_path}: evaluation {r['index']}: logged point {r['x']} != replayed "
                         f"{xs[j].tolist()} (log written by another backend or program version)")

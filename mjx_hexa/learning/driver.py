@@ -358,29 +358,34 @@ def _prepare(methods, data, states, store, device):
     """(compile thunks of the two round programs, templates, like) as `_lower` gives them, through
     the program store where one is given and the methods can be keyed (`run`'s programs), and where
     the programs came from (`Run.programs`)."""
-    if store is not None:
-        platform = _platform(device)
-        try:
-            key = store.key("rounds", methods, (data, states), platform)
-        except program_store.Unstorable:
-            key = None
-        if key is not None:
-            entry, source = store.load(key), "loaded"
-            compilers = _from_entry(entry, data, states) if entry is not None else None
-            if compilers is None:  # none stored, or one that does not deserialize: trace and store
-                entry, source = _export(methods, data, states, platform), "stored"
-                if entry is not None:
-                    try:
-                        store.save(key, entry)
-                    except OSError as err:  # an unwritable folder costs the next process a trace, no more
-                        warnings.warn(f"program store: could not write to {store.folder} ({err}); the round "
-                                      "programs are traced in every process", stacklevel=3)
-                        source = "traced"
-                    compilers = _from_entry(entry, data, states)
-            if compilers is not None:
-                return compilers, entry["templates"], entry["like"], source
+    found = None if store is None else _through_store(methods, data, states, store, _platform(device))
+    if found is not None:
+        return found
     lowered, templates, like = _lower(methods, data, states)
     return tuple(p.compile for p in lowered), templates, like, "traced"
+
+
+def _through_store(methods, data, states, store, platform):
+    """`_prepare`'s answer from the store (loaded, or exported and stored), or None: methods the
+    store cannot key, or programs JAX cannot export, are traced as before."""
+    try:
+        key = store.key("rounds", methods, (data, states), platform)
+    except program_store.Unstorable:
+        return None
+    entry, source = store.load(key), "loaded"
+    compilers = None if entry is None else _from_entry(entry, data, states)
+    if compilers is None:  # none stored, or one that does not deserialize: trace and store
+        entry, source = _export(methods, data, states, platform), "stored"
+        if entry is None:
+            return None
+        try:
+            store.save(key, entry)
+        except OSError as err:  # an unwritable folder costs the next process a trace, no more
+            warnings.warn(f"program store: could not write to {store.folder} ({err}); the round "
+                          "programs are traced in every process", stacklevel=4)
+            source = "traced"
+        compilers = _from_entry(entry, data, states)
+    return None if compilers is None else (compilers, entry["templates"], entry["like"], source)
 
 
 def _platform(device) -> str:
@@ -395,22 +400,15 @@ def _platform(device) -> str:
 def _export(methods, data, states, platform):
     """The two round programs traced once each and exported (flat leaves in, flat leaves out), with
     what `_lower` returns beside them; None (and a warning) when JAX cannot export them."""
-    shape = lambda f, *a: jax.eval_shape(functools.partial(f, methods), *a)  # noqa: E731
-    flag = jax.ShapeDtypeStruct((), bool)
     try:
-        xs0 = jax.eval_shape(lambda s: tuple(s_.X[:, : m.config.n_init] for m, s_ in zip(methods, s)), states)
-        told0 = (xs0, shape(_simulate, data, xs0))
-        first, out0 = _export_flat(functools.partial(_initial_round, methods), (data, states, told0, flag), platform)
-        states1 = out0[0]
-        xs1, _ = shape(_ask, states1)
-        told1 = (xs1, shape(_simulate, data, xs1))
-        later, out1 = _export_flat(functools.partial(_bo_round, methods), (data, states1, told1, flag), platform)
+        (first, out0), (later, out1), templates, states1 = _trace_rounds(
+            methods, data, states, functools.partial(_export_flat, platform=platform))
         blobs = (first.serialize(), later.serialize())  # needs flatbuffers (a dependency)
     except Exception as err:  # noqa: BLE001  (e.g. a custom call JAX does not export: trace as before)
         warnings.warn(f"program store: the round programs could not be exported ({type(err).__name__}: "
-                      f"{err}); they are traced in every process", stacklevel=3)
+                      f"{err}); they are traced in every process", stacklevel=4)
         return None
-    return dict(programs=blobs, outputs=(out0, out1), templates=(told0, told1), like=states1)
+    return dict(programs=blobs, outputs=(out0, out1), templates=templates, like=states1)
 
 
 def _export_flat(fn, args, platform):
@@ -431,8 +429,8 @@ def _export_flat(fn, args, platform):
 
 def _as_shape(x, sharding=None):
     """x's shape, dtype and weak type, on `sharding` (None: unplaced)."""
-    dtype = x.dtype if hasattr(x, "dtype") else jnp.result_type(x)
-    return jax.ShapeDtypeStruct(np.shape(x), dtype, weak_type=getattr(x, "weak_type", False), sharding=sharding)
+    shape, dtype = (x.shape, x.dtype) if hasattr(x, "dtype") else (np.shape(x), jnp.result_type(x))
+    return jax.ShapeDtypeStruct(shape, dtype, weak_type=getattr(x, "weak_type", False), sharding=sharding)
 
 
 def _from_entry(entry, data, states):
@@ -473,17 +471,29 @@ def _lower(methods, data, states):
     """The two round programs (initial designs; later rounds), lowered ahead of time (`run`
     compiles them once each), the shapes of what each is told (a replayed round's log is cast to
     them), and the shapes of the states a later round takes (a checkpoint's leaves must have them)."""
+    (first, _), (later, _), templates, states1 = _trace_rounds(methods, data, states, _lower_one)
+    return (first, later), templates, states1
+
+
+def _lower_one(fn, args):
+    lowered = jax.jit(fn).lower(*args)
+    return lowered, jax.tree_util.tree_map(_as_shape, lowered.out_info)
+
+
+def _trace_rounds(methods, data, states, trace):
+    """The two round programs, each through trace(fn, args) -> (program, its outputs' shapes), and
+    what each is told ((told0, told1): their candidates' and observations' shapes) and the states
+    a later round takes (the first round's output, traced once, by the first trace)."""
     shape = lambda f, *a: jax.eval_shape(functools.partial(f, methods), *a)  # noqa: E731
     flag = jax.ShapeDtypeStruct((), bool)
     xs0 = jax.eval_shape(lambda s: tuple(s_.X[:, : m.config.n_init] for m, s_ in zip(methods, s)), states)
     told0 = (xs0, shape(_simulate, data, xs0))
-    first = jax.jit(functools.partial(_initial_round, methods)).lower(data, states, told0, flag)
-    as_shape = lambda o: jax.ShapeDtypeStruct(o.shape, o.dtype)  # noqa: E731
-    states1 = jax.tree_util.tree_map(as_shape, first.out_info[0])  # traced once, by the lowering
+    first = trace(functools.partial(_initial_round, methods), (data, states, told0, flag))
+    states1 = first[1][0]
     xs1, _ = shape(_ask, states1)
     told1 = (xs1, shape(_simulate, data, xs1))
-    later = jax.jit(functools.partial(_bo_round, methods)).lower(data, states1, told1, flag)
-    return (first, later), (told0, told1), states1
+    later = trace(functools.partial(_bo_round, methods), (data, states1, told1, flag))
+    return first, later, (told0, told1), states1
 
 
 def _restore(methods, checkpoint, replay, templates, like):
@@ -560,11 +570,15 @@ def _logged(methods, entry, template, first, i):
 REPLAY_RTOL = 1e-12
 
 
+def same_candidates(a, b):
+    """Elementwise: whether replayed candidates a are the logged b, up to rounding (REPLAY_RTOL)."""
+    return np.isclose(a, b, rtol=REPLAY_RTOL, atol=REPLAY_RTOL)
+
+
 def _check_replayed_x(methods, xs, entry, i):
     for m, x, (lx, _) in zip(methods, xs, entry):
         lx = np.asarray(lx, np.float64)
-        close = np.isclose(x[:, : lx.shape[1]], lx, rtol=REPLAY_RTOL, atol=REPLAY_RTOL)
-        bad = np.argwhere(np.any(~close, axis=-1))
+        bad = np.argwhere(np.any(~same_candidates(x[:, : lx.shape[1]], lx), axis=-1))
         if len(bad):
             r, j = bad[0]
             raise ReplayMismatch(f"round {i}, {m.name}, run {r}: logged candidate {lx[r, j].tolist()} "

@@ -241,9 +241,8 @@ class ProgramStore:
 
         leaves, treedef = jax.tree_util.tree_flatten(args)
         parts = [f"format:{FORMAT}", f"name:{name}", f"platform:{platform}",
-                 f"source:{source_digest(self.modules)}", f"x64:{jax.config.jax_enable_x64}",
-                 f"matmul:{jax.config.jax_default_matmul_precision}", f"small:{small.forced()}",
-                 *_trace_settings()]
+                 f"source:{source_digest(self.modules)}", f"small:{small.forced()}",
+                 *_trace_settings()]  # x64, matmul precision, the PRNG, ...
         _encode(methods, parts, self.modules)
         _encode_tree(treedef, parts, self.modules)
         for leaf in leaves:
