@@ -122,3 +122,13 @@ def test_common_runs_pair_a_run_of_fewer_seeds_on_the_seeds_it_has(tmp_path, cap
     _run(tmp_path / "c", {"safe": [0.031]}, cell_idx=(0,), seed_idx=(5,))  # a seed the reference lacks
     with pytest.raises(ValueError, match=r"runs \(variant, seed\) \[\(0, 5\)\] are not among"):
         paired_runs.compare(f"{tmp_path / 'a'}:plain", [f"{tmp_path / 'c'}:safe"], common_runs=True)
+
+
+def test_a_label_names_the_row_and_an_empty_one_is_refused(tmp_path):
+    _run(tmp_path / "a", {"plain": [0.030, 0.032, 0.040, 0.042]})
+    _run(tmp_path / "b", {"safe": [0.031, 0.033, 0.039, 0.041]})
+    assert paired_runs.split_label(f"{tmp_path / 'b'}:safe") == (f"{tmp_path / 'b'}:safe", "b:safe")
+    rows = paired_runs.compare(f"{tmp_path / 'a'}:plain", [f"{tmp_path / 'b'}:safe=delta 0.06"])
+    assert list(rows) == ["delta 0.06"] and rows["delta 0.06"]["at_or_below"] == 1
+    with pytest.raises(ValueError, match="label after '='"):
+        paired_runs.load(f"{tmp_path / 'b'}:safe=")

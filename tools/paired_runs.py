@@ -10,6 +10,8 @@ summaries (docs/results/<study>/ with protocol.json and config.json, no protocol
       results/hexarotor/fast8_safe_delta001:4d:safe results/hexarotor/fast8_safe_delta001:12d_stable:safe \\
       [--out paired.json] [--figure learners.png] [--common-runs]
 
+A spec may end in "=LABEL" (FOLDER:METHOD=LABEL): the figure's legend and the JSON key use LABEL.
+
 Prints JSON (and writes it to --out, since importing MuJoCo's MJX may print warnings to stdout): per
 other method, E_t at its best minus the reference's (mean and 95 % half-width over
 runs, metres; positive: worse than the reference) and on how many variants its mean E_t is at or
@@ -60,12 +62,22 @@ def _result_of(folder: str, method: str):
     raise ValueError(f"{folder}: no method {method!r}; it has {have}")
 
 
+def split_label(spec: str) -> tuple[str, str]:
+    """'FOLDER:METHOD=LABEL' -> ('FOLDER:METHOD', 'LABEL'); without '=LABEL' the label is the folder's
+    last name and the method."""
+    bare, sep, label = spec.partition("=")
+    if sep and not label:
+        raise ValueError(f"expected FOLDER:METHOD=LABEL with a label after '=', got {spec!r}")
+    folder, _, method = bare.partition(":")
+    return bare, label or f"{os.path.basename(folder.rstrip('/'))}:{method}"
+
+
 def load(spec: str):
     """'FOLDER:METHOD' -> (cells, cell_idx, seed_idx, study seed or None, per-run E_t at the best) of
     that protocol or batch-phase run. The runs' order is the phase's NPZ's; a folder of summaries
     without it (e.g. docs/results/...) takes the study's layout (`run.run_layout`) from config.json's
     seeds."""
-    folder, sep, method = spec.partition(":")
+    folder, sep, method = split_label(spec)[0].partition(":")
     if not sep or not method:
         raise ValueError(f"expected FOLDER:METHOD, got {spec!r}")
     stem, cells, e_t = _result_of(folder, method)
@@ -110,7 +122,7 @@ def compare(ref: str, others: list[str], common_runs: bool = False) -> dict:
         if None not in (seed, s) and s != seed:
             raise ValueError(f"{spec}: study seed {s}, but {ref}'s is {seed}: its runs start elsewhere")
         d = paired_vs({"ref": rr, "other": v}, "ref", higher_is_better=False)["other"]
-        out[spec] = dict(paired_tracking_error_m=d, runs=int(len(v)), **versus_per_variant(
+        out[split_label(spec)[1] if "=" in spec else spec] = dict(paired_tracking_error_m=d, runs=int(len(v)), **versus_per_variant(
             per_variant(rr, rci, len(cells), np.mean), per_variant(v, rci, len(cells), np.mean)))
     return out
 
@@ -121,12 +133,13 @@ def figure(specs: list[str], path: str) -> None:
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.4))
     for spec in specs:
-        folder, _, method = spec.partition(":")
+        bare, label = split_label(spec)
+        folder, _, method = bare.partition(":")
         npz_path = os.path.join(folder, "protocol.npz")
         if not os.path.exists(npz_path):
             raise ValueError(f"--figure: {folder} has no protocol.npz (a summary folder has no per-episode data)")
         z = np.load(npz_path)
-        search_cost_lines(axes, f"{os.path.basename(folder.rstrip('/'))}:{method}", z[f"{method}/failed"],
+        search_cost_lines(axes, label, z[f"{method}/failed"],
                           incumbent_error(z, method))
     style_search_cost_axes(axes)
     fig.suptitle("Failed flights and tracking error per learner (all variants and seeds)")
