@@ -23,6 +23,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
+import threading
 import time
 import warnings
 from collections.abc import Callable, Sequence
@@ -42,6 +43,9 @@ from .program_store import ProgramStore
 
 F64 = jnp.float64
 KINDS = ("bo", "random", "safe")
+# False: the later rounds' program compiles before round 0's, one after the other, as before
+# 2026-12-25 (the baseline of benchmarks/bench_warm_start.py); True: in a thread beside round 0
+BACKGROUND_COMPILE = True
 MARGIN_FIELD = "safety_margin"  # the Observation aux field the safe method's safety GP learns
 
 
@@ -110,7 +114,9 @@ class Run:
     # rebuilt from stored rounds (no program ran)
     programs: str = "traced"
     # compile_s in parts: initial_states_s (their program), programs_s (tracing, or loading them
-    # from the store), first_round_compile_s and later_rounds_compile_s (XLA, or the cache)
+    # from the store), first_round_compile_s (XLA, or the cache), later_rounds_wait_s (how long
+    # the loop waited after round 0 for the later rounds' program, which compiles in a thread
+    # from before round 0's compile: later_rounds_compile_s is its own time, not part of compile_s)
     compile_parts: dict = dataclasses.field(default_factory=dict)
 
 
@@ -298,12 +304,15 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
         restored = ()
         if checkpoint is not None:  # checked before the compile: a refused checkpoint costs no compile
             states, restored = _restore(methods, checkpoint, replay, templates, like)
-        compiled = []
-        for name, c in zip(("first_round_compile_s", "later_rounds_compile_s"), compilers):
-            t1 = time.perf_counter()
-            compiled.append(c())
-            parts[name] = time.perf_counter() - t1
+        # the later rounds' program compiles (or loads from the cache) in a thread while the
+        # first round's compiles and runs: XLA releases the GIL, so the first round does not wait
+        # for it, and the loop waits only for what is left of it after the first round
+        later = _Background(functools.partial(_in_run_context, compilers[1], device), BACKGROUND_COMPILE)
+        t1 = time.perf_counter()
+        compiled = [compilers[0](), later]
+        parts["first_round_compile_s"] = time.perf_counter() - t1
         compile_s, t_run = time.perf_counter() - t0, time.perf_counter()
+        waited = 0.0
         history = []
         for i, (xs, obs, first) in enumerate(restored):
             history.append(obs)
@@ -315,6 +324,10 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
             replayed = i < len(replay)
             logged = (_logged(methods, replay[i], templates[min(i, 1)], first, i) if replayed else
                       jax.tree_util.tree_map(lambda t: jnp.zeros(t.shape, t.dtype), templates[min(i, 1)]))
+            if i >= 1 and compiled[1] is later:
+                t2 = time.perf_counter()
+                compiled[1] = later.result()
+                waited = time.perf_counter() - t2
             states, xs, obs = compiled[min(i, 1)](data, states, logged, replayed)
             xs, obs = jax.tree_util.tree_map(np.asarray, (xs, obs))
             if replayed:
@@ -324,10 +337,51 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
             history.append(obs)
             if on_round is not None:
                 on_round(Round(i, n, xs, obs, first, states, time.perf_counter() - t1, replayed))
-        run_s = time.perf_counter() - t_run
+        if compiled[1] is later:  # a run of round 0 only (or all rounds restored): still joined
+            t2 = time.perf_counter()
+            later.result()
+            waited = time.perf_counter() - t2
+        parts["later_rounds_compile_s"], parts["later_rounds_wait_s"] = later.seconds, waited
+        compile_s, run_s = compile_s + waited, time.perf_counter() - t_run - waited
     hist = tuple(jax.tree_util.tree_map(lambda *a, b=m.config.budget: np.concatenate(a, 1)[:, :b],
                                         *[h[j] for h in history]) for j, m in enumerate(methods))
     return Run(jax.tree_util.tree_map(np.asarray, states), hist, n, compile_s, run_s, source, parts)
+
+
+def _in_run_context(fn, device):
+    """fn() under the contexts `run` sets (64-bit mode, the device), which JAX keeps per thread."""
+    with jax.enable_x64(True), (contextlib.nullcontext() if device is None else jax.default_device(device)):
+        return fn()
+
+
+class _Background:
+    """fn() run in a daemon thread from construction (a daemon: an interrupted run does not wait
+    for a compile at exit), or at once in this thread where background is False; result() joins
+    it and returns fn's value or raises its exception; seconds: how long fn took."""
+
+    def __init__(self, fn, background=True):
+        self._value, self._error, self.seconds = None, None, 0.0
+
+        def work():
+            t0 = time.perf_counter()
+            try:
+                self._value = fn()
+            except BaseException as err:  # noqa: BLE001  (re-raised in result(), in the caller's thread)
+                self._error = err
+            self.seconds = time.perf_counter() - t0
+
+        self._thread = threading.Thread(target=work, name="mjx-hexa-compile", daemon=True)
+        if background:
+            self._thread.start()
+        else:
+            work()
+
+    def result(self):
+        if self._thread.ident is not None:  # started
+            self._thread.join()
+        if self._error is not None:
+            raise self._error
+        return self._value
 
 
 def _with_designs(methods, states, designs, runs):

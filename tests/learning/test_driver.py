@@ -248,3 +248,22 @@ def test_given_designs_replace_the_first_design_points_and_are_checked():
         driver.run(methods, None, TASKS, KEYS, designs=(given + 1.0, None))
     with pytest.raises(ValueError, match="designs: 1 entries for 2 methods"):
         driver.run(methods, None, TASKS, KEYS, designs=(given,))
+
+
+def test_an_error_in_the_later_rounds_compile_is_raised_in_the_caller(lockstep, monkeypatch):
+    # the later rounds' program compiles in a background thread: its failure must reach the caller
+    methods = lockstep[0]
+    prepare = driver._prepare
+
+    def failing(*a):
+        compilers, *rest = prepare(*a)
+
+        def boom():
+            raise RuntimeError("XLA ran out of memory (test)")
+        return ((compilers[0], boom), *rest)
+
+    monkeypatch.setattr(driver, "_prepare", failing)
+    rounds = []
+    with pytest.raises(RuntimeError, match="out of memory \\(test\\)"):
+        driver.run(methods, None, TASKS, KEYS, on_round=rounds.append)
+    assert [r.index for r in rounds] == [0]  # round 0 ran while it compiled

@@ -54,9 +54,13 @@ def test_a_second_run_loads_the_programs_and_is_the_same_run(tmp_path, traced, m
     second = driver.run(_methods(), None, TASKS, KEYS, programs=ProgramStore(tmp_path, modules=(HERE,)))
     assert (traced.programs, first.programs, second.programs) == ("traced", "stored", "loaded")
     for run in (traced, first, second):  # compile_s, in its parts
-        assert set(run.compile_parts) == {"initial_states_s", "programs_s", "first_round_compile_s",
-                                          "later_rounds_compile_s"}
-        assert sum(run.compile_parts.values()) <= run.compile_s + 1e-6
+        p = run.compile_parts
+        assert set(p) == {"initial_states_s", "programs_s", "first_round_compile_s",
+                          "later_rounds_compile_s", "later_rounds_wait_s"}
+        # the later rounds' program compiles in a thread beside round 0: compile_s holds only the
+        # wait for it, which is at most its compile
+        waited = p["initial_states_s"] + p["programs_s"] + p["first_round_compile_s"] + p["later_rounds_wait_s"]
+        assert waited <= run.compile_s + 1e-6 and p["later_rounds_wait_s"] <= p["later_rounds_compile_s"] + 0.05
     for run in (first, second):  # the stored programs are the traced ones: the same run, bit for bit
         _leaves_equal(run.states, traced.states)
         _leaves_equal(run.history, traced.history)
