@@ -9,7 +9,7 @@ export JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS ?= 1
 export MPLBACKEND ?= Agg
 
 .PHONY: help venv demo test test-slow bench bench-bo lint study-random study-random-small \
-        study-hexa study-hexa-small render gl-deps browser-deps report-screenshots lock api-docs clean
+        study-hexa study-hexa-safe study-hexa-small render gl-deps browser-deps report-screenshots lock api-docs clean
 
 help:
 	@echo "make demo                short episode batch: default vs expert gains, writes results/demo/*.png"
@@ -19,6 +19,7 @@ help:
 	@echo "make bench-bo            gp_jax vs BoTorch vs bayes_opt -> results/bench_bo/"
 	@echo "make study-random(-small) random-function study (thesis ch. 3)"
 	@echo "make study-hexa(-small)   hexarotor gain-learning study (thesis ch. 4)"
+	@echo "make study-hexa-safe      issue 13's safe 4-D and 12-D learners on the reference task (GPU)"
 	@echo "make render              frames + GIF of an episode -> results/render/ (MUJOCO_GL=egl|osmesa)"
 	@echo "make gl-deps             headless OpenGL libraries for rendering (apt-get, only if missing)"
 	@echo "make browser-deps        headless Chromium for the report tests (apt-get, only if missing)"
@@ -76,6 +77,10 @@ study-random-small: $(STAMP)
 study-hexa: $(STAMP)
 	$(PY) -m experiments.hexarotor.run --config experiments/hexarotor/full.toml
 	$(PY) -m experiments.hexarotor.plot --results results/hexarotor/full
+
+study-hexa-safe: $(STAMP)
+	$(PY) -m experiments.hexarotor.run --config experiments/hexarotor/safe.toml --phases baselines,protocol
+	$(PY) -m experiments.hexarotor.plot --results results/hexarotor/safe
 
 study-hexa-small: $(STAMP)
 	$(PY) -m experiments.hexarotor.run --config experiments/hexarotor/small.toml --phases baselines,batch,robust,gradient

@@ -5,12 +5,38 @@ fields but those the study sets itself, with BOConfig's defaults and validation)
 from __future__ import annotations
 
 import dataclasses
+import os
 import tomllib
 
 from gp_jax import bo
 from gp_jax.validation import FieldError
 
 _CHECKED_KINDS = ("int", "float", "str", "bool", "tuple")  # what `bo.check_type` reads
+
+
+def _read_toml(path, seen=()) -> dict:
+    """A config file's keys, its `base` file's under them (`StudyConfig.load`); a base that is
+    missing, not a string, or a cycle is refused, naming the file and the field."""
+    real = os.path.realpath(path)
+    if real in seen:
+        chain = " -> ".join([*seen, real])
+        raise ValueError(f"config {path}: base: the files name each other in a cycle ({chain})")
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"config {path}: malformed TOML: {e}") from None
+    except UnicodeDecodeError:
+        raise ValueError(f"config {path}: malformed TOML: not UTF-8 text") from None
+    if "base" not in data:
+        return data
+    base = data.pop("base")
+    if not isinstance(base, str) or not base:
+        raise ValueError(f"config {path}: base: must be the path of another config file, got {base!r}")
+    base_path = os.path.join(os.path.dirname(path), base)
+    if not os.path.isfile(base_path):
+        raise ValueError(f"config {path}: base: no file {base_path}")
+    return _read_toml(base_path, (*seen, real)) | data
 
 
 def fail(field: str, reason: str):
@@ -69,16 +95,11 @@ class StudyConfig:
 
     @classmethod
     def load(cls, path=None, overrides: dict | None = None):
-        """Read a TOML file (None: no file), apply overrides (None values leave a key as it is), validate."""
-        data = {}
-        if path:
-            with open(path, "rb") as f:
-                try:
-                    data = tomllib.load(f)
-                except tomllib.TOMLDecodeError as e:
-                    raise ValueError(f"config {path}: malformed TOML: {e}") from None
-                except UnicodeDecodeError:
-                    raise ValueError(f"config {path}: malformed TOML: not UTF-8 text") from None
+        """Read a TOML file (None: no file), apply overrides (None values leave a key as it is), validate.
+        A file's `base = "other.toml"` (a path relative to the file) reads that file first: the
+        file's own keys then replace the base's, so that a variant of a study names only what it
+        changes."""
+        data = _read_toml(path) if path else {}
         data.update({k: v for k, v in (overrides or {}).items() if v is not None})
         return cls.from_dict(data)
 

@@ -40,6 +40,25 @@ def test_bo_settings_come_from_boconfig(tmp_path):
             cfgm.load_config(str(p))
 
 
+def test_a_config_extends_its_base_and_a_bad_base_is_refused(tmp_path):
+    safe, full = cfgm.load_config("experiments/hexarotor/safe.toml"), cfgm.load_config("experiments/hexarotor/full.toml")
+    assert (safe.name, safe.seeds, safe.preset) == ("safe", full.seeds, full.preset)  # the base's keys
+    assert safe.bo["num_raw_samples"] == full.bo["num_raw_samples"] == 4096
+    assert safe.safe_spaces == ("4d", "12d_stable") and safe.safe_delta_by_space == {"4d": 0.06}
+    assert safe.safe_config("4d").delta == 0.06 and safe.safe_config("12d_stable").delta == 0.01
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "a.toml").write_text("seeds = 3\nbudget = 30\n")
+    (tmp_path / "sub" / "b.toml").write_text('base = "../a.toml"\nseeds = 5\n')
+    b = cfgm.load_config(str(tmp_path / "sub" / "b.toml"), {"budget": 40})
+    assert (b.seeds, b.budget) == (5, 40)  # the file over its base, an override over both
+    for text, msg in (('base = "missing.toml"\n', "base: no file"),
+                      ("base = 3\n", "base: must be the path of another config file"),
+                      ('base = "c.toml"\n', "base: the files name each other in a cycle")):
+        (tmp_path / "c.toml").write_text(text)
+        with pytest.raises(ValueError, match=msg):
+            cfgm.load_config(str(tmp_path / "c.toml"))
+
+
 def test_runner_refuses_bad_config_with_exit_code_2(tmp_path, capsys):
     p = tmp_path / "s.toml"
     p.write_text("num_raw_samples = 0\n")
