@@ -59,6 +59,11 @@ class BOConfig:
     fit_learning_rate on the softplus-raw leaves; it can stop short of the optimum.
     """
 
+    # fields that are only the defaults of data the state carries (`init` puts them there): code
+    # that takes a state never reads them, so a traced round program does not depend on them
+    # (mjx_hexa.learning.program_store leaves them out of its key)
+    DATA_DEFAULTS = ("acq_param",)
+
     dims: int = setting(lo=1)
     budget: int = setting(50, lo=1)
     n_init: int = 10

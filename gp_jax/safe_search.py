@@ -89,6 +89,9 @@ class SafeSearchConfig:
     allowed range; `check_settings` is the same validation for a config file's keys.
     """
 
+    # only the defaults of the state's live delta and box_frac (`init_safe`): as BOConfig.DATA_DEFAULTS
+    DATA_DEFAULTS = ("delta", "box_frac")
+
     delta: float = 0.05
     box_frac: float = 0.2
     max_centres: int = 16

@@ -9,7 +9,10 @@ executable then comes from the compilation cache.
 
 A program is stored under the SHA-256 of a canonical encoding of everything that determines its
 trace:
-- the methods: their dataclass fields, recursively; numbers, strings, tuples, dicts, enums,
+- the methods: their dataclass fields, recursively, but those a class names in its DATA_DEFAULTS
+  (`gp_jax.BOConfig.acq_param`, `SafeSearchConfig.delta` and `box_frac`: only the defaults of
+  the live values the states carry, which the round programs take as data, so that a sweep
+  over them reuses one stored program); numbers, strings, tuples, dicts, enums,
   NumPy arrays (by content), partials, and module-level functions by name. Only dataclasses and
   functions defined in this project's packages (mjx_hexa, gp_jax) are encoded, because only their
   code is in the key; a method holding anything else (a user's own objective class, a lambda, a
@@ -97,9 +100,11 @@ def _encode(obj, out: list, own: tuple = _PACKAGES) -> None:
         out.append("]")
     elif dataclasses.is_dataclass(obj) and not isinstance(obj, type) and _in(type(obj).__module__, own):
         out.append(f"dc:{type(obj).__module__}.{type(obj).__qualname__}")
+        skip = getattr(type(obj), "DATA_DEFAULTS", ())
         for f in dataclasses.fields(obj):
-            out.append(f.name)
-            enc(getattr(obj, f.name))
+            if f.name not in skip:
+                out.append(f.name)
+                enc(getattr(obj, f.name))
     elif (isinstance(obj, types.FunctionType) and _in(obj.__module__, own) and "<" not in obj.__qualname__
           and not obj.__closure__):  # a module-level function of this project: by name (its code is keyed)
         out.append(f"fn:{obj.__module__}.{obj.__qualname__}")

@@ -15,7 +15,7 @@ import pytest
 
 import gp_jax
 import mjx_hexa as mh
-from gp_jax import bo
+from gp_jax import bo, safe_search
 from mjx_hexa.learning import Method, driver
 from mjx_hexa.learning.program_store import ProgramStore, Unstorable
 from tests.learning.test_driver import Bowl  # the driver tests' closed-form objective
@@ -96,6 +96,41 @@ def test_the_key_follows_what_the_trace_depends_on(tmp_path):
     # the tree's shape, not only its leaves: ((a, a), a) is not ((a, a, a),)
     a = TASKS[:1]
     assert store.key("x", (), ((a, a), a), "cpu") != store.key("x", (), ((a, a, a),), "cpu")
+
+
+@dataclasses.dataclass(frozen=True)
+class MarginBowl(Bowl):
+    """The bowl with a safety margin (0.9 - x_0: the failure edge), for the safe method."""
+
+    def __call__(self, scene, x, tasks):
+        o = super().__call__(scene, x, tasks)
+        return dataclasses.replace(o, aux=dict(o.aux, safety_margin=0.9 - x[..., 0]))
+
+
+def _safe_methods(**safe):
+    config = bo.BOConfig(dims=2, **{**dict(budget=8, n_init=4, q=2, optimizer="local"), **SMALL})
+    settings = dict(max_centres=4, num_samples_per_box=8, num_restarts_per_box=1, num_steps=3)
+    return [Method("safe", config, MarginBowl(), kind="safe", initial_points=((0.5, 0.5),),
+                   safe=safe_search.SafeSearchConfig(**{**settings, **safe}))]
+
+
+@pytest.mark.parametrize("make, data_only, static", [
+    (_methods, dict(acq_param=0.5), dict(fit_steps=6)),
+    (_safe_methods, dict(delta=0.2, box_frac=0.4), dict(max_centres=3)),
+])
+def test_data_defaults_are_not_keyed_and_do_not_change_the_trace(tmp_path, make, data_only, static):
+    # BOConfig.acq_param and SafeSearchConfig.delta / box_frac only seed the states' live values:
+    # the round programs take those as data, so one stored program serves a sweep over them
+    store = ProgramStore(tmp_path, modules=(HERE, MarginBowl.__module__))
+    with gp_jax.float64():
+        runs = [tuple(make()), tuple(make(**data_only)), tuple(make(**static))]
+        states = [driver._initial_states(m, KEYS) for m in runs]
+        keys = [store.key("rounds", m, ((None, TASKS), st), "cpu") for m, st in zip(runs, states)]
+        assert keys[0] == keys[1] != keys[2]
+        live = [np.asarray(getattr(states[1][0], k)) for k in data_only]  # the states do differ
+        assert all(np.all(v == np.asarray(x)) for v, x in zip(live, data_only.values()))
+        texts = [[p.as_text() for p in driver._lower(m, (None, TASKS), st)[0]] for m, st in zip(runs[:2], states[:2])]
+    assert texts[0] == texts[1]  # the same programs: nothing of them reads the config's value
 
 
 def test_the_key_follows_jaxs_trace_settings_and_the_forced_form(tmp_path, monkeypatch):
