@@ -219,24 +219,35 @@ def _tell(m, s, x, o):
 
 def _initial_states(methods, keys):
     """Every method's initial states, vmapped over runs: one jitted program (run op by op, the
-    initial design's small ops cost seconds of dispatch and compiling at a learn's start)."""
-    return _traced_once(_init_jit, _init_batch, methods, keys)
+    initial design's small ops cost seconds of dispatch and compiling at a learn's start). The
+    settings that only seed the states' live values (`_live_settings`) are its arguments, not
+    constants: a sweep over them compiles the program once."""
+    return _traced_once(_init_jit, _init_batch, methods, keys, tuple(_live_settings(m) for m in methods))
 
 
-def _init_batch(methods, keys):
-    return tuple(jax.vmap(functools.partial(_init, m))(keys) for m in methods)
+def _live_settings(m) -> dict:
+    """The method's settings that its states carry as data (the configs' DATA_DEFAULTS), as arrays."""
+    values = {f: getattr(m.config, f) for f in bo.BOConfig.DATA_DEFAULTS}
+    if m.kind == "safe":
+        values.update({f: getattr(m.safe, f) for f in safe_search.SafeSearchConfig.DATA_DEFAULTS})
+    return {k: jnp.asarray(v, F64) for k, v in values.items()}
+
+
+def _init_batch(methods, keys, live):
+    return tuple(jax.vmap(functools.partial(_init, m, live=v))(keys) for m, v in zip(methods, live))
 
 
 _init_jit = jax.jit(_init_batch, static_argnums=0)
 
 
-def _init(m, key):
-    """The initial state of one run of method m (bo.init; safe_search.init_safe for kind 'safe')."""
+def _init(m, key, live):
+    """The initial state of one run of method m (bo.init; safe_search.init_safe for kind 'safe'),
+    with live: its `_live_settings`."""
     bounds = jnp.asarray(m.objective.bounds, F64)
     first = None if m.initial_points is None else jnp.asarray(m.initial_points, F64)
     if m.kind == "safe":
-        return safe_search.init_safe(m.config, m.safe, bounds, key, first)
-    return bo.init(m.config, bounds, key, first)
+        return safe_search.init_safe(m.config, m.safe, bounds, key, first, **live)
+    return bo.init(m.config, bounds, key, first, **live)
 
 
 def _initial_round(methods, data, states, logged, use_logged):

@@ -130,7 +130,9 @@ def test_data_defaults_are_not_keyed_and_do_not_change_the_trace(tmp_path, make,
         live = [np.asarray(getattr(states[1][0], k)) for k in data_only]  # the states do differ
         assert all(np.all(v == np.asarray(x)) for v, x in zip(live, data_only.values()))
         texts = [[p.as_text() for p in driver._lower(m, (None, TASKS), st)[0]] for m, st in zip(runs[:2], states[:2])]
-    assert texts[0] == texts[1]  # the same programs: nothing of them reads the config's value
+        # the initial states' program takes the values as arguments too: one compile for a sweep
+        texts += [driver._init_jit.lower(m, KEYS, tuple(map(driver._live_settings, m))).as_text() for m in runs[:2]]
+    assert texts[0] == texts[1] and texts[2] == texts[3]  # nothing of the programs reads the config's value
 
 
 def test_the_key_follows_jaxs_trace_settings_and_the_forced_form(tmp_path, monkeypatch):
