@@ -98,7 +98,8 @@ class StudyConfig:
         """Read a TOML file (None: no file), apply overrides (None values leave a key as it is), validate.
         A file's `base = "other.toml"` (a path relative to the file) reads that file first: the
         file's own keys then replace the base's, so that a variant of a study names only what it
-        changes."""
+        changes. A key replaces the base's whole value: a table such as safe_delta_by_space is
+        not merged key by key."""
         data = _read_toml(path) if path else {}
         data.update({k: v for k, v in (overrides or {}).items() if v is not None})
         return cls.from_dict(data)

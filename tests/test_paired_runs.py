@@ -132,3 +132,9 @@ def test_a_label_names_the_row_and_an_empty_one_is_refused(tmp_path):
     assert list(rows) == ["delta 0.06"] and rows["delta 0.06"]["at_or_below"] == 1
     with pytest.raises(ValueError, match="label after '='"):
         paired_runs.load(f"{tmp_path / 'b'}:safe=")
+    with pytest.raises(ValueError, match="share a label"):
+        paired_runs.compare(f"{tmp_path / 'a'}:plain", [f"{tmp_path / 'b'}:safe=x", f"{tmp_path / 'b'}:safe=x"])
+    odd = tmp_path / "lr=0.1"  # a folder name with '=' is still a folder
+    _run(odd, {"safe": [0.031, 0.033, 0.039, 0.041]})
+    assert paired_runs.split_label(f"{odd}:safe") == (f"{odd}:safe", "lr=0.1:safe")
+    assert list(paired_runs.compare(f"{tmp_path / 'a'}:plain", [f"{odd}:safe"])) == [f"{odd}:safe"]

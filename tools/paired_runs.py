@@ -65,11 +65,11 @@ def _result_of(folder: str, method: str):
 def split_label(spec: str) -> tuple[str, str]:
     """'FOLDER:METHOD=LABEL' -> ('FOLDER:METHOD', 'LABEL'); without '=LABEL' the label is the folder's
     last name and the method."""
-    bare, sep, label = spec.partition("=")
+    folder, colon, rest = spec.partition(":")  # a folder may hold '=', a method name does not
+    method, sep, label = rest.partition("=")
     if sep and not label:
         raise ValueError(f"expected FOLDER:METHOD=LABEL with a label after '=', got {spec!r}")
-    folder, _, method = bare.partition(":")
-    return bare, label or f"{os.path.basename(folder.rstrip('/'))}:{method}"
+    return folder + colon + method, label or f"{os.path.basename(folder.rstrip('/'))}:{method}"
 
 
 def load(spec: str):
@@ -104,8 +104,11 @@ def compare(ref: str, others: list[str], common_runs: bool = False) -> dict:
     other whose runs are some of the reference's (the same variants, fewer seeds) pairs on those,
     the reference's other runs left out (`runs` says how many pair)."""
     cells, cell_idx, seed_idx, seed, r = load(ref)
+    labels = [split_label(spec)[1] if "=" in spec.partition(":")[2] else spec for spec in others]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"two methods share a label: {sorted(x for x in labels if labels.count(x) > 1)}")
     out = {}
-    for spec in others:
+    for spec, name in zip(others, labels):
         c, ci, si, s, v = load(spec)
         rr, rci = r, cell_idx
         same = c == cells and np.array_equal(ci, cell_idx) and np.array_equal(si, seed_idx)
@@ -122,7 +125,7 @@ def compare(ref: str, others: list[str], common_runs: bool = False) -> dict:
         if None not in (seed, s) and s != seed:
             raise ValueError(f"{spec}: study seed {s}, but {ref}'s is {seed}: its runs start elsewhere")
         d = paired_vs({"ref": rr, "other": v}, "ref", higher_is_better=False)["other"]
-        out[split_label(spec)[1] if "=" in spec else spec] = dict(paired_tracking_error_m=d, runs=int(len(v)), **versus_per_variant(
+        out[name] = dict(paired_tracking_error_m=d, runs=int(len(v)), **versus_per_variant(
             per_variant(rr, rci, len(cells), np.mean), per_variant(v, rci, len(cells), np.mean)))
     return out
 

@@ -43,8 +43,9 @@ from .program_store import ProgramStore
 
 F64 = jnp.float64
 KINDS = ("bo", "random", "safe")
-# False: the later rounds' program compiles before round 0's, one after the other, as before
-# 2026-12-25 (the baseline of benchmarks/bench_warm_start.py); True: in a thread beside round 0
+# True: the later rounds' program compiles in a thread beside round 0's compile and run. False:
+# after the first round's program, before round 0, as before 2026-12-25 (the baseline of
+# benchmarks/bench_warm_start.py's "serial" setting)
 BACKGROUND_COMPILE = True
 MARGIN_FIELD = "safety_margin"  # the Observation aux field the safe method's safety GP learns
 
@@ -114,9 +115,10 @@ class Run:
     # rebuilt from stored rounds (no program ran)
     programs: str = "traced"
     # compile_s in parts: initial_states_s (their program), programs_s (tracing, or loading them
-    # from the store), first_round_compile_s (XLA, or the cache), later_rounds_wait_s (how long
-    # the loop waited after round 0 for the later rounds' program, which compiles in a thread
-    # from before round 0's compile: later_rounds_compile_s is its own time, not part of compile_s)
+    # from the store), first_round_compile_s and later_rounds_compile_s (XLA, or the cache; 0 when
+    # no later round ran), later_rounds_wait_s (how long round 1 waited for the later rounds'
+    # program). With BACKGROUND_COMPILE that program compiles beside round 0, and compile_s holds
+    # only the wait for it; serially, compile_s holds its compile and the wait is 0.
     compile_parts: dict = dataclasses.field(default_factory=dict)
 
 
@@ -315,44 +317,56 @@ def run(methods: Sequence[Method], scene, tasks, keys, *,
         restored = ()
         if checkpoint is not None:  # checked before the compile: a refused checkpoint costs no compile
             states, restored = _restore(methods, checkpoint, replay, templates, like)
-        # the later rounds' program compiles (or loads from the cache) in a thread while the
-        # first round's compiles and runs: XLA releases the GIL, so the first round does not wait
-        # for it, and the loop waits only for what is left of it after the first round
-        later = _Background(functools.partial(_in_run_context, compilers[1], device), BACKGROUND_COMPILE)
+        # The later rounds' program compiles (or loads from the cache) in a thread while the first
+        # round's compiles and runs (BACKGROUND_COMPILE; XLA releases the GIL): the loop waits at
+        # round 1 for what is left of it. Serial: after the first round's, before round 0. Not
+        # compiled when no later round runs here (num_rounds 0, or every round restored).
+        compile_later = functools.partial(_in_run_context, compilers[1], device)
+        needed = 1 <= n and len(restored) <= n
+        later = _Background(compile_later) if needed and BACKGROUND_COMPILE else None
         t1 = time.perf_counter()
-        compiled = [compilers[0](), later]
+        compiled = [compilers[0](), None]
         parts["first_round_compile_s"] = time.perf_counter() - t1
-        compile_s, t_run = time.perf_counter() - t0, time.perf_counter()
-        waited = 0.0
-        history = []
-        for i, (xs, obs, first) in enumerate(restored):
-            history.append(obs)
-            if on_round is not None:
-                on_round(Round(i, n, xs, obs, first, None, 0.0, True))
-        for i in range(len(restored), n + 1):
+        parts["later_rounds_compile_s"] = parts["later_rounds_wait_s"] = 0.0
+        if needed and later is None:
             t1 = time.perf_counter()
-            first = tuple(int(np.asarray(s.count)[0]) for s in states)
-            replayed = i < len(replay)
-            logged = (_logged(methods, replay[i], templates[min(i, 1)], first, i) if replayed else
-                      jax.tree_util.tree_map(lambda t: jnp.zeros(t.shape, t.dtype), templates[min(i, 1)]))
-            if i >= 1 and compiled[1] is later:
-                t2 = time.perf_counter()
-                compiled[1] = later.result()
-                waited = time.perf_counter() - t2
-            states, xs, obs = compiled[min(i, 1)](data, states, logged, replayed)
-            xs, obs = jax.tree_util.tree_map(np.asarray, (xs, obs))
-            if replayed:
-                if check_replay:
-                    _check_replayed_x(methods, xs, replay[i], i)
-                xs = jax.tree_util.tree_map(np.asarray, logged[0])
-            history.append(obs)
-            if on_round is not None:
-                on_round(Round(i, n, xs, obs, first, states, time.perf_counter() - t1, replayed))
-        if compiled[1] is later:  # a run of round 0 only (or all rounds restored): still joined
-            t2 = time.perf_counter()
-            later.result()
-            waited = time.perf_counter() - t2
-        parts["later_rounds_compile_s"], parts["later_rounds_wait_s"] = later.seconds, waited
+            compiled[1] = compile_later()
+            parts["later_rounds_compile_s"] = time.perf_counter() - t1
+        compile_s, t_run = time.perf_counter() - t0, time.perf_counter()
+        history = []
+        try:
+            for i, (xs, obs, first) in enumerate(restored):
+                history.append(obs)
+                if on_round is not None:
+                    on_round(Round(i, n, xs, obs, first, None, 0.0, True))
+            for i in range(len(restored), n + 1):
+                if i >= 1 and compiled[1] is None:
+                    t1 = time.perf_counter()
+                    compiled[1] = later.result()
+                    parts["later_rounds_wait_s"] = time.perf_counter() - t1
+                    parts["later_rounds_compile_s"] = later.seconds
+                t1 = time.perf_counter()
+                first = tuple(int(np.asarray(s.count)[0]) for s in states)
+                replayed = i < len(replay)
+                logged = (_logged(methods, replay[i], templates[min(i, 1)], first, i) if replayed else
+                          jax.tree_util.tree_map(lambda t: jnp.zeros(t.shape, t.dtype), templates[min(i, 1)]))
+                states, xs, obs = compiled[min(i, 1)](data, states, logged, replayed)
+                xs, obs = jax.tree_util.tree_map(np.asarray, (xs, obs))
+                if replayed:
+                    if check_replay:
+                        _check_replayed_x(methods, xs, replay[i], i)
+                    xs = jax.tree_util.tree_map(np.asarray, logged[0])
+                history.append(obs)
+                if on_round is not None:
+                    on_round(Round(i, n, xs, obs, first, states, time.perf_counter() - t1, replayed))
+        except BaseException as err:
+            # an error before round 1 (a refused replay, a hook's): XLA finishes first, so that an
+            # interpreter exit does not tear the backend down under a running compile (Ctrl-C
+            # leaves at once: mjx_hexa.app.interrupts exits the process without that teardown)
+            if later is not None and not isinstance(err, KeyboardInterrupt):
+                later.wait()
+            raise
+        waited = parts["later_rounds_wait_s"]
         compile_s, run_s = compile_s + waited, time.perf_counter() - t_run - waited
     hist = tuple(jax.tree_util.tree_map(lambda *a, b=m.config.budget: np.concatenate(a, 1)[:, :b],
                                         *[h[j] for h in history]) for j, m in enumerate(methods))
@@ -367,10 +381,10 @@ def _in_run_context(fn, device):
 
 class _Background:
     """fn() run in a daemon thread from construction (a daemon: an interrupted run does not wait
-    for a compile at exit), or at once in this thread where background is False; result() joins
-    it and returns fn's value or raises its exception; seconds: how long fn took."""
+    for a compile at exit); result() joins it and returns fn's value or raises its exception;
+    seconds: how long fn took."""
 
-    def __init__(self, fn, background=True):
+    def __init__(self, fn):
         self._value, self._error, self.seconds = None, None, 0.0
 
         def work():
@@ -382,14 +396,14 @@ class _Background:
             self.seconds = time.perf_counter() - t0
 
         self._thread = threading.Thread(target=work, name="mjx-hexa-compile", daemon=True)
-        if background:
-            self._thread.start()
-        else:
-            work()
+        self._thread.start()
+
+    def wait(self):
+        """Join the thread (fn's outcome stays for result())."""
+        self._thread.join()
 
     def result(self):
-        if self._thread.ident is not None:  # started
-            self._thread.join()
+        self.wait()
         if self._error is not None:
             raise self._error
         return self._value

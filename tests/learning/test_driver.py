@@ -267,3 +267,18 @@ def test_an_error_in_the_later_rounds_compile_is_raised_in_the_caller(lockstep, 
     with pytest.raises(RuntimeError, match="out of memory \\(test\\)"):
         driver.run(methods, None, TASKS, KEYS, on_round=rounds.append)
     assert [r.index for r in rounds] == [0]  # round 0 ran while it compiled
+
+
+def test_a_run_without_later_rounds_does_not_compile_their_program(monkeypatch):
+    methods = [Method("bo", _config(budget=4, n_init=4), Bowl(), initial_points=((0.5, 0.5),))]
+    prepare = driver._prepare
+
+    def later_fails(*a):
+        compilers, *rest = prepare(*a)
+        return ((compilers[0], lambda: pytest.fail("compiled the later rounds' program")), *rest)
+
+    monkeypatch.setattr(driver, "_prepare", later_fails)
+    rounds = []
+    result = driver.run(methods, None, TASKS, KEYS, on_round=rounds.append)
+    assert [r.index for r in rounds] == [0] and result.rounds == 0
+    assert result.compile_parts["later_rounds_compile_s"] == result.compile_parts["later_rounds_wait_s"] == 0.0
