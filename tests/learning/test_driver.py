@@ -269,8 +269,11 @@ def test_an_error_in_the_later_rounds_compile_is_raised_in_the_caller(lockstep, 
     assert [r.index for r in rounds] == [0]  # round 0 ran while it compiled
 
 
-def test_a_run_without_later_rounds_does_not_compile_their_program(monkeypatch):
-    methods = [Method("bo", _config(budget=4, n_init=4), Bowl(), initial_points=((0.5, 0.5),))]
+def test_a_run_without_later_rounds_does_not_compile_their_program(lockstep, monkeypatch):
+    # every round restored from a checkpoint: no later round runs, so its program is not compiled
+    methods, full, rounds = lockstep
+    replay = [tuple((r.x[i], r.obs[i]) for i in range(2)) for r in rounds]
+    ckpt = driver.Checkpoint(len(rounds), driver.state_leaves(rounds[-1].states))
     prepare = driver._prepare
 
     def later_fails(*a):
@@ -278,7 +281,6 @@ def test_a_run_without_later_rounds_does_not_compile_their_program(monkeypatch):
         return ((compilers[0], lambda: pytest.fail("compiled the later rounds' program")), *rest)
 
     monkeypatch.setattr(driver, "_prepare", later_fails)
-    rounds = []
-    result = driver.run(methods, None, TASKS, KEYS, on_round=rounds.append)
-    assert [r.index for r in rounds] == [0] and result.rounds == 0
+    result = driver.run(methods, None, TASKS, KEYS, replay=replay, checkpoint=ckpt)
+    _leaves_equal(full.states, result.states)
     assert result.compile_parts["later_rounds_compile_s"] == result.compile_parts["later_rounds_wait_s"] == 0.0
