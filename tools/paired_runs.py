@@ -104,7 +104,7 @@ def compare(ref: str, others: list[str], common_runs: bool = False) -> dict:
     other whose runs are some of the reference's (the same variants, fewer seeds) pairs on those,
     the reference's other runs left out (`runs` says how many pair)."""
     cells, cell_idx, seed_idx, seed, r = load(ref)
-    labels = [split_label(spec)[1] if "=" in spec.partition(":")[2] else spec for spec in others]
+    labels = [spec if bare == spec else label for spec, (bare, label) in zip(others, map(split_label, others))]
     if len(set(labels)) != len(labels):
         raise ValueError(f"two methods share a label: {sorted(x for x in labels if labels.count(x) > 1)}")
     out = {}
