@@ -190,12 +190,14 @@ def protocol_methods(cfg, spec):
 _LIVE: list = []
 # How a phase cut short is resumed (main's --unchecked-replay): check_replay of `driver.run`.
 _RESUME = dict(check_replay=True)
+# A round this long (s) gets its own progress line (a q = 256 round takes minutes).
+ROUND_LINE_S = 10.0
 
 
 def report_round(rnd):
-    """After a round (a driver or CMA-ES Round): a line every 5 rounds, the live report, and a safe
-    point for Ctrl-C."""
-    if rnd.index in (1, rnd.num_rounds) or rnd.index % 5 == 0:
+    """After a round (a driver or CMA-ES Round): a line every 5 rounds (every round when a round
+    takes ROUND_LINE_S or more), the live report, and a safe point for Ctrl-C."""
+    if rnd.index in (1, rnd.num_rounds) or rnd.index % 5 == 0 or rnd.seconds >= ROUND_LINE_S:
         log(f"  round {rnd.index}/{rnd.num_rounds} ({rnd.seconds:.1f} s)")
     for live in _LIVE:
         live.round(rnd.index, rnd.num_rounds, rnd.seconds)

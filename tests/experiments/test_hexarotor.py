@@ -565,3 +565,14 @@ def test_safe_delta_by_space_sets_each_safe_methods_delta():
                        ([0.1], r"safe_delta_by_space: must be a table")):
         with pytest.raises(ValueError, match=match):
             cfgm.load_config("experiments/hexarotor/small.toml", {"safe_spaces": ["4d"], "safe_delta_by_space": bad})
+
+
+def test_round_lines_every_five_rounds_and_every_long_round(capsys):
+    from types import SimpleNamespace
+    for i in range(1, 8):
+        runm.report_round(SimpleNamespace(index=i, num_rounds=7, seconds=1.0))
+    for i in (2, 3):
+        runm.report_round(SimpleNamespace(index=i, num_rounds=4, seconds=runm.ROUND_LINE_S))
+    lines = [ln.split("] ", 1)[1] for ln in capsys.readouterr().out.splitlines()]
+    assert lines == ["  round 1/7 (1.0 s)", "  round 5/7 (1.0 s)", "  round 7/7 (1.0 s)",
+                     "  round 2/4 (10.0 s)", "  round 3/4 (10.0 s)"]
