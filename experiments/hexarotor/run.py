@@ -600,6 +600,8 @@ def main(argv=None):
             if p not in PHASES:
                 raise ValueError(f"--phases: unknown phase {p!r}; allowed: {list(PHASES)}")
         cfg = load_config(args.config, overrides)
+        if not cfg.gpu_fusion_autotuner:  # before the first computation, where XLA reads XLA_FLAGS
+            compile_cache.add_gpu_flag()
         if args.partial:
             bad = [p for p in phases if p not in PARTIAL_PHASES]
             if bad:

@@ -2,6 +2,7 @@
 refuses bad input with exit code 2, and (slow) a phase cut short resumes at its last round."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -576,3 +577,16 @@ def test_round_lines_every_five_rounds_and_every_long_round(capsys):
     lines = [ln.split("] ", 1)[1] for ln in capsys.readouterr().out.splitlines()]
     assert lines == ["  round 1/7 (1.0 s)", "  round 5/7 (1.0 s)", "  round 7/7 (1.0 s)",
                      "  round 2/4 (10.0 s)", "  round 3/4 (10.0 s)"]
+
+
+def test_gpu_fusion_autotuner_false_sets_xlas_flag_before_the_run(tmp_path, monkeypatch):
+    from mjx_hexa.app import compile_cache
+    monkeypatch.setenv("XLA_FLAGS", "")
+    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "")
+    args = ["--config", "experiments/hexarotor/small.toml", "--phases", "batch", "--partial", "--out", str(tmp_path)]
+    assert runm.main(args) == 2  # no rounds stored: refused after the config is read
+    assert compile_cache.GPU_FLAG not in os.environ["XLA_FLAGS"]
+    assert runm.main(args + ["--set", "gpu_fusion_autotuner=false"]) == 2
+    assert os.environ["XLA_FLAGS"].split().count(compile_cache.GPU_FLAG) == 1
+    with pytest.raises(ValueError, match="gpu_fusion_autotuner"):
+        cfgm.load_config("experiments/hexarotor/small.toml", {"gpu_fusion_autotuner": "no"})
