@@ -54,7 +54,7 @@ class StudyConfig(study_config.StudyConfig):
     physics: str = setting("mjx", choices=PHYSICS)
     # XLA's GPU fusion autotuner (mjx_hexa.app.compile_cache.GPU_FLAG turns it off when false).
     # The committed GPU results ran with it on. On one H100 the q = 256 batch variant's later-rounds
-    # program had not compiled 340 s after round 0 with it on (XLA's slow-compile alarm); the
+    # program had not compiled about 330 s after round 0 with it on (XLA's slow-compile alarm); the
     # random-function study's d = 12 cells compile in seconds with it off. No effect on a CPU.
     gpu_fusion_autotuner: bool = True
     # Beyond the thesis (each phase can be switched off).
