@@ -3,6 +3,7 @@ refuses bad input with exit code 2, and (slow) a phase cut short resumes at its 
 
 import json
 import os
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -569,7 +570,6 @@ def test_safe_delta_by_space_sets_each_safe_methods_delta():
 
 
 def test_round_lines_every_five_rounds_and_every_long_round(capsys):
-    from types import SimpleNamespace
     for i in range(1, 8):
         runm.report_round(SimpleNamespace(index=i, num_rounds=7, seconds=1.0))
     for i in (2, 3):
@@ -581,8 +581,7 @@ def test_round_lines_every_five_rounds_and_every_long_round(capsys):
 
 def test_gpu_fusion_autotuner_false_sets_xlas_flag_before_the_run(tmp_path, monkeypatch):
     from mjx_hexa.app import compile_cache
-    monkeypatch.setenv("XLA_FLAGS", "")
-    monkeypatch.setenv("JAX_COMPILATION_CACHE_DIR", "")
+    monkeypatch.setenv("XLA_FLAGS", "")  # restored after the test
     args = ["--config", "experiments/hexarotor/small.toml", "--phases", "batch", "--partial", "--out", str(tmp_path)]
     assert runm.main(args) == 2  # no rounds stored: refused after the config is read
     assert compile_cache.GPU_FLAG not in os.environ["XLA_FLAGS"]
