@@ -253,6 +253,13 @@ def incumbent_error(npz, m):
     return np.where(np.isfinite(best), out, np.nan)
 
 
+def incumbent_error_by_round(incumbent, rounds):
+    """(runs, rounds + 1) E_t (m) of the best gains after each round: incumbent_error at each round's
+    last episode; rounds: (runs, n) the round of each episode (0: initial design), the same in every run."""
+    last = [int(np.max(np.where(rounds[0] <= r)[0])) for r in range(int(rounds.max()) + 1)]
+    return incumbent[:, last]
+
+
 def search_cost_lines(axes, label, failed, incumbent):
     """One method on the two episode panels: failed episodes so far per run (mean, 95 % interval;
     failed: (runs, n)) on axes[0], the mean E_t of the incumbent (incumbent_error, m) on axes[1].
@@ -366,9 +373,8 @@ def batch_plot(res_batch, res_prot, npz_prot, results_dir, figdir):
         axes[1].errorbar(np.arange(r_max + 1), mu, yerr=ci, marker="o", ms=3, capsize=2, label=label,
                          color=line.get_color())
         if et is not None:
-            last = [int(np.max(np.where(rounds[0] <= r)[0])) for r in range(r_max + 1)]
-            axes[2].plot(np.arange(r_max + 1), 100 * np.nanmean(et[:, last], axis=0), marker="o", ms=3,
-                         label=label, color=line.get_color())
+            axes[2].plot(np.arange(r_max + 1), 100 * np.nanmean(incumbent_error_by_round(et, rounds), axis=0),
+                         marker="o", ms=3, label=label, color=line.get_color())
     from matplotlib.ticker import FormatStrFormatter, NullFormatter
 
     axes[0].set_xscale("log")
@@ -688,9 +694,18 @@ def main(argv=None):
             return list(map(float, mean_ci(np.asarray(a, float))))
 
         partial = _partial_rounds(bat)
-        bnpz_cells = _batch_npz(d, bat)["cell_idx"]
+        bnpz = _batch_npz(d, bat)
+        bnpz_cells = bnpz["cell_idx"]
+
+        def by_round(v):  # the figure's right panel: mean E_t of the best gains after each round
+            k = v.get("key", f"q{v['q']}")
+            if f"{k}/tracking_error_m" not in bnpz:
+                return {}
+            et = incumbent_error_by_round(incumbent_error(bnpz, k), bnpz[f"{k}/obs_round"])
+            return dict(best_tracking_error_m_by_round=np.nanmean(et, axis=0).tolist())
 
         summary["batch"] = {name: dict(q=v["q"], rounds=v["rounds"], episodes=v["budget"],
+                                       **by_round(v),
                                        best_tracking_error_m=ci(v["best_tracking_error_m"]),
                                        best_tracking_error_m_per_variant=per_variant(
                                            v["best_tracking_error_m"], bnpz_cells, len(bat["cells"])).tolist(),

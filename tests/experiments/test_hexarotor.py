@@ -360,6 +360,11 @@ def test_batch_phase_with_the_safe_learner_feeds_the_plot(tmp_path):
     summary = json.load(open(out / "summary.json"))
     d = summary["batch_paired_tracking_error_vs_4d"]["12d_stable:safe:q2"][0]
     assert d == pytest.approx(sv["best_tracking_error_m"][0] - v["best_tracking_error_m"][0])
+    # E_t after each round (the figure's right panel): round 0 to the last, ending at the run's best
+    for name, row in (("4d:q2", v), ("12d_stable:safe:q2", sv)):
+        per_round = summary["batch"][name]["best_tracking_error_m_by_round"]
+        assert len(per_round) == row["rounds"] + 1
+        assert per_round[-1] == pytest.approx(row["best_tracking_error_m"][0])
 
 
 def test_incumbent_error_follows_the_best_unfailed_episode():
