@@ -592,7 +592,6 @@ def main(argv=None):
                          "candidates (which differ in the last bits there)")
     args = ap.parse_args(argv)
     _RESUME["check_replay"] = not args.unchecked_replay
-    compile_cache.enable()
     try:
         overrides = dict(parse_override(item, flat=True) for item in args.set)
         phases = [p.strip() for p in args.phases.split(",") if p.strip()]
@@ -600,8 +599,8 @@ def main(argv=None):
             if p not in PHASES:
                 raise ValueError(f"--phases: unknown phase {p!r}; allowed: {list(PHASES)}")
         cfg = load_config(args.config, overrides)
-        if not cfg.gpu_fusion_autotuner:  # before the first computation, where XLA reads XLA_FLAGS
-            compile_cache.add_gpu_flag()
+        # before the first computation, where XLA reads XLA_FLAGS (the config computes nothing)
+        compile_cache.enable(gpu_fusion_autotuner=cfg.gpu_fusion_autotuner)
         if args.partial:
             bad = [p for p in phases if p not in PARTIAL_PHASES]
             if bad:
